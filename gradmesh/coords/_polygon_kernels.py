@@ -1,0 +1,152 @@
+"""Numba kernels for mean value and Wachspress coordinates.
+
+No validation here: callers pass a simple counter-clockwise ``(n, 2)``
+float64 polygon and ``(m, 2)`` float64 points.  Work is split into blocks of
+points so per-thread scratch is allocated once per block, not per point.
+Each point is evaluated in a frame centred on it and scaled by its distance
+to the farthest vertex, so nothing overflows or underflows far away and the
+boundary tolerance is relative.
+"""
+
+import numpy as np
+from numba import njit, prange
+
+BLOCK = 256
+# A point closer than SNAP (relative to its distance from the farthest vertex)
+# to a vertex or an edge takes the boundary value there exactly.
+SNAP = 1e-14
+
+
+@njit(cache=True, inline="always")
+def _local_frame(poly, vx, vy, ux, uy):
+    """Fill ``ux, uy`` with ``(p_i - v) / R`` and return ``R`` (farthest vertex distance)."""
+    n = poly.shape[0]
+    r2max = 0.0
+    for i in range(n):
+        dx = poly[i, 0] - vx
+        dy = poly[i, 1] - vy
+        ux[i] = dx
+        uy[i] = dy
+        d2 = dx * dx + dy * dy
+        if d2 > r2max:
+            r2max = d2
+    R = np.sqrt(r2max)
+    inv = 1.0 / R
+    for i in range(n):
+        ux[i] *= inv
+        uy[i] *= inv
+    return R
+
+
+@njit(cache=True, parallel=True)
+def mean_value_kernel(poly, pts, out):
+    n = poly.shape[0]
+    m = pts.shape[0]
+    nblocks = (m + BLOCK - 1) // BLOCK
+    for b in prange(nblocks):
+        ux = np.empty(n)
+        uy = np.empty(n)
+        r = np.empty(n)
+        tn = np.empty(n)
+        for p in range(b * BLOCK, min(m, (b + 1) * BLOCK)):
+            _local_frame(poly, pts[p, 0], pts[p, 1], ux, uy)
+            for i in range(n):
+                out[p, i] = 0.0
+                r[i] = np.sqrt(ux[i] * ux[i] + uy[i] * uy[i])
+            done = False
+            for i in range(n):
+                j = (i + 1) % n
+                if r[i] <= SNAP:
+                    out[p, i] = 1.0
+                    done = True
+                    break
+                cr = ux[i] * uy[j] - uy[i] * ux[j]
+                dt = ux[i] * ux[j] + uy[i] * uy[j]
+                ex = ux[j] - ux[i]
+                ey = uy[j] - uy[i]
+                if dt < 0.0 and abs(cr) <= SNAP * np.sqrt(ex * ex + ey * ey):
+                    # On the edge: mean value coordinates are linear there.
+                    t = r[i] / (r[i] + r[j])
+                    out[p, i] = 1.0 - t
+                    out[p, j] = t
+                    done = True
+                    break
+                # tan(alpha/2) in the form that does not cancel for small or
+                # near-straight angles.
+                rr = r[i] * r[j]
+                if dt >= 0.0:
+                    tn[i] = cr / (rr + dt)
+                else:
+                    tn[i] = (rr - dt) / cr
+            if done:
+                continue
+            s = 0.0
+            for i in range(n):
+                w = (tn[i - 1] + tn[i]) / r[i]
+                out[p, i] = w
+                s += w
+            inv = 1.0 / s
+            for i in range(n):
+                out[p, i] *= inv
+
+
+@njit(cache=True, parallel=True)
+def wachspress_kernel(poly, pts, out, ok):
+    """Wachspress coordinates in product form ``w_i = C_i prod_{j != i-1, i} A_j``.
+
+    The product form needs no division by the triangle areas ``A_j``, so a
+    point on edge ``j`` gets the linear edge coordinates without a special
+    case.  ``ok[p]`` is False where the weights sum to zero (a pole outside).
+    """
+    n = poly.shape[0]
+    m = pts.shape[0]
+    c = np.empty(n)
+    for i in range(n):
+        h = (i - 1) % n
+        j = (i + 1) % n
+        c[i] = ((poly[i, 0] - poly[h, 0]) * (poly[j, 1] - poly[i, 1])
+                - (poly[i, 1] - poly[h, 1]) * (poly[j, 0] - poly[i, 0]))
+    nblocks = (m + BLOCK - 1) // BLOCK
+    for b in prange(nblocks):
+        ux = np.empty(n)
+        uy = np.empty(n)
+        area = np.empty(n)
+        pre = np.empty(n + 1)
+        suf = np.empty(n + 1)
+        for p in range(b * BLOCK, min(m, (b + 1) * BLOCK)):
+            _local_frame(poly, pts[p, 0], pts[p, 1], ux, uy)
+            for j in range(n):
+                k = (j + 1) % n
+                area[j] = ux[j] * uy[k] - uy[j] * ux[k]
+            pre[0] = 1.0
+            for j in range(n):
+                pre[j + 1] = pre[j] * area[j]
+            suf[n] = 1.0
+            for j in range(n - 1, -1, -1):
+                suf[j] = suf[j + 1] * area[j]
+            s = 0.0
+            sabs = 0.0
+            for i in range(n):
+                # Vertex i excludes A_{i-1} and A_i; for i = 0 those are A_{n-1}, A_0.
+                w = _prod_range(area, 1, n - 1) if i == 0 else pre[i - 1] * suf[i + 1]
+                w *= c[i]
+                out[p, i] = w
+                s += w
+                sabs += abs(w)
+            if s == 0.0 or abs(s) <= 1e-14 * sabs:
+                ok[p] = False
+                for i in range(n):
+                    out[p, i] = 0.0
+                continue
+            ok[p] = True
+            inv = 1.0 / s
+            for i in range(n):
+                out[p, i] *= inv
+
+
+@njit(cache=True, inline="always")
+def _prod_range(a, lo, hi):
+    r = 1.0
+    for j in range(lo, hi):
+        r *= a[j]
+    return r

@@ -1,0 +1,277 @@
+"""Reading and writing raster images with OpenImageIO.
+
+Pixels are handled as ``float32`` arrays of shape ``(H, W, k)`` holding the
+values *as stored in the file*: 8/16-bit integer samples are divided by
+255/65535, float samples are kept, and no colour-space conversion happens
+(a PNG's sRGB-encoded values stay sRGB-encoded).  Alpha is always
+unassociated (straight): colour channels are never premultiplied on read or
+write.
+
+Channel layouts, by ``k``: 1 gray ``("Y",)``, 2 gray + alpha ``("Y", "A")``,
+3 ``("R", "G", "B")``, 4 ``("R", "G", "B", "A")``.
+
+Classes
+-------
+Image
+    Pixels plus channel names, source bit depth and path.
+
+Functions
+---------
+read_image
+    Load any format OpenImageIO reads.
+write_image
+    Save PNG (8/16 bit), TIFF (8/16 bit or float) or EXR (float), atomically
+    and with byte-identical output for identical input.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+
+import numpy as np
+import OpenImageIO as oiio
+
+from ._atomic import atomic_path
+
+__all__ = ["Image", "read_image", "write_image", "CHANNEL_NAMES"]
+
+#: Channel names for each supported channel count ``k``.
+CHANNEL_NAMES: dict[int, tuple[str, ...]] = {
+    1: ("Y",),
+    2: ("Y", "A"),
+    3: ("R", "G", "B"),
+    4: ("R", "G", "B", "A"),
+}
+
+# Source sample type -> (type OpenImageIO converts to on read, scale to [0, 1]
+# or None for float data kept as is, reported bit depth).  Integer samples are
+# read natively and scaled here so the float32 result is exactly
+# float32(v / maxval), independent of OpenImageIO's conversion code.
+_READ_TYPES = {
+    oiio.UINT8: ("uint8", 255.0, 8),
+    oiio.UINT16: ("uint16", 65535.0, 16),
+    oiio.HALF: ("float", None, 32),
+    oiio.FLOAT: ("float", None, 32),
+    oiio.DOUBLE: ("float", None, 32),
+}
+
+# OpenImageIO premultiplies colour by alpha on read, and divides by it on
+# write, for formats that store straight alpha (PNG, TIFF) unless told that
+# the buffer is unassociated.  This hint is passed in both directions.
+_UNASSOCIATED = "oiio:UnassociatedAlpha"
+
+
+@dataclass(frozen=True, eq=False)
+class Image:
+    """An image as read from a file.
+
+    Attributes
+    ----------
+    pixels : ndarray, float32, shape (H, W, k)
+        Sample values as stored (sRGB-encoded for ordinary PNGs), integer data
+        scaled to [0, 1]; alpha, if any, is the last channel and unassociated.
+    channels : tuple of str, length k
+        See :data:`CHANNEL_NAMES`.
+    bits : int
+        Bit depth of the source samples: 8, 16, or 32 for any float type
+        (half, float, double).
+    path : str
+        The file it was read from.
+    """
+
+    pixels: np.ndarray
+    channels: tuple[str, ...]
+    bits: int
+    path: str
+
+    @property
+    def height(self) -> int:
+        return self.pixels.shape[0]
+
+    @property
+    def width(self) -> int:
+        return self.pixels.shape[1]
+
+
+def _one_line(message: str) -> str:
+    """OpenImageIO errors may span lines; error messages here are one line."""
+    return " ".join(message.split()) or "unknown OpenImageIO error"
+
+
+def _read_error(path: str, reason: str) -> ValueError:
+    return ValueError(f"cannot read image {path!r}: {_one_line(reason)}")
+
+
+def read_image(path: str | os.PathLike) -> Image:
+    """Read the first subimage of an image file.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        Any file OpenImageIO can read (PNG, TIFF, EXR, JPEG, ...).
+
+    Returns
+    -------
+    Image
+        ``pixels`` is ``float32`` of shape ``(H, W, k)``, ``k`` in 1..4, with
+        the values as stored in the file (no colour-space conversion);
+        8/16-bit integer samples are scaled to [0, 1].
+
+    Raises
+    ------
+    ValueError
+        One line naming the file, if it is missing, empty, not an image,
+        truncated or otherwise unreadable, has zero size or depth > 1, has a
+        channel count other than 1-4 or a sample type other than uint8,
+        uint16 or float, or holds non-finite float samples.
+    """
+    path = os.fspath(path)
+    if not os.path.exists(path):
+        raise _read_error(path, "no such file")
+    if not os.path.isfile(path):
+        raise _read_error(path, "not a regular file")
+
+    config = oiio.ImageSpec()
+    config.attribute(_UNASSOCIATED, 1)
+    inp = oiio.ImageInput.open(path, config)
+    if inp is None:
+        raise _read_error(path, oiio.geterror())
+    try:
+        spec = inp.spec()
+        height, width, k = spec.height, spec.width, spec.nchannels
+        if width <= 0 or height <= 0:
+            raise _read_error(path, f"image has zero size ({width}x{height})")
+        if spec.depth != 1:
+            raise _read_error(path, f"volume images (depth {spec.depth}) are not supported")
+        if k not in CHANNEL_NAMES:
+            raise _read_error(path, f"{k} channels; expected 1 (gray), 2 (gray+alpha), "
+                                    "3 (RGB) or 4 (RGBA)")
+        if spec.format.basetype not in _READ_TYPES:
+            raise _read_error(path, f"unsupported sample type {spec.format}; expected "
+                                    "uint8, uint16 or a float type")
+        read_as, scale, bits = _READ_TYPES[spec.format.basetype]
+        data = inp.read_image(read_as)
+        if data is None:
+            raise _read_error(path, inp.geterror())
+    finally:
+        inp.close()
+
+    pixels = np.asarray(data).reshape(height, width, k).astype(np.float32)
+    if scale is not None:
+        pixels /= np.float32(scale)
+    else:
+        bad = ~np.isfinite(pixels)
+        if bad.any():
+            r, c, ch = np.argwhere(bad)[0]
+            raise _read_error(path, f"{int(bad.sum())} non-finite samples, first at "
+                                    f"row {r}, column {c}, channel {ch}: {pixels[r, c, ch]}")
+    return Image(pixels=pixels, channels=CHANNEL_NAMES[k], bits=bits, path=path)
+
+
+def _as_pixels(pixels) -> np.ndarray:
+    """Validate ``pixels`` for writing and return them as ``(H, W, k) float64``."""
+    arr = np.asarray(pixels)
+    if arr.dtype.kind != "f":
+        raise ValueError(f"pixels must be a float array with values in [0, 1], got dtype "
+                         f"{arr.dtype}")
+    if arr.ndim == 2:
+        arr = arr[:, :, None]
+    if arr.ndim != 3 or arr.shape[2] not in CHANNEL_NAMES or 0 in arr.shape[:2]:
+        raise ValueError(f"pixels must have shape (H, W) or (H, W, k) with H, W > 0 and "
+                         f"k in 1..4, got {np.shape(pixels)}")
+    bad = ~np.isfinite(arr)
+    if bad.any():
+        r, c, ch = np.argwhere(bad)[0]
+        raise ValueError(f"pixels contain {int(bad.sum())} non-finite values, first at "
+                         f"row {r}, column {c}, channel {ch}")
+    return arr.astype(np.float64)
+
+
+def _output_type(path: str, bits: int) -> tuple[str, np.dtype, float | None]:
+    """File sample type, numpy dtype and integer max value for ``path``."""
+    ext = os.path.splitext(path)[1].lower()
+    allowed = {".png": (8, 16), ".tif": (8, 16, 32), ".tiff": (8, 16, 32), ".exr": (32,)}
+    if ext not in allowed:
+        raise ValueError(f"cannot write image {path!r}: unsupported extension {ext!r}; use "
+                         ".png, .tif, .tiff or .exr")
+    if ext == ".exr":
+        bits = 32  # EXR stores float; the integer depths have no meaning there.
+    if bits not in allowed[ext]:
+        raise ValueError(f"cannot write image {path!r}: {ext} supports bits in "
+                         f"{allowed[ext]}, got {bits!r}")
+    return {8: ("uint8", np.uint8, 255.0),
+            16: ("uint16", np.uint16, 65535.0),
+            32: ("float", np.float32, None)}[bits]
+
+
+def _write_oiio(tmp: str, data: np.ndarray, spec: oiio.ImageSpec, path: str) -> None:
+    """Write ``data`` to the file ``tmp``, naming ``path`` in errors.
+
+    The format is chosen from ``tmp``'s extension, which is ``path``'s.
+    """
+    out = oiio.ImageOutput.create(tmp)
+    if out is None:
+        raise ValueError(f"cannot write image {path!r}: {_one_line(oiio.geterror())}")
+    ok = False
+    try:
+        ok = out.open(tmp, spec) and out.write_image(data)
+    finally:
+        # close() flushes; its failure is as bad as a failed write.
+        ok = out.close() and ok
+    if not ok:
+        raise ValueError(f"cannot write image {path!r}: {_one_line(out.geterror())}")
+
+
+def write_image(path: str | os.PathLike, pixels, bits: int = 8) -> None:
+    """Write pixels to a PNG, TIFF or EXR file, atomically and reproducibly.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        Destination; the extension picks the format: ``.png``, ``.tif`` /
+        ``.tiff`` or ``.exr``.  Replaced atomically (see
+        :func:`gradmesh._atomic.atomic_path`): on failure no file, and no
+        temporary file, is left behind.
+    pixels : array_like, float, shape (H, W, k) or (H, W)
+        Values as they should be stored (sRGB-encoded for an ordinary PNG);
+        channels named by ``k`` as in :data:`CHANNEL_NAMES`, alpha
+        unassociated.
+    bits : {8, 16, 32}, optional
+        Sample depth.  8 and 16 (PNG, TIFF) clip to [0, 1] and store
+        ``round(v * (2**bits - 1))`` (round half to even).  32 (TIFF, EXR)
+        stores float32 unclipped.  EXR is always written as float32, whatever
+        ``bits`` says.
+
+    Raises
+    ------
+    ValueError
+        For a non-float dtype, a bad shape, non-finite values (also after
+        conversion to float32), an unsupported extension or depth, or an
+        OpenImageIO failure.
+
+    Notes
+    -----
+    The same input always gives byte-identical files: the ``DateTime``
+    attribute that the TIFF and EXR writers otherwise fill with the current
+    time is explicitly left empty, and no other varying metadata is written.
+    """
+    path = os.fspath(path)
+    arr = _as_pixels(pixels)
+    file_type, dtype, maxval = _output_type(path, bits)
+    if maxval is None:
+        with np.errstate(over="ignore"):  # reported just below, with the file name
+            data = arr.astype(dtype)
+        if not np.isfinite(data).all():
+            raise ValueError(f"cannot write image {path!r}: values overflow float32")
+    else:
+        data = np.round(np.clip(arr, 0.0, 1.0) * maxval).astype(dtype)
+
+    height, width, k = data.shape
+    spec = oiio.ImageSpec(width, height, k, file_type)
+    spec.channelnames = CHANNEL_NAMES[k]
+    spec.alpha_channel = k - 1 if CHANNEL_NAMES[k][-1] == "A" else -1
+    spec.attribute(_UNASSOCIATED, 1)
+    spec.attribute("DateTime", "")
+    with atomic_path(path) as tmp:
+        _write_oiio(tmp, np.ascontiguousarray(data), spec, path)

@@ -1,0 +1,600 @@
+"""The gradient mesh data model and its JSON file format (version 1).
+
+A gradient mesh tiles the image rectangle ``[0, W] x [0, H]`` with simple
+polygons whose corners ("nodes") carry a colour and a colour gradient per
+channel.  A renderer interpolates them inside each face with the mesh's
+``interpolant``: cubic mean value (``"cmv"``, uses the gradients), mean value
+(``"mv"``) or Wachspress (``"wachspress"``, strictly convex faces only).
+
+Coordinates: ``x`` is the column, ``y`` the row (pointing down); pixel
+``(row r, col c)`` is sampled at ``(c + 0.5, r + 0.5)``.  Every face is
+listed so that the shoelace formula, computed literally in these
+coordinates, gives a positive area.
+
+The file format is specified in ``docs/mesh-format.md``.
+
+Classes
+-------
+GradientMesh
+    Node arrays, face loops, image size, channel names and interpolant,
+    validated on construction and on load.
+"""
+
+from __future__ import annotations
+
+import json
+import numbers
+import os
+from collections.abc import Sequence
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from ._atomic import atomic_write
+
+__all__ = ["GradientMesh", "INTERPOLANTS", "FORMAT", "VERSION"]
+
+INTERPOLANTS = ("cmv", "mv", "wachspress")
+FORMAT = "gradmesh"
+VERSION = 1
+# Key order of the file format; files are written in this order.
+_KEYS = ("format", "version", "width", "height", "channels", "interpolant",
+         "positions", "colors", "gradients", "faces")
+
+# Relative tolerance of the total-area check (sum of face areas == W * H).
+AREA_RTOL = 1e-9
+# A node closer than this fraction of an edge's length to the edge's line,
+# and strictly between its ends, makes a T-junction.
+TJUNCTION_RTOL = 1e-9
+
+
+def _as_float_array(value, name: str) -> np.ndarray:
+    """Copy ``value`` into a float64 array; reject ragged or non-numeric data.
+
+    Shapes are checked by :meth:`GradientMesh.validate`, not here.
+    """
+    try:
+        arr = np.array(value)
+    except ValueError:  # ragged nested lists
+        raise ValueError(f"{name}: not a rectangular array: entry {_first_odd_entry(value)} "
+                         "has a different shape from entry 0") from None
+    if arr.dtype.kind not in "iuf":
+        raise ValueError(f"{name}: expected numbers, got array of dtype {arr.dtype}")
+    return arr.astype(np.float64)
+
+
+def _first_odd_entry(rows) -> int:
+    """Index of the first entry of ragged ``rows`` that is ragged itself or
+    differs in shape from entry 0."""
+    shapes = []
+    for i, row in enumerate(rows):
+        try:
+            shapes.append(np.shape(row))
+        except ValueError:
+            return i
+        if shapes[-1] != shapes[0]:
+            return i
+    return 0
+
+
+def _as_face(value, i: int) -> np.ndarray:
+    arr = np.array(value)
+    if arr.ndim != 1 or (arr.size and arr.dtype.kind not in "iu"):
+        raise ValueError(f"face {i}: expected a list of integer node indices, got {value!r}")
+    return arr.astype(np.int64)
+
+
+def _as_int(value, name: str) -> int:
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral):
+        raise ValueError(f"{name} must be an integer, got {value!r}")
+    return int(value)
+
+
+def _cross(u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """z-component of ``u x v`` for arrays ``(..., 2)``."""
+    return u[..., 0] * v[..., 1] - u[..., 1] * v[..., 0]
+
+
+def _orient(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
+    """Twice the signed area of triangles ``(a, b, c)``; arrays ``(..., 2)``."""
+    return _cross(b - a, c - a)
+
+
+def _in_box(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
+    """Whether ``c`` lies in the bounding box of segment ``a``-``b``."""
+    return np.all((np.minimum(a, b) <= c) & (c <= np.maximum(a, b)), axis=-1)
+
+
+def _segments_touch(a, b, c, d) -> np.ndarray:
+    """Whether closed segments ``a``-``b`` and ``c``-``d`` share a point."""
+    d1, d2 = np.sign(_orient(c, d, a)), np.sign(_orient(c, d, b))
+    d3, d4 = np.sign(_orient(a, b, c)), np.sign(_orient(a, b, d))
+    cross = (d1 * d2 < 0) & (d3 * d4 < 0)
+    return (cross | ((d1 == 0) & _in_box(c, d, a)) | ((d2 == 0) & _in_box(c, d, b))
+            | ((d3 == 0) & _in_box(a, b, c)) | ((d4 == 0) & _in_box(a, b, d)))
+
+
+def _first(mask: np.ndarray) -> int | None:
+    """Index of the first true entry of a 1-D mask."""
+    hits = np.flatnonzero(mask)
+    return int(hits[0]) if hits.size else None
+
+
+def _first_nd(mask: np.ndarray) -> tuple[int, ...] | None:
+    """Index tuple of the first true entry (row-major) of a mask."""
+    hits = np.argwhere(mask)
+    return tuple(int(h) for h in hits[0]) if hits.size else None
+
+
+class GradientMesh:
+    """A gradient mesh: nodes with colours and gradients, polygonal faces.
+
+    Parameters
+    ----------
+    positions : array_like, shape (N, 2)
+        Node coordinates ``(x, y)``: x = column, y = row, both in pixels, the
+        image covering ``[0, width] x [0, height]``.
+    faces : sequence of array_like of int
+        One loop of node indices per face, at least 3 nodes, listed so the
+        literal shoelace area in (x, y) is positive.
+    width, height : int
+        Image size in pixels.
+    channels : sequence of str, length k
+        Channel names, e.g. ``("R", "G", "B")``.
+    colors : array_like, shape (N, k), optional
+        Node colours; zeros if omitted.
+    gradients : array_like, shape (N, k, 2), optional
+        ``gradients[n, c] = (d colour_c / dx, d colour_c / dy)`` at node n,
+        per pixel; zeros if omitted.
+    interpolant : {"cmv", "mv", "wachspress"}, optional
+        How colours are interpolated inside faces.
+
+    Attributes
+    ----------
+    positions : ndarray, float64, shape (N, 2)
+    colors : ndarray, float64, shape (N, k)
+    gradients : ndarray, float64, shape (N, k, 2)
+    faces : list of ndarray, int64
+    width, height : int
+    channels : tuple of str
+    interpolant : str
+
+    Raises
+    ------
+    ValueError
+        If the data is not a valid mesh; see :meth:`validate`.
+
+    Notes
+    -----
+    The arrays are copies of the inputs and may be edited in place (the
+    fitting code fills in colours and gradients); call :meth:`validate`
+    again after editing positions or faces.
+    """
+
+    def __init__(self, positions, faces: Sequence, *, width: int, height: int,
+                 channels: Sequence[str], colors=None, gradients=None,
+                 interpolant: str = "cmv"):
+        if isinstance(channels, str):
+            raise ValueError(f"channels must be a sequence of names, got {channels!r}")
+        if isinstance(faces, (str, bytes)) or not isinstance(faces, (Sequence, np.ndarray)):
+            raise ValueError(f"faces must be a list of node index lists, got {type(faces).__name__}")
+        self.width = _as_int(width, "width")
+        self.height = _as_int(height, "height")
+        self.channels = tuple(channels)
+        self.interpolant = interpolant
+        self.positions = _as_float_array(positions, "positions")
+        n, k = self.positions.shape[:1], len(self.channels)  # n: (N,), or () if malformed
+        self.colors = (np.zeros(n + (k,)) if colors is None
+                       else _as_float_array(colors, "colors"))
+        self.gradients = (np.zeros(n + (k, 2)) if gradients is None
+                          else _as_float_array(gradients, "gradients"))
+        self.faces = [_as_face(f, i) for i, f in enumerate(faces)]
+        self.validate()
+
+    # ------------------------------------------------------------------
+    # Construction helpers
+
+    @classmethod
+    def regular(cls, width: int, height: int, rows: int, cols: int,
+                channels: Sequence[str], interpolant: str = "cmv") -> GradientMesh:
+        """A ``rows x cols`` grid of quads with zero colours and gradients.
+
+        Parameters
+        ----------
+        width, height : int
+            Image size.
+        rows, cols : int
+            Number of cells; positive.
+        channels : sequence of str
+            Channel names.
+        interpolant : str, optional
+
+        Returns
+        -------
+        GradientMesh
+            ``(rows + 1) * (cols + 1)`` nodes; node ``i * (cols + 1) + j`` sits
+            at ``(width * j / cols, height * i / rows)`` (so the last row and
+            column lie exactly on the border), and cell ``(i, j)`` is face
+            ``i * cols + j`` with nodes ``(i, j), (i, j+1), (i+1, j+1),
+            (i+1, j)``: positive shoelace area with y pointing down.
+        """
+        width, height = _as_int(width, "width"), _as_int(height, "height")
+        rows, cols = _as_int(rows, "rows"), _as_int(cols, "cols")
+        if rows < 1 or cols < 1:
+            raise ValueError(f"rows and cols must be positive, got {rows} x {cols}")
+        i, j = np.meshgrid(np.arange(rows + 1), np.arange(cols + 1), indexing="ij")
+        positions = np.stack([width * j / cols, height * i / rows], axis=-1).reshape(-1, 2)
+        node = (np.arange(rows)[:, None] * (cols + 1) + np.arange(cols)[None, :]).ravel()
+        faces = np.stack([node, node + 1, node + cols + 2, node + cols + 1], axis=1)
+        return cls(positions, list(faces), width=width, height=height,
+                   channels=channels, interpolant=interpolant)
+
+    def copy(self) -> GradientMesh:
+        """A deep copy (not re-validated: the copy is as valid as ``self``)."""
+        new = object.__new__(type(self))
+        new.__dict__.update(self.__dict__)
+        for name in ("positions", "colors", "gradients"):
+            setattr(new, name, getattr(self, name).copy())
+        new.faces = [f.copy() for f in self.faces]
+        return new
+
+    # ------------------------------------------------------------------
+    # Sizes and derived data
+
+    @property
+    def n_nodes(self) -> int:
+        return len(self.positions)
+
+    @property
+    def n_faces(self) -> int:
+        return len(self.faces)
+
+    @property
+    def n_channels(self) -> int:
+        return len(self.channels)
+
+    @property
+    def n_scalars(self) -> int:
+        """Unknowns per mesh: a colour and a 2-vector gradient per node and channel."""
+        return self.n_nodes * self.n_channels * 3
+
+    def face_polygon(self, i: int) -> np.ndarray:
+        """Corner positions of face ``i``, shape ``(len(faces[i]), 2)``."""
+        return self.positions[self.faces[i]]
+
+    def face_areas(self) -> np.ndarray:
+        """Signed shoelace areas of all faces, shape ``(F,)`` (positive when valid)."""
+        flat, offsets = self._flat_faces()
+        p = self.positions[flat]
+        # Literal shoelace: sum of x_i y_{i+1} - x_{i+1} y_i over each loop.
+        return 0.5 * np.add.reduceat(_cross(p, p[self._next(offsets)]), offsets[:-1])
+
+    def edges(self) -> np.ndarray:
+        """Unique undirected edges, shape ``(E, 2)``, rows ``(a, b)`` with ``a < b``, sorted."""
+        flat, offsets = self._flat_faces()
+        pairs = np.sort(np.stack([flat, flat[self._next(offsets)]], axis=1), axis=1)
+        return np.unique(pairs, axis=0)
+
+    def _flat_faces(self) -> tuple[np.ndarray, np.ndarray]:
+        """All face loops concatenated, and offsets ``(F + 1,)`` into them."""
+        lengths = np.fromiter((len(f) for f in self.faces), np.int64, len(self.faces))
+        offsets = np.concatenate([[0], np.cumsum(lengths)])
+        return np.concatenate(self.faces), offsets
+
+    @staticmethod
+    def _next(offsets: np.ndarray) -> np.ndarray:
+        """Index of each corner's successor in the flat face array."""
+        nxt = np.arange(1, offsets[-1] + 1)
+        nxt[offsets[1:] - 1] = offsets[:-1]
+        return nxt
+
+    # ------------------------------------------------------------------
+    # Validation
+
+    def validate(self) -> None:
+        """Check that the mesh is well formed and tiles the image exactly.
+
+        Raises
+        ------
+        ValueError
+            Naming the first problem found and where, e.g. ``"face 12: edge
+            (40, 41) is used by 3 faces (11, 12, 13)"``.  The rules are listed
+            in ``docs/mesh-format.md``.
+        """
+        self._validate_header()
+        self._validate_arrays()
+        flat, offsets = self._validate_face_lists()
+        areas = self._validate_face_shapes(flat, offsets)
+        self._validate_edges(flat, offsets)
+        total = float(areas.sum())
+        if not np.isclose(total, self.width * self.height, rtol=AREA_RTOL, atol=0):
+            raise ValueError(f"face areas sum to {total!r}, not width * height = "
+                             f"{self.width * self.height}: faces overlap or leave gaps")
+
+    def _validate_header(self) -> None:
+        for name in ("width", "height"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < 1:
+                raise ValueError(f"{name} must be a positive integer, got {value!r}")
+        if (not self.channels or not all(isinstance(c, str) and c for c in self.channels)
+                or len(set(self.channels)) != len(self.channels)):
+            raise ValueError(f"channels must be distinct non-empty names, got {self.channels!r}")
+        if self.interpolant not in INTERPOLANTS:
+            raise ValueError(f"interpolant must be one of {INTERPOLANTS}, got {self.interpolant!r}")
+
+    def _validate_arrays(self) -> None:
+        k = self.n_channels
+        n = self.positions.shape[0] if np.ndim(self.positions) == 2 else "N"
+        expected = {"positions": (n, 2), "colors": (n, k), "gradients": (n, k, 2)}
+        for name, shape in expected.items():
+            arr = getattr(self, name)
+            if not isinstance(arr, np.ndarray) or arr.dtype != np.float64:
+                raise ValueError(f"{name} must be a float64 array")
+            if arr.shape != shape:
+                raise ValueError(f"{name} must have shape {shape} (N nodes, k = {k} channels), "
+                                 f"got {arr.shape}")
+            bad = _first(~np.isfinite(arr).all(axis=tuple(range(1, arr.ndim))))
+            if bad is not None:
+                raise ValueError(f"{name}: node {bad} has a non-finite value: "
+                                 f"{arr[bad].tolist()}")
+        x, y = self.positions.T
+        bad = _first((x < 0) | (x > self.width) | (y < 0) | (y > self.height))
+        if bad is not None:
+            raise ValueError(f"node {bad} at {tuple(self.positions[bad].tolist())} lies outside "
+                             f"the image [0, {self.width}] x [0, {self.height}]")
+
+    def _validate_face_lists(self) -> tuple[np.ndarray, np.ndarray]:
+        """Index-level checks; return the flat face array and offsets."""
+        if not self.faces:
+            raise ValueError("the mesh has no faces")
+        for i, f in enumerate(self.faces):
+            if not (isinstance(f, np.ndarray) and f.ndim == 1 and f.dtype == np.int64):
+                raise ValueError(f"face {i}: must be a 1-D int64 array")
+            if len(f) < 3:
+                raise ValueError(f"face {i}: has {len(f)} nodes, needs at least 3")
+        flat, offsets = self._flat_faces()
+        n = self.n_nodes
+        face_of = np.repeat(np.arange(self.n_faces), np.diff(offsets))
+        bad = _first((flat < 0) | (flat >= n))
+        if bad is not None:
+            raise ValueError(f"face {face_of[bad]}: node index {flat[bad]} is out of range "
+                             f"[0, {n})")
+        # Sorting (face, node) pairs puts a repeated node next to itself.
+        order = np.lexsort((flat, face_of))
+        dup = _first((np.diff(face_of[order]) == 0) & (np.diff(flat[order]) == 0))
+        if dup is not None:
+            raise ValueError(f"face {face_of[order[dup]]}: node {flat[order[dup]]} appears "
+                             "more than once")
+        unused = _first(np.bincount(flat, minlength=n) == 0)
+        if unused is not None:
+            raise ValueError(f"node {unused} is not used by any face")
+        return flat, offsets
+
+    def _validate_face_shapes(self, flat: np.ndarray, offsets: np.ndarray) -> np.ndarray:
+        """Check every face's geometry; return the signed face areas.
+
+        Faces are processed in groups of equal length, so each test is one
+        numpy operation over a whole group; the Python loops run over the
+        distinct face lengths and the edge pairs of one length, both small.
+        """
+        areas = self.face_areas()
+        lengths = np.diff(offsets)
+        for length in np.unique(lengths):
+            ids = np.flatnonzero(lengths == length)
+            self._check_polygons(ids, flat[offsets[ids][:, None] + np.arange(length)], areas[ids])
+        return areas
+
+    def _check_polygons(self, ids: np.ndarray, loops: np.ndarray, areas: np.ndarray) -> None:
+        """Faces ``ids`` with node loops ``loops (G, L)`` and signed areas ``(G,)``.
+
+        Each must have no zero-length edge, be simple (no two edges meet
+        except consecutive ones at their shared node, and those do not fold
+        back), have positive area, and for Wachspress be strictly convex.
+        """
+        length = loops.shape[1]
+        ends = np.roll(loops, -1, axis=1)   # edge c runs loops[:, c] -> ends[:, c]
+        p = self.positions[loops]
+        q = self.positions[ends]
+        e = q - p
+        e_next = np.roll(e, -1, axis=1)
+        turn = _cross(e, e_next)            # signed turn at node ends[:, c]
+
+        def edge(g: int, c: int) -> str:
+            return f"({loops[g, c]}, {ends[g, c]})"
+
+        if hit := _first_nd(np.all(e == 0, axis=-1)):
+            raise ValueError(f"face {ids[hit[0]]}: edge {edge(*hit)} has zero length")
+        if hit := _first_nd((turn == 0) & ((e * e_next).sum(axis=-1) < 0)):
+            g, c = hit
+            raise ValueError(f"face {ids[g]}: not simple: edges {edge(g, c)} and "
+                             f"{edge(g, (c + 1) % length)} fold back onto each other")
+        # Non-adjacent edge pairs (i, j): i < j - 1, and not the pair (0, L - 1).
+        i, j = np.triu_indices(length, 2)
+        keep = ~((i == 0) & (j == length - 1))
+        i, j = i[keep], j[keep]
+        if hit := _first_nd(_segments_touch(p[:, i], q[:, i], p[:, j], q[:, j])):
+            g, pair = hit
+            raise ValueError(f"face {ids[g]}: not simple: edges {edge(g, i[pair])} and "
+                             f"{edge(g, j[pair])} intersect")
+        if hit := _first_nd(areas <= 0):
+            g = hit[0]
+            raise ValueError(f"face {ids[g]}: signed area {float(areas[g])!r} is not positive; list "
+                             "its nodes so the shoelace area is positive with x right, y down")
+        if self.interpolant == "wachspress" and (hit := _first_nd(turn <= 0)):
+            g, c = hit
+            raise ValueError(f"face {ids[g]}: not strictly convex at node {ends[g, c]}, which "
+                             "the 'wachspress' interpolant requires")
+
+    def _validate_edges(self, flat: np.ndarray, offsets: np.ndarray) -> None:
+        """Interior edges shared by two faces in opposite directions, the rest on the border.
+
+        Works on the flat list of directed edges ``a[m] -> b[m]`` (corner m
+        of face ``face_of[m]`` to its successor).
+        """
+        n = self.n_nodes
+        a, b = flat, flat[self._next(offsets)]
+        face_of = np.repeat(np.arange(self.n_faces), np.diff(offsets))
+
+        def uses_of(key: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+            """Per edge: how many edges share its key, and the key's group id."""
+            _, group, counts = np.unique(key, return_inverse=True, return_counts=True)
+            return counts[group], group
+
+        def sharing(m: int, group: np.ndarray) -> str:
+            return ", ".join(map(str, face_of[group == group[m]]))
+
+        uses, group = uses_of(np.minimum(a, b) * n + np.maximum(a, b))
+        bad = _first(uses > 2)
+        if bad is not None:
+            raise ValueError(f"face {face_of[bad]}: edge ({a[bad]}, {b[bad]}) is used by "
+                             f"{uses[bad]} faces ({sharing(bad, group)})")
+        same, group = uses_of(a * n + b)
+        bad = _first(same > 1)
+        if bad is not None:
+            raise ValueError(f"face {face_of[bad]}: edge ({a[bad]}, {b[bad]}) is used in the "
+                             f"same direction by faces {sharing(bad, group)}: they overlap or "
+                             "one is listed backwards")
+
+        # An edge with no partner face must lie on the border; the commonest
+        # reason it does not is a T-junction, so name that first.
+        lone = np.flatnonzero(uses == 1)
+        self._check_t_junctions(a[lone], b[lone], face_of[lone])
+        pa, pb = self.positions[a[lone]], self.positions[b[lone]]
+        size = np.array([self.width, self.height], dtype=np.float64)
+        on_border = np.any((pa == pb) & ((pa == 0) | (pa == size)), axis=1)
+        bad = _first(~on_border)
+        if bad is not None:
+            m = lone[bad]
+            raise ValueError(f"face {face_of[m]}: edge ({a[m]}, {b[m]}) has no neighbouring "
+                             "face and is not on the image border (a gap in the mesh)")
+
+    def _check_t_junctions(self, a: np.ndarray, b: np.ndarray, face_of: np.ndarray) -> None:
+        """No node strictly inside edges ``a -> b`` (the edges without a partner face).
+
+        A T-junction leaves the long edge unpartnered, so checking only those
+        edges finds every T-junction that the other rules would not report
+        anyway, and they are few (the border edges, in a valid mesh).
+        """
+        if not a.size:
+            return
+        pa, pb = self.positions[a], self.positions[b]
+        length = np.linalg.norm(pb - pa, axis=1)
+        tree = cKDTree(self.positions)
+        # Every point of a segment is within half its length of its midpoint.
+        near = tree.query_ball_point(0.5 * (pa + pb), 0.5 * length * (1 + TJUNCTION_RTOL))
+        edge = np.repeat(np.arange(a.size), [len(c) for c in near])
+        node = np.concatenate([np.asarray(c, dtype=np.int64) for c in near])
+        d = pb[edge] - pa[edge]
+        r = self.positions[node] - pa[edge]
+        t = (r * d).sum(axis=1) / length[edge] ** 2
+        off_line = np.abs(_cross(d, r)) / length[edge] ** 2
+        inside = ((off_line <= TJUNCTION_RTOL) & (t > TJUNCTION_RTOL) & (t < 1 - TJUNCTION_RTOL)
+                  & (node != a[edge]) & (node != b[edge]))
+        bad = _first(inside)
+        if bad is not None:
+            m = edge[bad]
+            raise ValueError(f"face {face_of[m]}: T-junction: node {node[bad]} lies inside edge "
+                             f"({a[m]}, {b[m]}); add it to the face's loop")
+
+    # ------------------------------------------------------------------
+    # Serialization
+
+    def to_dict(self) -> dict:
+        """The mesh as plain Python data: the JSON document, keys in file order."""
+        return {
+            "format": FORMAT,
+            "version": VERSION,
+            "width": self.width,
+            "height": self.height,
+            "channels": list(self.channels),
+            "interpolant": self.interpolant,
+            "positions": self.positions.tolist(),
+            "colors": self.colors.tolist(),
+            "gradients": self.gradients.tolist(),
+            "faces": [f.tolist() for f in self.faces],
+        }
+
+    @classmethod
+    def from_dict(cls, data) -> GradientMesh:
+        """Build and validate a mesh from :meth:`to_dict` data.
+
+        Raises
+        ------
+        ValueError
+            For anything that is not a valid version-1 document: not a dict,
+            missing or unknown keys, wrong format or version, wrong types or
+            shapes, or an invalid mesh (see :meth:`validate`).
+        """
+        if not isinstance(data, dict):
+            raise ValueError(f"expected a JSON object at the top level, got {type(data).__name__}")
+        missing = [k for k in _KEYS if k not in data]
+        if missing:
+            raise ValueError(f"missing keys {missing}")
+        unknown = sorted(set(data) - set(_KEYS))
+        if unknown:
+            raise ValueError(f"unknown keys {unknown}")
+        if data["format"] != FORMAT:
+            raise ValueError(f"format is {data['format']!r}, expected {FORMAT!r}")
+        version = data["version"]
+        if type(version) is not int or version != VERSION:
+            raise ValueError(f"unsupported version {version!r}; this reader knows version "
+                             f"{VERSION}")
+        if not isinstance(data["channels"], list):
+            raise ValueError(f"channels must be a list of names, got {data['channels']!r}")
+        if not isinstance(data["faces"], list):
+            raise ValueError("faces must be a list of node index lists")
+        return cls(data["positions"], data["faces"], width=data["width"],
+                   height=data["height"], channels=data["channels"], colors=data["colors"],
+                   gradients=data["gradients"], interpolant=data["interpolant"])
+
+    def to_json(self, path: str | os.PathLike) -> None:
+        """Write the mesh to ``path`` (atomically) in the JSON format v1.
+
+        The text is deterministic: keys in a fixed order, one node or face
+        per line, floats in Python's shortest round-trip ``repr``, UTF-8
+        with ``\\n`` line endings, so save -> load -> save is byte-identical.
+        """
+        with atomic_write(path, "w") as f:
+            f.write(self.to_json_text())
+
+    def to_json_text(self) -> str:
+        """The exact text :meth:`to_json` writes."""
+        lines = []
+        for key, value in self.to_dict().items():
+            if key in ("positions", "colors", "gradients", "faces"):
+                rows = ",\n    ".join(map(json.dumps, value))
+                lines.append(f'  "{key}": [\n    {rows}\n  ]')
+            else:
+                lines.append(f"  {json.dumps(key)}: {json.dumps(value)}")
+        return "{\n" + ",\n".join(lines) + "\n}\n"
+
+    @classmethod
+    def from_json(cls, path: str | os.PathLike) -> GradientMesh:
+        """Load and validate a mesh file.
+
+        Raises
+        ------
+        ValueError
+            ``"cannot load gradient mesh '<path>': <problem>"`` if the file is
+            missing or unreadable, not UTF-8 JSON, has duplicate keys, or is
+            not a valid mesh (see :meth:`from_dict`).
+        """
+        path = os.fspath(path)
+        try:
+            with open(path, encoding="utf-8") as f:
+                data = json.load(f, object_pairs_hook=_no_duplicate_keys)
+            return cls.from_dict(data)
+        except json.JSONDecodeError as exc:
+            reason = f"not valid JSON: {exc}"
+        except (OSError, UnicodeDecodeError, ValueError) as exc:
+            reason = str(exc)
+        raise ValueError(f"cannot load gradient mesh {path!r}: {reason}") from None
+
+
+def _no_duplicate_keys(pairs: list) -> dict:
+    """``json`` keeps the last of repeated keys silently; a mesh file must not have any."""
+    data = dict(pairs)
+    if len(data) != len(pairs):
+        keys = [k for k, _ in pairs]
+        raise ValueError(f"repeated keys {sorted({k for k in keys if keys.count(k) > 1})}")
+    return data
