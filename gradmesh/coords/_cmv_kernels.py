@@ -58,16 +58,16 @@ GL6_X, GL6_W = _gauss01(6)
 
 
 @njit(cache=True, inline="always")
-def _edge_moments(s0, s1, w):
+def _edge_moments(s0, s1, w, r0, r1, i0, i1):
     """Return ``K0, K1, K2`` (sigma moments) and ``T1, T2, T3`` (t moments).
 
     ``T_k = omega * int t^k / r^5 dsigma`` with ``t = (sigma - s0) / L``;
-    ``T0 = K0``.  Requires the point not to lie on the closed segment.
+    ``T0 = K0``.  ``r0, r1`` are the distances to the edge's ends and
+    ``i0, i1`` their inverses.  Requires the point not to lie on the closed
+    segment.
     """
     L = s1 - s0
     w2 = w * w
-    r0 = np.sqrt(s0 * s0 + w2)
-    r1 = np.sqrt(s1 * s1 + w2)
     same = s0 * s1 > 0.0
     dseg = min(r0, r1) if same else abs(w)
     if dseg > FAR * L:
@@ -95,8 +95,6 @@ def _edge_moments(s0, s1, w):
             T2 += wq * t * t
             T3 += wq * t * t * t
         return K0, K1, K2, T1, T2, T3
-    i0 = 1.0 / r0
-    i1 = 1.0 / r1
     sa = s0 * i0
     sb = s1 * i1
     if same:
@@ -126,23 +124,16 @@ def _edge_moments(s0, s1, w):
 
 
 @njit(cache=True, inline="always")
-def _coef(T0, T1, T2, T3, l0, l1, r3, g0, g1, g2, f0, f1, f2, f3):
-    """``int (l0 + l1 t) G(t) - r3 F(t)`` against the moments, G quadratic, F cubic."""
-    return (T0 * (l0 * g0 - r3 * f0) + T1 * (l0 * g1 + l1 * g0 - r3 * f1)
-            + T2 * (l0 * g2 + l1 * g1 - r3 * f2) + T3 * (l1 * g2 - r3 * f3))
-
-
-@njit(cache=True, inline="always")
-def _boundary(n, i, t, L, a, bm, bp, cm, cp):
+def _boundary(n, i, t, L, a, bm, bp, p):
     """Coordinates of a point on edge i at parameter t: the edge's cubic Hermite."""
-    j = (i + 1) % n
+    j = i + 1 if i + 1 < n else 0
     t2 = t * t
     t3 = t2 * t
-    a[i] = 1.0 - 3.0 * t2 + 2.0 * t3
-    a[j] = 3.0 * t2 - 2.0 * t3
-    bp[i] = L * (t - 2.0 * t2 + t3)
+    a[p, i] = 1.0 - 3.0 * t2 + 2.0 * t3
+    a[p, j] = 3.0 * t2 - 2.0 * t3
+    bp[p, i] = L * (t - 2.0 * t2 + t3)
     # f-_{j} is the derivative towards vertex i, i.e. minus d/ds at s = L.
-    bm[j] = L * (t2 - t3)
+    bm[p, j] = L * (t2 - t3)
 
 
 @njit(cache=True, inline="always")
@@ -151,60 +142,56 @@ def _first_row_inverse(A00, A01, A02, A11, A12, A22):
 
     A is scaled to unit diagonal first (near an edge its entries differ by
     many orders of magnitude while the scaled matrix stays well conditioned),
-    then solved by Gaussian elimination with partial pivoting, which far
-    outside, where A is nearly singular, loses far less than Cramer's rule.
+    then solved by Gaussian elimination with partial pivoting: far outside,
+    where A is nearly singular, Cramer's rule lost 100x more accuracy.
+    Rows are tuples so nothing is allocated per point.
     """
     d0 = 1.0 / np.sqrt(abs(A00))
     d1 = 1.0 / np.sqrt(abs(A11))
     d2 = 1.0 / np.sqrt(abs(A22))
-    M = np.empty((3, 4))
-    M[0, 0] = A00 * d0 * d0
-    M[0, 1] = A01 * d0 * d1
-    M[0, 2] = A02 * d0 * d2
-    M[1, 1] = A11 * d1 * d1
-    M[1, 2] = A12 * d1 * d2
-    M[2, 2] = A22 * d2 * d2
-    M[1, 0] = M[0, 1]
-    M[2, 0] = M[0, 2]
-    M[2, 1] = M[1, 2]
-    M[0, 3] = d0
-    M[1, 3] = 0.0
-    M[2, 3] = 0.0
-    for k in range(3):
-        piv = k
-        for r in range(k + 1, 3):
-            if abs(M[r, k]) > abs(M[piv, k]):
-                piv = r
-        if piv != k:
-            for c in range(k, 4):
-                tmp = M[k, c]
-                M[k, c] = M[piv, c]
-                M[piv, c] = tmp
-        for r in range(k + 1, 3):
-            f = M[r, k] / M[k, k]
-            for c in range(k + 1, 4):
-                M[r, c] -= f * M[k, c]
-    y2 = M[2, 3] / M[2, 2]
-    y1 = (M[1, 3] - M[1, 2] * y2) / M[1, 1]
-    y0 = (M[0, 3] - M[0, 1] * y1 - M[0, 2] * y2) / M[0, 0]
+    B01 = A01 * d0 * d1
+    B02 = A02 * d0 * d2
+    B12 = A12 * d1 * d2
+    r0 = (A00 * d0 * d0, B01, B02, d0)
+    r1 = (B01, A11 * d1 * d1, B12, 0.0)
+    r2 = (B02, B12, A22 * d2 * d2, 0.0)
+    if abs(r1[0]) > abs(r0[0]):
+        r0, r1 = r1, r0
+    if abs(r2[0]) > abs(r0[0]):
+        r0, r2 = r2, r0
+    f = r1[0] / r0[0]
+    r1 = (0.0, r1[1] - f * r0[1], r1[2] - f * r0[2], r1[3] - f * r0[3])
+    f = r2[0] / r0[0]
+    r2 = (0.0, r2[1] - f * r0[1], r2[2] - f * r0[2], r2[3] - f * r0[3])
+    if abs(r2[1]) > abs(r1[1]):
+        r1, r2 = r2, r1
+    f = r2[1] / r1[1]
+    y2 = (r2[3] - f * r1[3]) / (r2[2] - f * r1[2])
+    y1 = (r1[3] - r1[2] * y2) / r1[1]
+    y0 = (r0[3] - r0[1] * y1 - r0[2] * y2) / r0[0]
     return y0 * d0, y1 * d1, y2 * d2
 
 
 @njit(cache=True)
-def cmv_point(poly, tau, nrm, elen, vx, vy, ux, uy, mom, a, bm, bp, cm, cp):
-    """CMV coordinates of one point into ``a, bm, bp, cm, cp`` (each ``(n,)``).
+def cmv_point(poly, tau, nrm, elen, vx, vy, ux, uy, mom, a, bm, bp, cm, cp, p):
+    """CMV coordinates of one point into row ``p`` of ``a, bm, bp, cm, cp`` (each ``(m, n)``).
 
     ``tau``/``nrm`` are unit edge directions and outward normals, ``elen`` the
-    edge lengths; ``ux, uy, mom`` are scratch of sizes n, n, (n, 7).
+    edge lengths; ``ux, uy, mom`` are scratch of shapes (n,), (n,), (n, 9).
     """
     n = poly.shape[0]
     for i in range(n):
-        a[i] = 0.0
-        bm[i] = 0.0
-        bp[i] = 0.0
-        cm[i] = 0.0
-        cp[i] = 0.0
+        a[p, i] = 0.0
+        bm[p, i] = 0.0
+        bp[p, i] = 0.0
+        cm[p, i] = 0.0
+        cp[p, i] = 0.0
     R = _local_frame(poly, vx, vy, ux, uy)
+    rad = mom[:, 7]
+    irad = mom[:, 8]
+    for i in range(n):
+        rad[i] = np.sqrt(ux[i] * ux[i] + uy[i] * uy[i])
+        irad[i] = 1.0 / rad[i]
     A00 = 0.0
     A01 = 0.0
     A02 = 0.0
@@ -213,30 +200,30 @@ def cmv_point(poly, tau, nrm, elen, vx, vy, ux, uy, mom, a, bm, bp, cm, cp):
     A22 = 0.0
     snap2 = SNAP * SNAP
     for i in range(n):
-        j = (i + 1) % n
+        j = i + 1 if i + 1 < n else 0
         tx = tau[i, 0]
         ty = tau[i, 1]
         nx = nrm[i, 0]
         ny = nrm[i, 1]
         s0 = ux[i] * tx + uy[i] * ty
         s1 = ux[j] * tx + uy[j] * ty
-        d0 = ux[i] * ux[i] + uy[i] * uy[i]
-        d1 = ux[j] * ux[j] + uy[j] * uy[j]
+        d0 = rad[i] * rad[i]
+        d1 = rad[j] * rad[j]
         # omega from the nearer end: it is then exact to that end's rounding.
         if d0 <= d1:
             w = ux[i] * nx + uy[i] * ny
         else:
             w = ux[j] * nx + uy[j] * ny
         if d0 <= snap2:
-            a[i] = 1.0
+            a[p, i] = 1.0
             return
         if d1 <= snap2:
-            a[j] = 1.0
+            a[p, j] = 1.0
             return
         if abs(w) <= SNAP and s0 < 0.0 < s1:
-            _boundary(n, i, -s0 / (s1 - s0), elen[i], a, bm, bp, cm, cp)
+            _boundary(n, i, -s0 / (s1 - s0), elen[i], a, bm, bp, p)
             return
-        K0, K1, K2, T1, T2, T3 = _edge_moments(s0, s1, w)
+        K0, K1, K2, T1, T2, T3 = _edge_moments(s0, s1, w, rad[i], rad[j], irad[i], irad[j])
         mom[i, 0] = s0
         mom[i, 1] = s1 - s0
         mom[i, 2] = w
@@ -257,7 +244,7 @@ def cmv_point(poly, tau, nrm, elen, vx, vy, ux, uy, mom, a, bm, bp, cm, cp):
         A22 += 2.0 * (ty * ty * K2 + 2.0 * ty * ny * wK1 + ny * ny * w2K0)
     rho0, rx, ry = _first_row_inverse(A00, A01, A02, A11, A12, A22)
     for i in range(n):
-        j = (i + 1) % n
+        j = i + 1 if i + 1 < n else 0
         s0 = mom[i, 0]
         L = mom[i, 1]
         w = mom[i, 2]
@@ -273,24 +260,26 @@ def cmv_point(poly, tau, nrm, elen, vx, vy, ux, uy, mom, a, bm, bp, cm, cp):
         l1 = rt * L
         r3 = 3.0 * rho0
         be = s0 / L
-        a[i] += _coef(T0, T1, T2, T3, l0, l1, r3,
-                      3.0, 6.0 * be, -(3.0 + 6.0 * be), 1.0, 0.0, -3.0, 2.0)
-        a[j] += _coef(T0, T1, T2, T3, l0, l1, r3,
-                      0.0, -6.0 * be, 3.0 + 6.0 * be, 0.0, 0.0, 3.0, -2.0)
-        bp[i] += L * _coef(T0, T1, T2, T3, l0, l1, r3,
-                           -be, 2.0 + 4.0 * be, -(2.0 + 3.0 * be), 0.0, 1.0, -2.0, 1.0)
-        bm[j] += L * _coef(T0, T1, T2, T3, l0, l1, r3,
-                           0.0, -2.0 * be, 1.0 + 3.0 * be, 0.0, 0.0, 1.0, -1.0)
-        cp[i] += -w * _coef(T0, T1, T2, T3, l0, l1, r3,
-                            1.0, -1.0, 0.0, 0.0, 0.0, 0.0, 0.0)
-        cm[j] += -w * _coef(T0, T1, T2, T3, l0, l1, r3,
-                            0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+        # int t^k (l0 + l1 t) dmu for the G part, int t^k dmu for the F part.
+        P0 = l0 * T0 + l1 * T1
+        P1 = l0 * T1 + l1 * T2
+        P2 = l0 * T2 + l1 * T3
+        F0 = r3 * T0
+        F1 = r3 * T1
+        F2 = r3 * T2
+        F3 = r3 * T3
+        a[p, i] += 3.0 * P0 + 6.0 * be * P1 - (3.0 + 6.0 * be) * P2 - F0 + 3.0 * F2 - 2.0 * F3
+        a[p, j] += -6.0 * be * P1 + (3.0 + 6.0 * be) * P2 - 3.0 * F2 + 2.0 * F3
+        bp[p, i] += L * (-be * P0 + (2.0 + 4.0 * be) * P1 - (2.0 + 3.0 * be) * P2 - F1 + 2.0 * F2 - F3)
+        bm[p, j] += L * (-2.0 * be * P1 + (1.0 + 3.0 * be) * P2 - F2 + F3)
+        cp[p, i] -= w * (P0 - P1)
+        cm[p, j] -= w * P1
     # Derivative data carry a length unit: undo the per-point scaling by R.
     for i in range(n):
-        bm[i] *= R
-        bp[i] *= R
-        cm[i] *= R
-        cp[i] *= R
+        bm[p, i] *= R
+        bp[p, i] *= R
+        cm[p, i] *= R
+        cp[p, i] *= R
 
 
 @njit(cache=True)
@@ -322,24 +311,25 @@ def cmv_coordinates_kernel(poly, pts, a, bm, bp, cm, cp):
     for blk in prange(nblocks):
         ux = np.empty(n)
         uy = np.empty(n)
-        mom = np.empty((n, 7))
+        mom = np.empty((n, 9))
         for p in range(blk * BLOCK, min(m, (blk + 1) * BLOCK)):
-            cmv_point(poly, tau, nrm, elen, pts[p, 0], pts[p, 1], ux, uy, mom,
-                      a[p], bm[p], bp[p], cm[p], cp[p])
+            cmv_point(poly, tau, nrm, elen, pts[p, 0], pts[p, 1], ux, uy, mom, a, bm, bp, cm, cp, p)
 
 
 @njit(cache=True, inline="always")
-def node_weights_from_coords(n, tau, nrm, a, bm, bp, cm, cp, out):
-    """Fold the five coordinate rows into weights of (value, d/dx, d/dy) per vertex.
+def node_weights_from_coords(n, tau, nrm, c, out, p):
+    """Fold coordinates ``c = (a, bm, bp, cm, cp)`` (each ``(1, n)``) into ``out[p]``.
 
-    With one gradient g_i per vertex: f+_i = g.tau_i, f-_i = -g.tau_{i-1},
-    h+_i = g.n_i, h-_i = g.n_{i-1}.
+    ``out[p, i]`` are the weights of (value, d/dx, d/dy) of vertex i.  With one
+    gradient g_i per vertex: f+_i = g.tau_i, f-_i = -g.tau_{i-1}, h+_i = g.n_i,
+    h-_i = g.n_{i-1}.
     """
     for i in range(n):
-        h = (i - 1) % n
-        out[i, 0] = a[i]
-        out[i, 1] = bp[i] * tau[i, 0] - bm[i] * tau[h, 0] + cp[i] * nrm[i, 0] + cm[i] * nrm[h, 0]
-        out[i, 2] = bp[i] * tau[i, 1] - bm[i] * tau[h, 1] + cp[i] * nrm[i, 1] + cm[i] * nrm[h, 1]
+        h = i - 1 if i > 0 else n - 1
+        out[p, i, 0] = c[0, 0, i]
+        for d in range(2):
+            out[p, i, 1 + d] = (c[2, 0, i] * tau[i, d] - c[1, 0, i] * tau[h, d]
+                                + c[4, 0, i] * nrm[i, d] + c[3, 0, i] * nrm[h, d])
 
 
 @njit(cache=True, parallel=True)
@@ -352,12 +342,8 @@ def cmv_node_weights_kernel(poly, pts, out):
     for blk in prange(nblocks):
         ux = np.empty(n)
         uy = np.empty(n)
-        mom = np.empty((n, 7))
-        a = np.empty(n)
-        bm = np.empty(n)
-        bp = np.empty(n)
-        cm = np.empty(n)
-        cp = np.empty(n)
+        mom = np.empty((n, 9))
+        c = np.empty((5, 1, n))
         for p in range(blk * BLOCK, min(m, (blk + 1) * BLOCK)):
-            cmv_point(poly, tau, nrm, elen, pts[p, 0], pts[p, 1], ux, uy, mom, a, bm, bp, cm, cp)
-            node_weights_from_coords(n, tau, nrm, a, bm, bp, cm, cp, out[p])
+            cmv_point(poly, tau, nrm, elen, pts[p, 0], pts[p, 1], ux, uy, mom, c[0], c[1], c[2], c[3], c[4], 0)
+            node_weights_from_coords(n, tau, nrm, c, out, p)

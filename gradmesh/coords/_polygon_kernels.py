@@ -55,7 +55,7 @@ def mean_value_kernel(poly, pts, out):
                 r[i] = np.sqrt(ux[i] * ux[i] + uy[i] * uy[i])
             done = False
             for i in range(n):
-                j = (i + 1) % n
+                j = i + 1 if i + 1 < n else 0
                 if r[i] <= SNAP:
                     out[p, i] = 1.0
                     done = True
@@ -116,7 +116,7 @@ def wachspress_kernel(poly, pts, out, ok):
         for p in range(b * BLOCK, min(m, (b + 1) * BLOCK)):
             _local_frame(poly, pts[p, 0], pts[p, 1], ux, uy)
             for j in range(n):
-                k = (j + 1) % n
+                k = j + 1 if j + 1 < n else 0
                 area[j] = ux[j] * uy[k] - uy[j] * ux[k]
             pre[0] = 1.0
             for j in range(n):

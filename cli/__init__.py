@@ -1,0 +1,1 @@
+"""Command-line front end of gradmesh (installed as the ``gradmesh`` command)."""
