@@ -177,7 +177,8 @@ class GradientMesh:
         if isinstance(channels, str):
             raise ValueError(f"channels must be a sequence of names, got {channels!r}")
         if isinstance(faces, (str, bytes)) or not isinstance(faces, (Sequence, np.ndarray)):
-            raise ValueError(f"faces must be a list of node index lists, got {type(faces).__name__}")
+            raise ValueError("faces must be a list of node index lists, got "
+                             f"{type(faces).__name__}")
         self.width = _as_int(width, "width")
         self.height = _as_int(height, "height")
         self.channels = tuple(channels)
@@ -190,6 +191,11 @@ class GradientMesh:
                           else _as_float_array(gradients, "gradients"))
         self.faces = [_as_face(f, i) for i, f in enumerate(faces)]
         self.validate()
+
+    def __repr__(self) -> str:
+        return (f"GradientMesh({self.n_nodes} nodes, {self.n_faces} faces, "
+                f"{self.width}x{self.height}, channels={self.channels}, "
+                f"interpolant={self.interpolant!r})")
 
     # ------------------------------------------------------------------
     # Construction helpers
@@ -320,7 +326,8 @@ class GradientMesh:
                 or len(set(self.channels)) != len(self.channels)):
             raise ValueError(f"channels must be distinct non-empty names, got {self.channels!r}")
         if self.interpolant not in INTERPOLANTS:
-            raise ValueError(f"interpolant must be one of {INTERPOLANTS}, got {self.interpolant!r}")
+            raise ValueError(f"interpolant must be one of {INTERPOLANTS}, got "
+                             f"{self.interpolant!r}")
 
     def _validate_arrays(self) -> None:
         k = self.n_channels
@@ -418,8 +425,9 @@ class GradientMesh:
                              f"{edge(g, j[pair])} intersect")
         if hit := _first_nd(areas <= 0):
             g = hit[0]
-            raise ValueError(f"face {ids[g]}: signed area {float(areas[g])!r} is not positive; list "
-                             "its nodes so the shoelace area is positive with x right, y down")
+            raise ValueError(f"face {ids[g]}: signed area {float(areas[g])!r} is not positive; "
+                             "list its nodes so the shoelace area is positive with x right, "
+                             "y down")
         if self.interpolant == "wachspress" and (hit := _first_nd(turn <= 0)):
             g, c = hit
             raise ValueError(f"face {ids[g]}: not strictly convex at node {ends[g, c]}, which "
@@ -539,10 +547,11 @@ class GradientMesh:
         if type(version) is not int or version != VERSION:
             raise ValueError(f"unsupported version {version!r}; this reader knows version "
                              f"{VERSION}")
-        if not isinstance(data["channels"], list):
-            raise ValueError(f"channels must be a list of names, got {data['channels']!r}")
-        if not isinstance(data["faces"], list):
-            raise ValueError("faces must be a list of node index lists")
+        # Lists, as JSON gives them; in particular not null, which the
+        # constructor would take as "all zeros" for colors and gradients.
+        for key in ("channels", "positions", "colors", "gradients", "faces"):
+            if not isinstance(data[key], list):
+                raise ValueError(f"{key} must be a list, got {type(data[key]).__name__}")
         return cls(data["positions"], data["faces"], width=data["width"],
                    height=data["height"], channels=data["channels"], colors=data["colors"],
                    gradients=data["gradients"], interpolant=data["interpolant"])

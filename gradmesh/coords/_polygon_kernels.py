@@ -17,7 +17,7 @@ BLOCK = 256
 SNAP = 1e-14
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, error_model="numpy", inline="always")
 def _local_frame(poly, vx, vy, ux, uy):
     """Fill ``ux, uy`` with ``(p_i - v) / R`` and return ``R`` (farthest vertex distance)."""
     n = poly.shape[0]
@@ -38,7 +38,48 @@ def _local_frame(poly, vx, vy, ux, uy):
     return R
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, error_model="numpy")
+def mean_value_point(poly, vx, vy, ux, uy, r, tn, out, p):
+    """Mean value coordinates of one point into ``out[p, :n]``; scratch of size >= n."""
+    n = poly.shape[0]
+    _local_frame(poly, vx, vy, ux, uy)
+    for i in range(n):
+        out[p, i] = 0.0
+        r[i] = np.sqrt(ux[i] * ux[i] + uy[i] * uy[i])
+    for i in range(n):
+        if r[i] <= SNAP:
+            out[p, i] = 1.0
+            return
+    for i in range(n):
+        j = i + 1 if i + 1 < n else 0
+        cr = ux[i] * uy[j] - uy[i] * ux[j]
+        dt = ux[i] * ux[j] + uy[i] * uy[j]
+        ex = ux[j] - ux[i]
+        ey = uy[j] - uy[i]
+        if dt < 0.0 and abs(cr) <= SNAP * np.sqrt(ex * ex + ey * ey):
+            # On the edge: mean value coordinates are linear there.
+            t = r[i] / (r[i] + r[j])
+            out[p, i] = 1.0 - t
+            out[p, j] = t
+            return
+        # tan(alpha/2) in the form that does not cancel for small or
+        # near-straight angles.
+        rr = r[i] * r[j]
+        if dt >= 0.0:
+            tn[i] = cr / (rr + dt)
+        else:
+            tn[i] = (rr - dt) / cr
+    s = 0.0
+    for i in range(n):
+        w = (tn[i - 1 if i > 0 else n - 1] + tn[i]) / r[i]
+        out[p, i] = w
+        s += w
+    inv = 1.0 / s
+    for i in range(n):
+        out[p, i] *= inv
+
+
+@njit(cache=True, error_model="numpy", parallel=True)
 def mean_value_kernel(poly, pts, out):
     n = poly.shape[0]
     m = pts.shape[0]
@@ -49,63 +90,68 @@ def mean_value_kernel(poly, pts, out):
         r = np.empty(n)
         tn = np.empty(n)
         for p in range(b * BLOCK, min(m, (b + 1) * BLOCK)):
-            _local_frame(poly, pts[p, 0], pts[p, 1], ux, uy)
-            for i in range(n):
-                out[p, i] = 0.0
-                r[i] = np.sqrt(ux[i] * ux[i] + uy[i] * uy[i])
-            done = False
-            for i in range(n):
-                j = i + 1 if i + 1 < n else 0
-                if r[i] <= SNAP:
-                    out[p, i] = 1.0
-                    done = True
-                    break
-                cr = ux[i] * uy[j] - uy[i] * ux[j]
-                dt = ux[i] * ux[j] + uy[i] * uy[j]
-                ex = ux[j] - ux[i]
-                ey = uy[j] - uy[i]
-                if dt < 0.0 and abs(cr) <= SNAP * np.sqrt(ex * ex + ey * ey):
-                    # On the edge: mean value coordinates are linear there.
-                    t = r[i] / (r[i] + r[j])
-                    out[p, i] = 1.0 - t
-                    out[p, j] = t
-                    done = True
-                    break
-                # tan(alpha/2) in the form that does not cancel for small or
-                # near-straight angles.
-                rr = r[i] * r[j]
-                if dt >= 0.0:
-                    tn[i] = cr / (rr + dt)
-                else:
-                    tn[i] = (rr - dt) / cr
-            if done:
-                continue
-            s = 0.0
-            for i in range(n):
-                w = (tn[i - 1] + tn[i]) / r[i]
-                out[p, i] = w
-                s += w
-            inv = 1.0 / s
-            for i in range(n):
-                out[p, i] *= inv
+            mean_value_point(poly, pts[p, 0], pts[p, 1], ux, uy, r, tn, out, p)
 
 
-@njit(cache=True, parallel=True)
-def wachspress_kernel(poly, pts, out, ok):
-    """Wachspress coordinates in product form ``w_i = C_i prod_{j != i-1, i} A_j``.
+@njit(cache=True, error_model="numpy")
+def wachspress_point(poly, c, vx, vy, ux, uy, area, pre, suf, out, p):
+    """Wachspress coordinates of one point into ``out[p, :n]``.
 
-    The product form needs no division by the triangle areas ``A_j``, so a
-    point on edge ``j`` gets the linear edge coordinates without a special
-    case.  ``ok[p]`` is False where the weights sum to zero (a pole outside).
+    Product form ``w_i = C_i prod_{j != i-1, i} A_j``: no division by the
+    triangle areas ``A_j``, so a point on edge ``j`` gets the linear edge
+    coordinates without a special case.  ``c`` holds the corner areas ``C_i``
+    (``wachspress_corners``); scratch sizes n, n, n, n + 1, n + 1.  Returns
+    False where the weights sum to zero (a pole outside the polygon).
     """
     n = poly.shape[0]
-    m = pts.shape[0]
+    _local_frame(poly, vx, vy, ux, uy)
+    for j in range(n):
+        k = j + 1 if j + 1 < n else 0
+        area[j] = ux[j] * uy[k] - uy[j] * ux[k]
+    pre[0] = 1.0
+    for j in range(n):
+        pre[j + 1] = pre[j] * area[j]
+    suf[n] = 1.0
+    for j in range(n - 1, -1, -1):
+        suf[j] = suf[j + 1] * area[j]
+    s = 0.0
+    sabs = 0.0
+    for i in range(n):
+        # Vertex i excludes A_{i-1} and A_i; for i = 0 those are A_{n-1}, A_0.
+        w = _prod_range(area, 1, n - 1) if i == 0 else pre[i - 1] * suf[i + 1]
+        w *= c[i]
+        out[p, i] = w
+        s += w
+        sabs += abs(w)
+    if s == 0.0 or abs(s) <= 1e-14 * sabs:
+        for i in range(n):
+            out[p, i] = 0.0
+        return False
+    inv = 1.0 / s
+    for i in range(n):
+        out[p, i] *= inv
+    return True
+
+
+@njit(cache=True, error_model="numpy")
+def wachspress_corners(poly):
+    """Twice the area of each corner triangle (p_{i-1}, p_i, p_{i+1})."""
+    n = poly.shape[0]
     c = np.empty(n)
     for i in range(n):
-        h = (i - 1) % n
-        j = (i + 1) % n
+        h = i - 1 if i > 0 else n - 1
+        j = i + 1 if i + 1 < n else 0
         c[i] = ((poly[i, 0] - poly[h, 0]) * (poly[j, 1] - poly[i, 1])
                 - (poly[i, 1] - poly[h, 1]) * (poly[j, 0] - poly[i, 0]))
+    return c
+
+
+@njit(cache=True, error_model="numpy", parallel=True)
+def wachspress_kernel(poly, pts, out, ok):
+    """Wachspress coordinates of many points; ``ok[p]`` False on a pole."""
+    n = poly.shape[0]
+    m = pts.shape[0]
+    c = wachspress_corners(poly)
     nblocks = (m + BLOCK - 1) // BLOCK
     for b in prange(nblocks):
         ux = np.empty(n)
@@ -114,37 +160,10 @@ def wachspress_kernel(poly, pts, out, ok):
         pre = np.empty(n + 1)
         suf = np.empty(n + 1)
         for p in range(b * BLOCK, min(m, (b + 1) * BLOCK)):
-            _local_frame(poly, pts[p, 0], pts[p, 1], ux, uy)
-            for j in range(n):
-                k = j + 1 if j + 1 < n else 0
-                area[j] = ux[j] * uy[k] - uy[j] * ux[k]
-            pre[0] = 1.0
-            for j in range(n):
-                pre[j + 1] = pre[j] * area[j]
-            suf[n] = 1.0
-            for j in range(n - 1, -1, -1):
-                suf[j] = suf[j + 1] * area[j]
-            s = 0.0
-            sabs = 0.0
-            for i in range(n):
-                # Vertex i excludes A_{i-1} and A_i; for i = 0 those are A_{n-1}, A_0.
-                w = _prod_range(area, 1, n - 1) if i == 0 else pre[i - 1] * suf[i + 1]
-                w *= c[i]
-                out[p, i] = w
-                s += w
-                sabs += abs(w)
-            if s == 0.0 or abs(s) <= 1e-14 * sabs:
-                ok[p] = False
-                for i in range(n):
-                    out[p, i] = 0.0
-                continue
-            ok[p] = True
-            inv = 1.0 / s
-            for i in range(n):
-                out[p, i] *= inv
+            ok[p] = wachspress_point(poly, c, pts[p, 0], pts[p, 1], ux, uy, area, pre, suf, out, p)
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, error_model="numpy", inline="always")
 def _prod_range(a, lo, hi):
     r = 1.0
     for j in range(lo, hi):

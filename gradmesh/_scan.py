@@ -1,0 +1,121 @@
+"""Scanline coverage of polygons by pixel centres (numba kernels).
+
+Pixel (row r, col c) of an image rendered at ``scale`` is sampled at
+``((c + 0.5) / scale, (r + 0.5) / scale)`` in mesh coordinates.  A centre
+belongs to a polygon when it lies in the half-open spans between the
+polygon's crossings with the centre's row, with edges taken half-open in y.
+The crossing of an edge is computed from its end points in a canonical
+order, so two faces sharing an edge see the same crossing bit for bit and
+every pixel centre of a tiling belongs to exactly one face.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit, prange
+
+
+@njit(cache=True, error_model="numpy")
+def _crossing(ax, ay, bx, by, y):
+    """x where edge (a, b) meets the line y, from canonically ordered ends."""
+    if (ay, ax) > (by, bx):
+        ax, ay, bx, by = bx, by, ax, ay
+    return ax + (y - ay) * (bx - ax) / (by - ay)
+
+
+@njit(cache=True, error_model="numpy")
+def polygon_spans(xs, ys, scale, height, width, out):
+    """Pixel spans covered by one polygon.
+
+    Parameters
+    ----------
+    xs, ys : (n,) float64
+        Polygon vertices in mesh coordinates.
+    scale : float
+        Output pixels per mesh unit.
+    height, width : int
+        Output image size (pixels outside it are clipped).
+    out : (k, 3) int64
+        Receives rows ``(row, col_start, col_stop)``; must be large enough
+        (``span_capacity`` gives a bound).
+
+    Returns
+    -------
+    int
+        Number of spans written.
+    """
+    n = xs.shape[0]
+    ymin = ys.min() * scale
+    ymax = ys.max() * scale
+    r0 = max(0, int(np.ceil(ymin - 0.5)))
+    r1 = min(height, int(np.ceil(ymax - 0.5)))
+    xc = np.empty(n)
+    k = 0
+    for r in range(r0, r1):
+        y = (r + 0.5) / scale
+        m = 0
+        for i in range(n):
+            j = i + 1 if i + 1 < n else 0
+            ay = ys[i]
+            by = ys[j]
+            if (ay <= y < by) or (by <= y < ay):
+                xc[m] = _crossing(xs[i], ay, xs[j], by, y)
+                m += 1
+        if m < 2:
+            continue
+        xc[:m].sort()
+        for q in range(0, m - 1, 2):
+            c0 = max(0, int(np.ceil(xc[q] * scale - 0.5)))
+            c1 = min(width, int(np.ceil(xc[q + 1] * scale - 0.5)))
+            if c1 > c0:
+                out[k, 0] = r
+                out[k, 1] = c0
+                out[k, 2] = c1
+                k += 1
+    return k
+
+
+@njit(cache=True, error_model="numpy")
+def span_capacity(ys, n, scale):
+    """Upper bound on the spans of an n-gon with vertex ordinates ``ys``."""
+    return (int((ys.max() - ys.min()) * scale) + 2) * (n // 2 + 1)
+
+
+@njit(cache=True, error_model="numpy")
+def polygon_pixels(xs, ys, scale, height, width):
+    """Flat indices ``row * width + col`` of the pixel centres inside a polygon."""
+    spans = np.empty((span_capacity(ys, xs.shape[0], scale), 3), np.int64)
+    k = polygon_spans(xs, ys, scale, height, width, spans)
+    total = 0
+    for s in range(k):
+        total += spans[s, 2] - spans[s, 1]
+    out = np.empty(total, np.int64)
+    q = 0
+    for s in range(k):
+        base = spans[s, 0] * width
+        for c in range(spans[s, 1], spans[s, 2]):
+            out[q] = base + c
+            q += 1
+    return out
+
+
+@njit(cache=True, error_model="numpy", parallel=True)
+def face_map(positions, face_nodes, face_offsets, scale, height, width, out):
+    """Label every pixel with the face containing its centre (-1 if none).
+
+    ``face_nodes[face_offsets[f]:face_offsets[f + 1]]`` are the nodes of face f.
+    Faces of a tiling cover disjoint pixels, so they are filled in parallel.
+    """
+    nf = face_offsets.shape[0] - 1
+    out[:] = -1
+    for f in prange(nf):
+        lo = face_offsets[f]
+        hi = face_offsets[f + 1]
+        xs = np.empty(hi - lo)
+        ys = np.empty(hi - lo)
+        for i in range(hi - lo):
+            xs[i] = positions[face_nodes[lo + i], 0]
+            ys[i] = positions[face_nodes[lo + i], 1]
+        pix = polygon_pixels(xs, ys, scale, height, width)
+        for q in range(pix.shape[0]):
+            out[pix[q]] = f
