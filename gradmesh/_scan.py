@@ -1,7 +1,8 @@
 """Scanline coverage of polygons by pixel centres (numba kernels).
 
-Pixel (row r, col c) of an image rendered at ``scale`` is sampled at
-``((c + 0.5) / scale, (r + 0.5) / scale)`` in mesh coordinates.  A centre
+Pixel (row r, col c) of an image rendered at scales ``(sx, sy)`` (output
+pixels per mesh unit along x and y) is sampled at
+``((c + 0.5) / sx, (r + 0.5) / sy)`` in mesh coordinates.  A centre
 belongs to a polygon when it lies in the half-open spans between the
 polygon's crossings with the centre's row, with edges taken half-open in y.
 The crossing of an edge is computed from its end points in a canonical
@@ -24,15 +25,15 @@ def _crossing(ax, ay, bx, by, y):
 
 
 @njit(cache=True, error_model="numpy")
-def polygon_spans(xs, ys, scale, height, width, out):
+def polygon_spans(xs, ys, sx, sy, height, width, out):
     """Pixel spans covered by one polygon.
 
     Parameters
     ----------
     xs, ys : (n,) float64
         Polygon vertices in mesh coordinates.
-    scale : float
-        Output pixels per mesh unit.
+    sx, sy : float
+        Output pixels per mesh unit along x and y.
     height, width : int
         Output image size (pixels outside it are clipped).
     out : (k, 3) int64
@@ -45,14 +46,14 @@ def polygon_spans(xs, ys, scale, height, width, out):
         Number of spans written.
     """
     n = xs.shape[0]
-    ymin = ys.min() * scale
-    ymax = ys.max() * scale
+    ymin = ys.min() * sy
+    ymax = ys.max() * sy
     r0 = max(0, int(np.ceil(ymin - 0.5)))
     r1 = min(height, int(np.ceil(ymax - 0.5)))
     xc = np.empty(n)
     k = 0
     for r in range(r0, r1):
-        y = (r + 0.5) / scale
+        y = (r + 0.5) / sy
         m = 0
         for i in range(n):
             j = i + 1 if i + 1 < n else 0
@@ -65,8 +66,8 @@ def polygon_spans(xs, ys, scale, height, width, out):
             continue
         xc[:m].sort()
         for q in range(0, m - 1, 2):
-            c0 = max(0, int(np.ceil(xc[q] * scale - 0.5)))
-            c1 = min(width, int(np.ceil(xc[q + 1] * scale - 0.5)))
+            c0 = max(0, int(np.ceil(xc[q] * sx - 0.5)))
+            c1 = min(width, int(np.ceil(xc[q + 1] * sx - 0.5)))
             if c1 > c0:
                 out[k, 0] = r
                 out[k, 1] = c0
@@ -76,16 +77,16 @@ def polygon_spans(xs, ys, scale, height, width, out):
 
 
 @njit(cache=True, error_model="numpy")
-def span_capacity(ys, n, scale):
+def span_capacity(ys, n, sy):
     """Upper bound on the spans of an n-gon with vertex ordinates ``ys``."""
-    return (int((ys.max() - ys.min()) * scale) + 2) * (n // 2 + 1)
+    return (int((ys.max() - ys.min()) * sy) + 2) * (n // 2 + 1)
 
 
 @njit(cache=True, error_model="numpy")
-def polygon_pixels(xs, ys, scale, height, width):
+def polygon_pixels(xs, ys, sx, sy, height, width):
     """Flat indices ``row * width + col`` of the pixel centres inside a polygon."""
-    spans = np.empty((span_capacity(ys, xs.shape[0], scale), 3), np.int64)
-    k = polygon_spans(xs, ys, scale, height, width, spans)
+    spans = np.empty((span_capacity(ys, xs.shape[0], sy), 3), np.int64)
+    k = polygon_spans(xs, ys, sx, sy, height, width, spans)
     total = 0
     for s in range(k):
         total += spans[s, 2] - spans[s, 1]
@@ -100,7 +101,7 @@ def polygon_pixels(xs, ys, scale, height, width):
 
 
 @njit(cache=True, error_model="numpy", parallel=True)
-def face_map(positions, face_nodes, face_offsets, scale, height, width, out):
+def face_map(positions, face_nodes, face_offsets, sx, sy, height, width, out):
     """Label every pixel with the face containing its centre (-1 if none).
 
     ``face_nodes[face_offsets[f]:face_offsets[f + 1]]`` are the nodes of face f.
@@ -116,6 +117,6 @@ def face_map(positions, face_nodes, face_offsets, scale, height, width, out):
         for i in range(hi - lo):
             xs[i] = positions[face_nodes[lo + i], 0]
             ys[i] = positions[face_nodes[lo + i], 1]
-        pix = polygon_pixels(xs, ys, scale, height, width)
+        pix = polygon_pixels(xs, ys, sx, sy, height, width)
         for q in range(pix.shape[0]):
             out[pix[q]] = f

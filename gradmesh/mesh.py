@@ -270,18 +270,18 @@ class GradientMesh:
 
     def face_areas(self) -> np.ndarray:
         """Signed shoelace areas of all faces, shape ``(F,)`` (positive when valid)."""
-        flat, offsets = self._flat_faces()
+        flat, offsets = self.flat_faces()
         p = self.positions[flat]
         # Literal shoelace: sum of x_i y_{i+1} - x_{i+1} y_i over each loop.
         return 0.5 * np.add.reduceat(_cross(p, p[self._next(offsets)]), offsets[:-1])
 
     def edges(self) -> np.ndarray:
         """Unique undirected edges, shape ``(E, 2)``, rows ``(a, b)`` with ``a < b``, sorted."""
-        flat, offsets = self._flat_faces()
+        flat, offsets = self.flat_faces()
         pairs = np.sort(np.stack([flat, flat[self._next(offsets)]], axis=1), axis=1)
         return np.unique(pairs, axis=0)
 
-    def _flat_faces(self) -> tuple[np.ndarray, np.ndarray]:
+    def flat_faces(self) -> tuple[np.ndarray, np.ndarray]:
         """All face loops concatenated, and offsets ``(F + 1,)`` into them."""
         lengths = np.fromiter((len(f) for f in self.faces), np.int64, len(self.faces))
         offsets = np.concatenate([[0], np.cumsum(lengths)])
@@ -359,7 +359,7 @@ class GradientMesh:
                 raise ValueError(f"face {i}: must be a 1-D int64 array")
             if len(f) < 3:
                 raise ValueError(f"face {i}: has {len(f)} nodes, needs at least 3")
-        flat, offsets = self._flat_faces()
+        flat, offsets = self.flat_faces()
         n = self.n_nodes
         face_of = np.repeat(np.arange(self.n_faces), np.diff(offsets))
         bad = _first((flat < 0) | (flat >= n))

@@ -1,0 +1,184 @@
+"""Rasterizer: exact reproduction, agreement with cmv_interpolate, shared edges, coverage."""
+
+import numpy as np
+import pytest
+
+from gradmesh.coords import cmv_interpolate, mean_value_coordinates
+from gradmesh.mesh import GradientMesh
+from gradmesh.raster import draw_wireframe, output_size, pixel_faces, render
+
+CH = ("R", "G", "B")
+
+
+def quad_fn(rng):
+    """A random quadratic per channel with its gradient: f(x, y) -> (.., 3)."""
+    coef = rng.normal(size=(3, 6)) * np.array([1, 1e-2, 1e-2, 1e-4, 1e-4, 1e-4])
+
+    def f(x, y):
+        basis = np.stack([np.ones_like(x), x, y, x * x, x * y, y * y], -1)
+        return basis @ coef.T
+
+    def g(x, y):
+        dx = np.stack([0 * x, 1 + 0 * x, 0 * x, 2 * x, y, 0 * x], -1) @ coef.T
+        dy = np.stack([0 * x, 0 * x, 1 + 0 * x, 0 * x, x, 2 * y], -1) @ coef.T
+        return np.stack([dx, dy], -1)
+    return f, g
+
+
+def adaptive_mesh(width=40, height=30):
+    """Hand-built tiling with a 5-gon, a non-convex 6-gon and a node exactly on pixel centres.
+
+    Nodes (x right, y down); faces listed with positive shoelace area.
+    """
+    pos = np.array([
+        [0, 0], [20.5, 0], [40, 0],        # 0 1 2
+        [0, 30], [12.5, 30], [40, 30],     # 3 4 5
+        [20.5, 20.5], [12.5, 15.5],        # 6 7 (interior)
+        [40, 15.5], [0, 15.5],             # 8 9 (border)
+    ], dtype=float)
+    faces = [
+        [0, 9, 7, 6, 1],       # left top 5-gon
+        [1, 6, 8, 2],          # right top quad
+        [9, 3, 4, 7],          # left bottom quad
+        [7, 4, 5, 8, 6],       # non-convex: node 6 is a reflex corner
+    ]
+    m = GradientMesh(pos, [f[::-1] if _area(pos[f]) < 0 else f for f in faces],
+                     width=width, height=height, channels=CH)
+    return m
+
+
+def _area(p):
+    return 0.5 * np.sum(p[:, 0] * np.roll(p[:, 1], -1) - np.roll(p[:, 0], -1) * p[:, 1])
+
+
+def fill(mesh, f, g):
+    mesh.colors[:] = f(mesh.positions[:, 0], mesh.positions[:, 1])
+    mesh.gradients[:] = g(mesh.positions[:, 0], mesh.positions[:, 1])
+    return mesh
+
+
+def centres(h, w, sx=1.0, sy=1.0):
+    yy, xx = np.mgrid[0:h, 0:w]
+    return (xx + 0.5) / sx, (yy + 0.5) / sy
+
+
+@pytest.mark.parametrize("make", [lambda: GradientMesh.regular(64, 48, 3, 4, CH), adaptive_mesh])
+def test_quadratic_reproduced_at_every_pixel(make):
+    f, g = quad_fn(np.random.default_rng(0))
+    mesh = fill(make(), f, g)
+    img = render(mesh)
+    x, y = centres(mesh.height, mesh.width)
+    np.testing.assert_allclose(img, f(x, y), rtol=0, atol=1e-9)
+
+
+def test_quadratic_reproduced_at_scale():
+    f, g = quad_fn(np.random.default_rng(1))
+    mesh = fill(adaptive_mesh(), f, g)
+    img = render(mesh, scale=2.5)
+    h, w = img.shape[:2]
+    assert (h, w) == (75, 100)
+    x, y = centres(h, w, w / mesh.width, h / mesh.height)
+    np.testing.assert_allclose(img, f(x, y), rtol=0, atol=1e-9)
+
+
+def test_pixel_equals_cmv_interpolate_on_its_face():
+    rng = np.random.default_rng(2)
+    mesh = adaptive_mesh()
+    mesh.colors[:] = rng.random(mesh.colors.shape)
+    mesh.gradients[:] = rng.normal(scale=0.05, size=mesh.gradients.shape)
+    img = render(mesh)
+    fmap = pixel_faces(mesh, mesh.height, mesh.width)
+    x, y = centres(mesh.height, mesh.width)
+    for fi, face in enumerate(mesh.faces):
+        sel = fmap == fi
+        pts = np.column_stack([x[sel], y[sel]])
+        ref = cmv_interpolate(mesh.positions[face], mesh.colors[face], mesh.gradients[face], pts)
+        np.testing.assert_allclose(img[sel], ref, rtol=0, atol=1e-12)
+
+
+def test_fixture_has_a_non_convex_face():
+    mesh = adaptive_mesh()
+    p = mesh.positions[mesh.faces[3]]
+    d1 = np.roll(p, -1, axis=0) - p
+    d0 = p - np.roll(p, 1, axis=0)
+    turns = d0[:, 0] * d1[:, 1] - d0[:, 1] * d1[:, 0]
+    assert (turns > 0).any() and (turns < 0).any()
+
+
+def test_every_pixel_in_exactly_one_face():
+    mesh = adaptive_mesh()
+    fmap = pixel_faces(mesh, mesh.height, mesh.width)
+    assert fmap.min() >= 0
+    # Independent point-in-polygon count (matplotlib) away from edges.
+    from matplotlib.path import Path
+    x, y = centres(mesh.height, mesh.width)
+    pts = np.column_stack([x.ravel(), y.ravel()])
+    hits = np.zeros(len(pts), int)
+    for face in mesh.faces:
+        hits += Path(mesh.positions[face]).contains_points(pts, radius=-1e-9)
+    interior = hits == 1
+    assert interior.mean() > 0.8
+    owner = np.full(len(pts), -1)
+    for fi, face in enumerate(mesh.faces):
+        owner[Path(mesh.positions[face]).contains_points(pts, radius=-1e-9)] = fi
+    np.testing.assert_array_equal(fmap.ravel()[interior], owner[interior])
+
+
+def test_edge_pixels_agree_from_both_faces():
+    # Node 6 and 1 at x = 20.5 put the edge (1, 6) through pixel centres of column 20.
+    rng = np.random.default_rng(3)
+    mesh = adaptive_mesh()
+    mesh.colors[:] = rng.random(mesh.colors.shape)
+    mesh.gradients[:] = rng.normal(scale=0.05, size=mesh.gradients.shape)
+    pts = np.column_stack([np.full(10, 20.5), np.arange(10) + 0.5])
+    left = cmv_interpolate(mesh.positions[mesh.faces[0]], mesh.colors[mesh.faces[0]],
+                           mesh.gradients[mesh.faces[0]], pts)
+    right = cmv_interpolate(mesh.positions[mesh.faces[1]], mesh.colors[mesh.faces[1]],
+                            mesh.gradients[mesh.faces[1]], pts)
+    np.testing.assert_allclose(left, right, rtol=0, atol=1e-12)
+    img = render(mesh)
+    np.testing.assert_allclose(img[0:10, 20], left, rtol=0, atol=1e-12)
+
+
+def test_mv_interpolant_is_value_only():
+    rng = np.random.default_rng(4)
+    mesh = adaptive_mesh()
+    mesh.interpolant = "mv"
+    mesh.colors[:] = rng.random(mesh.colors.shape)
+    mesh.gradients[:] = rng.normal(size=mesh.gradients.shape)  # must be ignored
+    img = render(mesh)
+    fmap = pixel_faces(mesh, mesh.height, mesh.width)
+    x, y = centres(mesh.height, mesh.width)
+    sel = fmap == 3
+    w = mean_value_coordinates(mesh.positions[mesh.faces[3]], np.column_stack([x[sel], y[sel]]))
+    np.testing.assert_allclose(img[sel], w @ mesh.colors[mesh.faces[3]], atol=1e-12)
+
+
+def test_output_size_options():
+    mesh = adaptive_mesh()
+    assert output_size(mesh) == (30, 40)
+    assert output_size(mesh, width=100) == (75, 100)
+    assert output_size(mesh, scale=0.5) == (15, 20)
+    for bad in [dict(scale=0), dict(scale=-1), dict(scale=float("nan")), dict(width=0),
+                dict(scale=2, width=10)]:
+        with pytest.raises(ValueError):
+            output_size(mesh, **bad)
+
+
+def test_wireframe_marks_edges_and_keeps_size():
+    mesh = adaptive_mesh()
+    img = np.full((30, 40, 3), 0.5)
+    out = draw_wireframe(img, mesh)
+    assert out.shape == img.shape
+    # The vertical border-free edge (1, 6) at x = 20.5 is drawn: magenta there.
+    assert out[5, 20, 1] < 0.4 and out[5, 20, 0] > 0.6
+    # Far from every edge nothing changes.
+    assert np.allclose(out[25, 30], 0.5)
+
+
+def test_render_is_deterministic():
+    rng = np.random.default_rng(5)
+    mesh = adaptive_mesh()
+    mesh.colors[:] = rng.random(mesh.colors.shape)
+    a, b = render(mesh, scale=1.7), render(mesh, scale=1.7)
+    assert a.tobytes() == b.tobytes()
