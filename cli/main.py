@@ -53,6 +53,17 @@ def cmd_demo(args) -> None:
     print(f"wrote {args.output} ({time.perf_counter() - t0:.2f} s)")
 
 
+def grid_spec(text):
+    """argparse type for ``ROWSxCOLS``."""
+    try:
+        rows, cols = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected ROWSxCOLS such as 16x24, got {text!r}") from None
+    if rows < 1 or cols < 1:
+        raise argparse.ArgumentTypeError(f"rows and columns must be >= 1, got {text!r}")
+    return rows, cols
+
+
 def build_parser() -> Parser:
     p = Parser(prog="gradmesh", description="Raster image to adaptive gradient mesh and back.")
     p.add_argument("--version", action="version", version=f"gradmesh {gradmesh.__version__}")
@@ -63,6 +74,33 @@ def build_parser() -> Parser:
     d.add_argument("--resolution", type=number(int, 16, 4000), default=300,
                    help="grid points per side, 16..4000 (default 300)")
     d.set_defaults(func=cmd_demo)
+
+    from . import commands
+
+    v = sub.add_parser("vectorize", help="fit a gradient mesh to an image")
+    v.add_argument("image", help="input image (PNG, JPEG, TIFF, EXR, ...)")
+    v.add_argument("-o", "--output", required=True, help="output mesh (.json)")
+    v.add_argument("--preset", choices=sorted(commands.PRESETS), default="balanced",
+                   help="cell size and threshold defaults (default balanced)")
+    size = v.add_mutually_exclusive_group()
+    size.add_argument("--cell", type=number(float, 2.0, 4096.0), default=None,
+                      help="regular grid cell size in pixels, 2..4096 (preset default)")
+    size.add_argument("--grid", type=grid_spec, default=None, metavar="ROWSxCOLS",
+                      help="regular grid of ROWS x COLS cells")
+    v.add_argument("--render", default=None, metavar="OUT.png", help="also render the mesh to OUT.png")
+    v.add_argument("--bits", type=int, choices=(8, 16), default=8, help="render bit depth (default 8)")
+    v.set_defaults(func=commands.vectorize)
+
+    r = sub.add_parser("rasterize", help="render a gradient mesh to an image")
+    r.add_argument("mesh", help="input mesh (.json)")
+    r.add_argument("-o", "--output", required=True, help="output image (.png, or .exr/.tif)")
+    sc = r.add_mutually_exclusive_group()
+    sc.add_argument("--scale", type=number(float, 0.0, 64.0, lo_open=True), default=None,
+                    help="output pixels per mesh pixel, (0, 64] (default 1)")
+    sc.add_argument("--width", type=number(int, 1, 65536), default=None, help="output width in pixels")
+    r.add_argument("--wireframe", action="store_true", help="overlay face edges and nodes")
+    r.add_argument("--bits", type=int, choices=(8, 16), default=8, help="PNG bit depth (default 8)")
+    r.set_defaults(func=commands.rasterize)
     return p
 
 
