@@ -37,6 +37,7 @@ def vectorize(args) -> None:
     from gradmesh.io import read_image
     from gradmesh.metrics import baseline_raster, psnr
     from gradmesh.raster import render
+    from gradmesh.simplify import simplify
 
     _check_output(args.output, (".json",), "mesh output")
     if args.render:
@@ -47,12 +48,18 @@ def vectorize(args) -> None:
     print(f"{args.image}: {w}x{h}, {k} channel{'s' * (k > 1)} ({', '.join(image.channels)}), "
           f"{image.bits}-bit")
     cell = args.cell if args.cell is not None else PRESETS[args.preset][0]
+    threshold = args.threshold if args.threshold is not None else PRESETS[args.preset][1]
     mesh = fit_regular(image.pixels, cell=cell, grid=args.grid, channels=image.channels)
+    print(f"regular mesh: {mesh.n_nodes} nodes, {mesh.n_faces} faces "
+          f"({time.perf_counter() - t0:.2f} s)")
+    if threshold > 0:
+        mesh = simplify(mesh, image.pixels, threshold, refit=not args.no_refit, progress=True)[0].mesh
     img = render(mesh)
     p_mesh = psnr(img, image.pixels)
     p_base = psnr(baseline_raster(image.pixels, 3 * mesh.n_nodes), image.pixels)
     mesh.to_json(args.output)
-    print(f"mesh: {mesh.n_nodes} nodes, {mesh.n_faces} faces, {mesh.n_scalars} scalars")
+    print(f"mesh: {mesh.n_nodes} nodes, {mesh.n_faces} faces, {mesh.n_scalars} scalars"
+          + (f", simplified at threshold {threshold:g}" if threshold > 0 else ""))
     print(f"PSNR {p_mesh:.2f} dB (same-size raster baseline {p_base:.2f} dB)")
     print(f"wrote {args.output} ({_size(args.output)})")
     if args.render:
@@ -77,3 +84,61 @@ def rasterize(args) -> None:
           f"interpolant {mesh.interpolant}")
     print(f"wrote {args.output}: {w}x{h}, {args.bits}-bit ({_size(args.output)}), "
           f"time {time.perf_counter() - t0:.2f} s")
+
+
+def simplify_sweep(args) -> None:
+    import csv
+    import io as _io
+
+    from gradmesh._atomic import atomic_write
+    from gradmesh.io import read_image
+    from gradmesh.mesh import GradientMesh
+    from gradmesh.metrics import psnr, ssim
+    from gradmesh.plots import plot_rate_distortion
+    from gradmesh.raster import render
+    from gradmesh.simplify import simplify
+
+    t0 = time.perf_counter()
+    mesh = GradientMesh.from_json(args.mesh)
+    image = read_image(args.image)
+    if image.pixels.shape != (mesh.height, mesh.width, mesh.n_channels):
+        from .main import UsageError
+
+        raise UsageError(f"image {args.image!r} is {image.pixels.shape[1]}x{image.pixels.shape[0]} "
+                         f"with {image.pixels.shape[2]} channels, the mesh is "
+                         f"{mesh.width}x{mesh.height} with {mesh.n_channels}")
+    os.makedirs(args.out_dir, exist_ok=True)
+    print(f"{args.mesh}: {mesh.n_nodes} nodes, {mesh.n_faces} faces; image {args.image}")
+    snaps = simplify(mesh, image.pixels, args.thresholds, refit=not args.no_refit, progress=True,
+                     metric=args.metric, schedule=args.schedule, cap=args.cap)
+    # Everything is computed before anything is written, so an interrupt
+    # leaves no partial set of results.
+    rows, renders = [], []
+    for s in snaps:
+        img = render(s.mesh)
+        text = s.mesh.to_json_text()
+        rows.append({"threshold": s.threshold, "nodes": s.mesh.n_nodes, "faces": s.mesh.n_faces,
+                     "scalars": s.mesh.n_scalars, "file_bytes": len(text.encode()),
+                     "psnr": round(psnr(img, image.pixels), 4),
+                     "ssim": round(ssim(img, image.pixels), 5), "seconds": round(s.seconds, 3)})
+        renders.append((s, text, img))
+    for s, text, img in renders:
+        name = f"t{s.threshold:g}"
+        with atomic_write(os.path.join(args.out_dir, f"mesh_{name}.json"), "w") as f:
+            f.write(text)
+        if args.render:
+            _write_render(os.path.join(args.out_dir, f"render_{name}.png"), img, 8)
+    buf = _io.StringIO()
+    writer = csv.DictWriter(buf, fieldnames=list(rows[0]), lineterminator="\n")
+    writer.writeheader()
+    writer.writerows(rows)
+    with atomic_write(os.path.join(args.out_dir, "sweep.csv"), "w") as f:
+        f.write(buf.getvalue())
+    plot_rate_distortion(rows, os.path.join(args.out_dir, "sweep.png"))
+    print(f"{'threshold':>9s} {'nodes':>7s} {'faces':>7s} {'scalars':>8s} {'bytes':>9s} "
+          f"{'PSNR':>7s} {'SSIM':>7s} {'s':>7s}")
+    for r in rows:
+        print(f"{r['threshold']:9g} {r['nodes']:7d} {r['faces']:7d} {r['scalars']:8d} "
+              f"{r['file_bytes']:9d} {r['psnr']:7.2f} {r['ssim']:7.4f} {r['seconds']:7.2f}")
+    print(f"wrote {len(rows)} meshes, sweep.csv and sweep.png to {args.out_dir} "
+          f"({time.perf_counter() - t0:.2f} s)")

@@ -64,6 +64,19 @@ def grid_spec(text):
     return rows, cols
 
 
+def threshold_list(text):
+    """argparse type for ``T1,T2,...``: finite, >= 0, strictly increasing."""
+    try:
+        ts = [float(v) for v in text.split(",")]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected numbers separated by commas, got {text!r}") from None
+    if not all(t == t and t not in (float("inf"), float("-inf")) and t >= 0 for t in ts):
+        raise argparse.ArgumentTypeError(f"thresholds must be finite and >= 0, got {text!r}")
+    if any(b <= a for a, b in zip(ts, ts[1:])):
+        raise argparse.ArgumentTypeError(f"thresholds must be strictly increasing, got {text!r}")
+    return ts
+
+
 def build_parser() -> Parser:
     p = Parser(prog="gradmesh", description="Raster image to adaptive gradient mesh and back.")
     p.add_argument("--version", action="version", version=f"gradmesh {gradmesh.__version__}")
@@ -89,7 +102,27 @@ def build_parser() -> Parser:
                       help="regular grid of ROWS x COLS cells")
     v.add_argument("--render", default=None, metavar="OUT.png", help="also render the mesh to OUT.png")
     v.add_argument("--bits", type=int, choices=(8, 16), default=8, help="render bit depth (default 8)")
+    v.add_argument("--threshold", type=number(float, 0.0), default=None,
+                   help="simplify up to this cost (8-bit RMS units, >= 0; preset default); 0 keeps "
+                        "the regular mesh")
+    v.add_argument("--no-refit", action="store_true", help="keep fitted node data after simplifying")
     v.set_defaults(func=commands.vectorize)
+
+    s = sub.add_parser("simplify", help="simplify a mesh for a sweep of thresholds")
+    s.add_argument("mesh", help="input mesh (.json), usually from vectorize --threshold 0")
+    s.add_argument("--image", required=True, help="the image the mesh approximates")
+    s.add_argument("--thresholds", type=threshold_list, required=True, metavar="T1,T2,...",
+                   help="strictly increasing costs, e.g. 1,2,4,8")
+    s.add_argument("--out-dir", required=True, help="output directory (created if missing)")
+    s.add_argument("--metric", choices=("rms", "max", "p95"), default="rms",
+                   help="cost of a face: RMS (default), max or 95th percentile error, 8-bit units")
+    s.add_argument("--schedule", choices=("interleaved", "sequential"), default="interleaved",
+                   help="one queue for removal and straightening (default) or removal first")
+    s.add_argument("--cap", type=number(int, 0, 10 ** 7), default=1024,
+                   help="pixel sample cap per scored face, 0 = all (default 1024)")
+    s.add_argument("--no-refit", action="store_true", help="do not refit node data per result")
+    s.add_argument("--render", action="store_true", help="also write DIR/render_tT.png per threshold")
+    s.set_defaults(func=commands.simplify_sweep)
 
     r = sub.add_parser("rasterize", help="render a gradient mesh to an image")
     r.add_argument("mesh", help="input mesh (.json)")

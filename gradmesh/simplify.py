@@ -26,6 +26,7 @@ spaced pixels in raster order (default 1024).
 from __future__ import annotations
 
 import heapq
+import time
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -50,6 +51,7 @@ class Snapshot:
     mesh: GradientMesh
     operations: int
     stop_cost: float  # cheapest remaining cost (inf if none is valid)
+    seconds: float    # from the start of the sweep to this snapshot (and its refit)
 
 
 @dataclass
@@ -370,6 +372,7 @@ class Simplifier:
         if any(b <= a for a, b in zip(ts, ts[1:])):
             raise ValueError(f"thresholds must be strictly increasing, got {ts}")
         first_ops = (REMOVE, STRAIGHTEN) if self.schedule == "interleaved" else (REMOVE,)
+        t0 = time.perf_counter()
         st = self._initial_state()
         bar = None
         if progress:
@@ -390,7 +393,8 @@ class Simplifier:
                     final.heap, final.version = [], {}
                     self._rescore(final, range(self.mesh.n_nodes), (STRAIGHTEN,))
                     stop = min(stop, self._run(final, t, (STRAIGHTEN,), bar))
-                out.append(Snapshot(t, self._snapshot(final), final.ops, stop))
+                out.append(Snapshot(t, self._snapshot(final), final.ops, stop,
+                                    time.perf_counter() - t0))
             return out
         finally:
             if bar is not None:
@@ -423,6 +427,10 @@ def simplify(mesh: GradientMesh, image, thresholds, *, refit: bool = True, progr
     if refit:
         from .fit import fit_mesh
 
+        extra = 0.0
         for s in snaps:
+            t = time.perf_counter()
             s.mesh = fit_mesh(s.mesh, image)
+            extra += time.perf_counter() - t
+            s.seconds += extra
     return snaps
