@@ -20,7 +20,7 @@ a threshold, which is exactly where a single run at that threshold stops.
 Costs are in 8-bit units (0-255 scale) of the image values: RMS over the
 face's pixels and channels (default), the maximum, or the 95th percentile.
 Faces covering more than ``cap`` pixel centres are scored on ``cap`` evenly
-spaced pixels in raster order (default 1024).
+spaced pixels in raster order (default 256).
 """
 
 from __future__ import annotations
@@ -39,7 +39,7 @@ REMOVE, STRAIGHTEN = 0, 1
 METRICS = {"rms": K.RMS, "max": K.MAX, "p95": K.P95}
 KINDS = {"cmv": CMV, "mv": MV, "wachspress": WACHSPRESS}
 SCHEDULES = ("interleaved", "sequential")
-DEFAULT_CAP = 1024
+DEFAULT_CAP = 256
 DEFAULT_MAX_CORNERS = 64
 
 
@@ -70,14 +70,21 @@ class _State:
                       self.ops, list(self.heap), dict(self.version))
 
 
-def _shoelace(p: np.ndarray) -> float:
-    return 0.5 * float(np.dot(p[:, 0], np.roll(p[:, 1], -1)) - np.dot(np.roll(p[:, 0], -1), p[:, 1]))
+def _shoelace(xy: list, loop: list) -> float:
+    """Twice the signed area of a loop of node indices into ``xy`` (list of tuples)."""
+    s = 0.0
+    x0, y0 = xy[loop[-1]]
+    for u in loop:
+        x1, y1 = xy[u]
+        s += x0 * y1 - x1 * y0
+        x0, y0 = x1, y1
+    return s
 
 
 def _seg_touch(a, b, c, d) -> bool:
     """Closed segments ab and cd share a point."""
     def orient(p, q, r):
-        v = float((q[0] - p[0]) * (r[1] - p[1]) - (q[1] - p[1]) * (r[0] - p[0]))
+        v = (q[0] - p[0]) * (r[1] - p[1]) - (q[1] - p[1]) * (r[0] - p[0])
         return (v > 0) - (v < 0)
 
     def on(p, q, r):
@@ -144,6 +151,7 @@ class Simplifier:
         self.metric, self.cap, self.max_corners = metric, int(cap), int(max_corners)
         self.schedule, self.interpolant = schedule, interpolant
         self.pos = np.ascontiguousarray(mesh.positions)
+        self.xy = [tuple(p) for p in self.pos.tolist()]  # fast scalar access in Python
         self.colors = np.ascontiguousarray(mesh.colors)
         self.gradients = np.ascontiguousarray(mesh.gradients)
         x, y = self.pos[:, 0], self.pos[:, 1]
@@ -200,7 +208,9 @@ class Simplifier:
             loop = loop[:i] + loop[i + 1:]
         elif v in loop:
             return None
-        if not 3 <= len(loop) <= self.max_corners or _shoelace(self.pos[loop]) <= 0:
+        # The union of positively oriented faces bounded by one simple loop
+        # is itself positive; only the corner cap remains to check.
+        if not 3 <= len(loop) <= self.max_corners:
             return None
         return [_canonical(loop)], sorted(fids)
 
@@ -215,6 +225,8 @@ class Simplifier:
 
     def _straightening(self, st: _State, v: int):
         fids = sorted(st.node_faces[v])
+        if len(fids) != (1 if self.sides[v] else 2):
+            return None
         nbrs = set()
         for f in fids:
             loop = st.faces[f]
@@ -222,24 +234,20 @@ class Simplifier:
             nbrs.update((loop[i - 1], loop[(i + 1) % len(loop)]))
         if len(nbrs) != 2:
             return None
-        if self.sides[v]:
-            if len(fids) != 1 or not all(self.sides[u] & self.sides[v] for u in nbrs):
-                return None
-        elif len(fids) != 2:
+        if self.sides[v] and not all(self.sides[u] & self.sides[v] for u in nbrs):
             return None
         a, b = sorted(nbrs)
-        pa, pb = self.pos[a], self.pos[b]
+        xy = self.xy
+        pa, pb = xy[a], xy[b]
         loops = []
         for f in fids:
             loop = [u for u in st.faces[f] if u != v]
-            if len(loop) < 3 or _shoelace(self.pos[loop]) <= 0:
+            if len(loop) < 3 or _shoelace(xy, loop) <= 0:
                 return None
             # The new edge ab must not touch any edge of the face not at a or b.
             for i in range(len(loop)):
                 c, d = loop[i - 1], loop[i]
-                if a in (c, d) or b in (c, d):
-                    continue
-                if _seg_touch(pa, pb, self.pos[c], self.pos[d]):
+                if c != a and c != b and d != a and d != b and _seg_touch(pa, pb, xy[c], xy[d]):
                     return None
             loops.append(_canonical(loop))
         return loops, fids

@@ -1,0 +1,104 @@
+"""Simplification benchmark: rate-distortion of adaptive vs regular meshes.
+
+Usage: python benchmarks/bench_simplify.py [--cell 8] [--thresholds 1,2,4,8] [--quick]
+
+For every image in samples/ and a 1024x1024 photograph (scikit-image's
+astronaut, upscaled): nodes and scalars at each threshold; PSNR of the
+simplified mesh with and without refit, of a regular mesh fitted with about
+the same scalar count, and of the same-size raster baseline; the sweep time.
+Also the simplifier scored with the value-only mean value interpolant
+(gradients ignored), to show what the gradient constraints buy, and the two
+schedules (interleaved queue vs removal-then-straightening).
+"""
+
+from __future__ import annotations
+
+import argparse
+import glob
+import math
+import os
+import time
+
+import numpy as np
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+
+
+def regular_like(pixels, nodes):
+    """A regular mesh fitted with about ``nodes`` nodes, the image's aspect ratio."""
+    from gradmesh.fit import fit_regular
+
+    h, w = pixels.shape[:2]
+    cols = max(1, round(math.sqrt(nodes * w / h)) - 1)
+    rows = max(1, round(nodes / (cols + 1)) - 1)
+    return fit_regular(pixels, grid=(min(rows, h), min(cols, w)))
+
+
+def large_image():
+    import cv2
+    from skimage import data
+
+    img = cv2.resize(data.astronaut(), (1024, 1024), interpolation=cv2.INTER_CUBIC)
+    return np.clip(img.astype(np.float32) / 255.0, 0, 1)
+
+
+def run(name, pixels, cell, thresholds, extras):
+    from gradmesh.fit import fit_regular
+    from gradmesh.metrics import baseline_raster, psnr
+    from gradmesh.raster import render
+    from gradmesh.simplify import simplify
+
+    t = time.perf_counter()
+    base = fit_regular(pixels, cell=cell)
+    t_fit = time.perf_counter() - t
+    h, w, k = pixels.shape
+    print(f"\n{name}: {w}x{h}x{k}, regular cell {cell:g}: {base.n_nodes} nodes, "
+          f"PSNR {psnr(render(base), pixels):.2f} dB, fit {t_fit:.2f} s")
+    t = time.perf_counter()
+    raw = simplify(base, pixels, thresholds, refit=False)
+    t_sweep = time.perf_counter() - t
+    t = time.perf_counter()
+    refit = simplify(base, pixels, thresholds, refit=True)
+    t_refit = time.perf_counter() - t - t_sweep
+    print(f"sweep over {','.join(f'{x:g}' for x in thresholds)}: {t_sweep:.2f} s "
+          f"(+ refits {max(t_refit, 0):.2f} s)")
+    print(f"{'t':>5s} {'nodes':>7s} {'scalars':>8s} {'PSNR raw':>9s} {'refit':>7s} "
+          f"{'regular':>8s} {'raster':>7s} {'gain':>6s}")
+    for a, b in zip(raw, refit):
+        reg = regular_like(pixels, b.mesh.n_nodes)
+        p_raw, p_ref = psnr(render(a.mesh), pixels), psnr(render(b.mesh), pixels)
+        p_reg = psnr(render(reg), pixels)
+        p_ras = psnr(baseline_raster(pixels, 3 * b.mesh.n_nodes), pixels)
+        print(f"{a.threshold:5g} {b.mesh.n_nodes:7d} {b.mesh.n_scalars:8d} {p_raw:9.2f} {p_ref:7.2f} "
+              f"{p_reg:8.2f} {p_ras:7.2f} {p_ref - p_reg:+6.2f}")
+    if not extras:
+        return
+    for label, opts in [("mv scoring (gradients ignored)", dict(interpolant="mv")),
+                        ("sequential schedule", dict(schedule="sequential"))]:
+        snaps = simplify(base, pixels, thresholds, refit=True, **opts)
+        line = ", ".join(f"t={s.threshold:g}: {s.mesh.n_nodes} nodes "
+                         f"{psnr(render(s.mesh), pixels):.2f} dB" for s in snaps)
+        print(f"  {label}: {line}")
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--cell", type=float, default=8.0)
+    ap.add_argument("--thresholds", default="1,2,4,8")
+    ap.add_argument("--quick", action="store_true", help="samples only, no 1024x1024 image")
+    a = ap.parse_args()
+    ts = [float(x) for x in a.thresholds.split(",")]
+
+    from gradmesh.io import read_image
+
+    # Warm up numba outside the timings.
+    run("warm-up", read_image(os.path.join(HERE, "..", "samples", "smooth.png")).pixels[:64, :64],
+        a.cell, ts[:1], False)
+    for path in sorted(glob.glob(os.path.join(HERE, "..", "samples", "*.png"))):
+        run(os.path.basename(path), read_image(path).pixels, a.cell, ts, True)
+    if not a.quick:
+        run("astronaut 1024x1024", large_image(), a.cell, ts, False)
+
+
+if __name__ == "__main__":
+    main()
