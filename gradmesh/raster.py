@@ -119,11 +119,11 @@ def draw_wireframe(image: np.ndarray, mesh: GradientMesh, color=None) -> np.ndar
         color = {1: (1.0,), 2: (1.0, 1.0), 3: (1.0, 0.0, 1.0)}.get(k, (1.0, 0.0, 1.0, 1.0))
     canvas = np.ascontiguousarray(np.clip(image, 0.0, 1.0), dtype=np.float32)
     col = tuple(float(c) for c in color[:k])
-    thickness = max(1, int(round(min(sx, sy) / 2)))
+    thickness = max(1, int(round(min(sx, sy) / 4)))
     for a, b in mesh.edges():
         cv2.line(canvas, tuple(map(int, pts[a])), tuple(map(int, pts[b])), col, thickness,
                  cv2.LINE_AA, shift)
-    radius = max(1, int(round(1.5 * min(sx, sy)))) << shift
+    radius = max(1, int(round(0.75 * min(sx, sy)))) << shift
     for p in pts:
         cv2.circle(canvas, tuple(map(int, p)), radius, col, -1, cv2.LINE_AA, shift)
     if canvas.ndim == 2:

@@ -386,7 +386,8 @@ class Simplifier:
         if progress:
             from tqdm import tqdm
 
-            bar = tqdm(total=self.mesh.n_nodes, desc="simplify", unit="op", delay=1.0, leave=False)
+            bar = tqdm(total=self.mesh.n_nodes, desc="simplify", unit="op", delay=1.0, leave=False,
+                       disable=None)
         try:
             self._rescore(st, range(self.mesh.n_nodes), first_ops)
             out = []
