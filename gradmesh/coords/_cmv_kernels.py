@@ -57,7 +57,7 @@ GL8_X, GL8_W = _gauss01(8)
 GL6_X, GL6_W = _gauss01(6)
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, error_model="numpy", inline="always")
 def _edge_moments(s0, s1, w, r0, r1, i0, i1):
     """Return ``K0, K1, K2`` (sigma moments) and ``T1, T2, T3`` (t moments).
 
@@ -123,7 +123,7 @@ def _edge_moments(s0, s1, w, r0, r1, i0, i1):
     return K0, K1, K2, T1, T2, T3
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, error_model="numpy", inline="always")
 def _boundary(n, i, t, L, a, bm, bp, p):
     """Coordinates of a point on edge i at parameter t: the edge's cubic Hermite."""
     j = i + 1 if i + 1 < n else 0
@@ -136,7 +136,7 @@ def _boundary(n, i, t, L, a, bm, bp, p):
     bm[p, j] = L * (t2 - t3)
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, error_model="numpy", inline="always")
 def _first_row_inverse(A00, A01, A02, A11, A12, A22):
     """First row of the inverse of the symmetric 3x3 matrix A (= solution of A r = e0).
 
@@ -172,7 +172,7 @@ def _first_row_inverse(A00, A01, A02, A11, A12, A22):
     return y0 * d0, y1 * d1, y2 * d2
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def cmv_point(poly, tau, nrm, elen, vx, vy, ux, uy, mom, a, bm, bp, cm, cp, p):
     """CMV coordinates of one point into row ``p`` of ``a, bm, bp, cm, cp`` (each ``(m, n)``).
 
@@ -282,7 +282,7 @@ def cmv_point(poly, tau, nrm, elen, vx, vy, ux, uy, mom, a, bm, bp, cm, cp, p):
         cp[p, i] *= R
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def edge_frames(poly):
     """Unit directions, outward normals (CCW polygon) and lengths of the edges."""
     n = poly.shape[0]
@@ -302,7 +302,7 @@ def edge_frames(poly):
     return tau, nrm, elen
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, error_model="numpy", parallel=True)
 def cmv_coordinates_kernel(poly, pts, a, bm, bp, cm, cp):
     n = poly.shape[0]
     m = pts.shape[0]
@@ -316,7 +316,7 @@ def cmv_coordinates_kernel(poly, pts, a, bm, bp, cm, cp):
             cmv_point(poly, tau, nrm, elen, pts[p, 0], pts[p, 1], ux, uy, mom, a, bm, bp, cm, cp, p)
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, error_model="numpy", inline="always")
 def node_weights_from_coords(n, tau, nrm, c, out, p):
     """Fold coordinates ``c = (a, bm, bp, cm, cp)`` (each ``(1, n)``) into ``out[p]``.
 
@@ -332,7 +332,7 @@ def node_weights_from_coords(n, tau, nrm, c, out, p):
                                 + c[4, 0, i] * nrm[i, d] + c[3, 0, i] * nrm[h, d])
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, error_model="numpy", parallel=True)
 def cmv_node_weights_kernel(poly, pts, out):
     """``out[p, i, :]`` = weights of (f_i, df/dx_i, df/dy_i) at point p."""
     n = poly.shape[0]
