@@ -100,9 +100,9 @@ def cmv_interpolate(polygon, values, gradients, points) -> np.ndarray:
     -------
     (m, k) float64, or (m,) if ``values`` was 1-D.
     """
+    n = as_polygon(polygon)[0].shape[0]  # the polygon first: its errors name it
     vals = np.asarray(values, dtype=np.float64)
     grads = np.asarray(gradients, dtype=np.float64)
-    n = np.shape(polygon)[0] if np.ndim(polygon) == 2 else -1
     flat = vals.ndim == 1
     if flat:
         vals = vals[:, None]
