@@ -1,0 +1,429 @@
+"""Least-squares fitting of node colours and gradients to an image.
+
+For a fixed mesh geometry the CMV render is linear in the node data, so the
+colours and gradients that minimize the squared difference between the
+render and the image over every pixel solve a sparse linear least-squares
+problem.  With node j's unknowns ``[f_j, gx_j, gy_j]`` at ``3j, 3j + 1,
+3j + 2``, the normal matrix ``G = W^T W`` (W: pixels x unknowns, the CMV
+weights of each pixel on the corners of its face) is the same for every
+channel, so it is factorized once and every channel is a right-hand side
+column.
+
+A small Tikhonov term pulls each unknown towards a prior ``x0``: the
+Gaussian-smoothed image's value and derivatives sampled bilinearly at the
+node.  Unknown u gets weight ``reg * G[u, u]`` (Marquardt's scaling, so
+``reg`` is relative to the data weight of that very unknown: dimensionless
+and independent of image, cell size and channel count; a node that covers
+no pixel centre takes a tiny floor weight and so exactly its prior).  The
+prior decides what the pixels leave (nearly) undetermined: cells of a pixel
+or two, pixel-less faces.  Measured on ``samples/`` against ``reg = 0``,
+``reg = 1e-4`` costs under 0.002 dB at cells of 16 and 8 pixels and 0.1 dB
+at 2 pixels, where it keeps the derivatives near the image's (``reg = 0``
+reaches 750 per pixel there); ``1e-2`` costs 0.9 dB on the smooth sample.
+
+Gradients are per pixel in mesh coordinates (x = column, y = row down).
+Results are deterministic: every sum is formed in a fixed order whatever
+the number of threads.
+
+Functions
+---------
+fit_regular
+    Build a regular grid mesh over the image and fit it.
+fit_mesh
+    Refit the colours and gradients of any mesh topology.
+grid_shape
+    The ``(rows, cols)`` of the regular grid for a cell size.
+"""
+
+from __future__ import annotations
+
+import math
+import numbers
+from collections.abc import Callable, Sequence
+
+import cv2
+import numpy as np
+import scipy.sparse as sp
+from scipy.sparse.linalg import splu
+
+from . import _fit_kernels as K
+from .io import CHANNEL_NAMES
+from .mesh import GradientMesh
+
+__all__ = ["fit_regular", "fit_mesh", "grid_shape", "DEFAULT_CELL", "DEFAULT_REG",
+           "DEFAULT_SMOOTH_SIGMA"]
+
+DEFAULT_CELL = 16
+DEFAULT_REG = 1e-4
+DEFAULT_SMOOTH_SIGMA = 1.0
+# Weight floor, relative to the mean diagonal of the same kind of unknown
+# (value, d/dx or d/dy), for unknowns no pixel depends on: any positive
+# value makes them well posed, and their rows are decoupled anyway.
+_FLOOR = 1e-12
+# Quantum (pixels) to which cell corner offsets are rounded when grouping
+# cells into templates: far below any weight-relevant shift, far above the
+# rounding error of the grid positions (width * j / cols).
+_KEY_QUANTUM = 2.0 ** -32
+# At most this many template weight bytes per byte of the float32 image are
+# held at once (templates are processed in chunks), but at least 64 K rows.
+_TEMPLATE_MEMORY = 1.0
+_MIN_TEMPLATE_ROWS = 1 << 16
+
+Progress = Callable[[str, float], None]
+
+
+def grid_shape(height: int, width: int, cell: float = DEFAULT_CELL,
+               grid: tuple[int, int] | None = None) -> tuple[int, int]:
+    """Number of cell rows and columns of the regular grid over an image.
+
+    Parameters
+    ----------
+    height, width : int
+        Image size in pixels.
+    cell : float, optional
+        Target cell size in pixels, a real number >= 1 (ignored if ``grid``
+        is given).  ``rows = max(1, round(height / cell))`` and likewise
+        ``cols``, with Python's round (half to even), so the cells are
+        ``height / rows`` by ``width / cols`` pixels, at least one pixel.
+    grid : (int, int), optional
+        ``(rows, cols)`` directly; each in ``1..height`` resp. ``1..width``.
+
+    Returns
+    -------
+    (int, int)
+
+    Raises
+    ------
+    ValueError
+        For a cell that is not a finite number >= 1, or a grid that is not
+        two positive integers with at most one cell per pixel.
+    """
+    if grid is not None:
+        if (isinstance(grid, (str, bytes)) or not isinstance(grid, Sequence | np.ndarray)
+                or len(grid) != 2
+                or not all(isinstance(g, numbers.Integral) and not isinstance(g, bool)
+                           for g in grid)):
+            raise ValueError(f"grid must be two integers (rows, cols), got {grid!r}")
+        rows, cols = int(grid[0]), int(grid[1])
+        if not (1 <= rows <= height and 1 <= cols <= width):
+            raise ValueError(f"grid (rows, cols) must be in 1..{height} x 1..{width} (at most "
+                             f"one cell per pixel) for a {width}x{height} image, got {grid!r}")
+        return rows, cols
+    if (isinstance(cell, bool) or not isinstance(cell, numbers.Real)
+            or not math.isfinite(cell) or cell < 1):
+        raise ValueError(f"cell must be a finite number of pixels >= 1, got {cell!r}")
+    return max(1, round(height / cell)), max(1, round(width / cell))
+
+
+def fit_regular(pixels, cell: float = DEFAULT_CELL, grid: tuple[int, int] | None = None,
+                reg: float = DEFAULT_REG, smooth_sigma: float = DEFAULT_SMOOTH_SIGMA,
+                channels: Sequence[str] | None = None,
+                progress: Progress | None = None) -> GradientMesh:
+    """Fit a regular grid gradient mesh to an image by linear least squares.
+
+    Parameters
+    ----------
+    pixels : ndarray, float, shape (H, W, k)
+        The image, finite values (float32 is used as is, other float types
+        as float64).
+    cell : float, optional
+        Cell size in pixels, >= 1; see :func:`grid_shape`.
+    grid : (int, int), optional
+        ``(rows, cols)`` of cells, overriding ``cell``.
+    reg : float, optional
+        Relative Tikhonov weight (>= 0) towards the smoothed image's values
+        and derivatives; see the module notes.  0 gives the plain least
+        squares, which is ill-posed for cells of a pixel or two.
+    smooth_sigma : float, optional
+        Standard deviation in pixels (>= 0) of the Gaussian applied before
+        taking the prior's values and derivatives.
+    channels : sequence of str, optional
+        Channel names, length k; by default :data:`gradmesh.io.CHANNEL_NAMES`
+        for k = 1..4 (required for other k).
+    progress : callable, optional
+        Called as ``progress(stage, fraction)``, stage ``"assemble"`` or
+        ``"solve"``, fraction from 0 to 1.
+
+    Returns
+    -------
+    GradientMesh
+        ``(rows + 1) * (cols + 1)`` nodes laid out as by
+        :meth:`GradientMesh.regular` (the last row and column on the image
+        border), interpolant ``"cmv"``, with the fitted ``colors (N, k)``
+        and ``gradients (N, k, 2)`` (per pixel).
+
+    Raises
+    ------
+    ValueError
+        For pixels that are not a finite float ``(H, W, k)`` array, a bad
+        ``cell``, ``grid``, ``reg``, ``smooth_sigma`` or ``channels``, or a
+        singular system (only possible with ``reg = 0``).
+
+    Notes
+    -----
+    A pixel's CMV weights depend only on its offset in its cell, so cells
+    that are integer translates of each other share them: weights and Gram
+    matrix are computed once per distinct cell and only the right-hand
+    sides per cell.  Distinct cells: one when the cell size divides the
+    image (1024 x 1024 or 1920 x 1080 at cell 8), 17 for 1920 x 1080 at
+    cell 16, 961 of 3844 for 1000 x 1000 at cell 16; in the worst case
+    (1021 x 1023) every cell, which costs about as much as :func:`fit_mesh`.
+    """
+    img = _as_image(pixels)
+    height, width, k = img.shape
+    names = _channel_names(channels, k)
+    rows, cols = grid_shape(height, width, cell, grid)
+    reg, smooth_sigma = _check_weights(reg, smooth_sigma)
+    mesh = GradientMesh.regular(width, height, rows, cols, names)
+    return _fit(mesh, img, reg, smooth_sigma, progress, _template_equations)
+
+
+def fit_mesh(mesh: GradientMesh, pixels, reg: float = DEFAULT_REG,
+             smooth_sigma: float = DEFAULT_SMOOTH_SIGMA,
+             progress: Progress | None = None) -> GradientMesh:
+    """Refit the colours and gradients of a mesh to an image, keeping its geometry.
+
+    Parameters
+    ----------
+    mesh : GradientMesh
+        Any valid mesh with the ``"cmv"`` interpolant: faces with any number
+        of corners, convex or not.
+    pixels : ndarray, float, shape (mesh.height, mesh.width, mesh.n_channels)
+        The image, finite values.
+    reg, smooth_sigma, progress
+        As for :func:`fit_regular`.
+
+    Returns
+    -------
+    GradientMesh
+        A copy of ``mesh`` with the same positions and faces and the fitted
+        ``colors (N, k)`` and ``gradients (N, k, 2)``.
+
+    Raises
+    ------
+    ValueError
+        For a mesh that is invalid or not CMV, pixels of the wrong shape or
+        not finite floats, bad ``reg`` or ``smooth_sigma``, or a singular
+        system (only possible with ``reg = 0``).
+    """
+    if not isinstance(mesh, GradientMesh):
+        raise ValueError(f"mesh must be a GradientMesh, got {type(mesh).__name__}")
+    mesh.validate()
+    if mesh.interpolant != "cmv":
+        raise ValueError(f"fit_mesh fits the 'cmv' interpolant; the mesh uses "
+                         f"{mesh.interpolant!r}")
+    img = _as_image(pixels)
+    expected = (mesh.height, mesh.width, mesh.n_channels)
+    if img.shape != expected:
+        raise ValueError(f"pixels must have shape {expected} (the mesh's height, width and "
+                         f"channels), got {img.shape}")
+    reg, smooth_sigma = _check_weights(reg, smooth_sigma)
+    return _fit(mesh.copy(), img, reg, smooth_sigma, progress, _face_equations)
+
+
+# ----------------------------------------------------------------------
+# Validation
+
+def _as_image(pixels) -> np.ndarray:
+    arr = np.asarray(pixels)
+    if arr.dtype.kind != "f":
+        raise ValueError(f"pixels must be a float array, got dtype {arr.dtype}")
+    if arr.ndim != 3 or 0 in arr.shape:
+        raise ValueError(f"pixels must have shape (H, W, k) with H, W, k > 0, got {arr.shape}")
+    finite = np.isfinite(arr)
+    if not finite.all():
+        r, c, ch = np.argwhere(~finite)[0]
+        raise ValueError(f"pixels contain {int(finite.size - finite.sum())} non-finite values, "
+                         f"first at row {r}, column {c}, channel {ch}")
+    if arr.dtype != np.float32:
+        arr = arr.astype(np.float64, copy=False)
+    return np.ascontiguousarray(arr)
+
+
+def _channel_names(channels, k: int) -> tuple[str, ...]:
+    if channels is None:
+        if k not in CHANNEL_NAMES:
+            raise ValueError(f"pixels have {k} channels; give their names in channels")
+        return CHANNEL_NAMES[k]
+    if isinstance(channels, str) or len(channels) != k:
+        raise ValueError(f"channels must name the {k} channels of pixels, got {channels!r}")
+    return tuple(channels)
+
+
+def _check_weights(reg, smooth_sigma) -> tuple[float, float]:
+    for name, value in (("reg", reg), ("smooth_sigma", smooth_sigma)):
+        if (isinstance(value, bool) or not isinstance(value, numbers.Real)
+                or not math.isfinite(value) or value < 0):
+            raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
+    return float(reg), float(smooth_sigma)
+
+
+# ----------------------------------------------------------------------
+# Normal equations
+
+def _fit(mesh: GradientMesh, img: np.ndarray, reg: float, smooth_sigma: float,
+         progress: Progress | None, equations) -> GradientMesh:
+    """Fill ``mesh``'s colours and gradients (in place) and return it."""
+    report = progress or (lambda stage, fraction: None)
+    x0 = _prior(img, mesh.positions, smooth_sigma)
+    gram, rhs = equations(mesh, img, report)
+    report("solve", 0.0)
+    u = _solve(gram, rhs, x0, reg).reshape(mesh.n_nodes, 3, -1)
+    report("solve", 1.0)
+    mesh.colors = np.ascontiguousarray(u[:, 0])
+    mesh.gradients = np.ascontiguousarray(np.moveaxis(u[:, 1:], 1, 2))
+    return mesh
+
+
+def _flat(mesh: GradientMesh):
+    """Flat node list, offsets, corner positions and cumulative n^2 of the faces."""
+    nodes, offsets = mesh.flat_faces()
+    corners = np.ascontiguousarray(mesh.positions[nodes])
+    goff = np.concatenate([[0], np.cumsum(np.diff(offsets) ** 2)])
+    return nodes, offsets, corners, goff
+
+
+def _face_equations(mesh: GradientMesh, img: np.ndarray, report: Progress):
+    """Normal equations of any mesh: every face's weights from its own pixels."""
+    report("assemble", 0.0)
+    height, width, k = img.shape
+    nodes, offsets, corners, goff = _flat(mesh)
+    local_gram = np.empty(9 * goff[-1])
+    local_rhs = np.empty((3 * offsets[-1], k))
+    K.face_normal_equations(corners, offsets, goff, img.reshape(-1, k), height, width,
+                            local_gram, local_rhs)
+    out = _global(mesh, nodes, offsets, goff, local_gram, local_rhs)
+    report("assemble", 1.0)
+    return out
+
+
+def _template_equations(mesh: GradientMesh, img: np.ndarray, report: Progress):
+    """Normal equations of a :meth:`GradientMesh.regular` mesh, weights shared per template.
+
+    A cell's template is the size of its pixel box and the position of its
+    corners relative to the box's first pixel (rounded to ``_KEY_QUANTUM``):
+    cells with equal templates are integer translates of each other, so
+    their pixels have the same weights in the same (row-major) order.
+    """
+    report("assemble", 0.0)
+    height, width, k = img.shape
+    nodes, offsets, corners, goff = _flat(mesh)
+    box = K.pixel_boxes(corners, offsets, height, width)
+    quad = corners.reshape(-1, 4, 2)
+    # Corners 0 and 2 of a regular cell are its top-left and bottom-right.
+    rel = np.concatenate([quad[:, [0, 2], 0] - box[:, 2:3], quad[:, [0, 2], 1] - box[:, 0:1]],
+                         axis=1)
+    key = np.concatenate([box[:, [1, 3]], np.round(rel / _KEY_QUANTUM).astype(np.int64)], axis=1)
+    _, rep, template = np.unique(key, axis=0, return_index=True, return_inverse=True)
+    template = template.ravel()
+    sizes = box[rep, 1] * box[rep, 3]
+    order = np.argsort(template, kind="stable")
+    first = np.searchsorted(template[order], np.arange(len(rep) + 1))
+    gram_t = np.empty((len(rep), 12, 12))
+    local_rhs = np.empty((3 * offsets[-1], k))
+    budget = max(_MIN_TEMPLATE_ROWS, int(_TEMPLATE_MEMORY * img.size * 4 / (12 * 8)))
+    cum = np.concatenate([[0], np.cumsum(sizes)])
+    t0 = 0
+    while t0 < len(rep):
+        # Templates t0..t1-1: as many as fit the budget, at least one.
+        t1 = max(t0 + 1, int(np.searchsorted(cum, cum[t0] + budget, side="right")) - 1)
+        woff = cum[t0:t1 + 1] - cum[t0]
+        weights = np.empty((woff[-1], 12))
+        K.template_weights(corners, offsets, rep[t0:t1], woff, height, width, weights,
+                           gram_t[t0:t1])
+        faces = order[first[t0]:first[t1]]
+        K.template_rhs(corners, offsets, faces, template[faces] - t0, weights, woff,
+                       img.reshape(-1, k), height, width, local_rhs)
+        if t1 < len(rep):
+            report("assemble", t1 / len(rep))
+        t0 = t1
+    out = _global(mesh, nodes, offsets, goff, gram_t[template].ravel(), local_rhs)
+    report("assemble", 1.0)
+    return out
+
+
+def _global(mesh, nodes, offsets, goff, local_gram, local_rhs):
+    """Sum per-face slots into the global ``G (3N, 3N)`` (CSC) and ``R (3N, k)``."""
+    n = 3 * mesh.n_nodes
+    rows = np.empty(len(local_gram), np.int64)
+    cols = np.empty(len(local_gram), np.int64)
+    K.gram_triplets(nodes, offsets, goff, rows, cols)
+    # Duplicates are summed in the fixed order of the triplets.
+    gram = sp.csc_matrix((local_gram, (rows, cols)), shape=(n, n))
+    rhs = np.zeros((n, local_rhs.shape[1]))
+    K.scatter_rhs(nodes, local_rhs, rhs)
+    return gram, rhs
+
+
+# ----------------------------------------------------------------------
+# Prior and solve
+
+def _prior(img: np.ndarray, positions: np.ndarray, sigma: float) -> np.ndarray:
+    """Smoothed value, d/dx and d/dy of the image at each node, as ``(3N, k)``.
+
+    Computed in float32 (it is only a regularization target).  The image is
+    extended by odd reflection (``2 f[0] - f[i]``), which continues linear
+    ramps: blur and derivatives are not flattened at the border, and
+    sampling a border node half a pixel outside the first pixel centre
+    extrapolates linearly instead of clamping.  The Scharr kernel's weights
+    sum to 32 per unit step, hence its scale.
+    """
+    height, width, k = img.shape
+    radius = max(1, math.ceil(3.0 * sigma)) if sigma > 0 else 0
+    pad = radius + 2
+    work = np.pad(img.astype(np.float32, copy=False), ((pad, pad), (pad, pad), (0, 0)),
+                  mode="reflect", reflect_type="odd")
+    if sigma > 0:
+        work = cv2.GaussianBlur(work, (2 * radius + 1, 2 * radius + 1), sigma,
+                                borderType=cv2.BORDER_REPLICATE).reshape(work.shape)
+    # Keep a margin of 2: 1 to sample the border nodes from, 1 more for Scharr.
+    work = np.ascontiguousarray(work[radius:pad + height + 2, radius:pad + width + 2])
+    out = np.empty((len(positions), 3, k))
+    out[:, 0] = _bilinear(work[1:-1, 1:-1], positions)
+    for a, (dx, dy) in ((1, (1, 0)), (2, (0, 1))):
+        deriv = cv2.Scharr(work, cv2.CV_32F, dx, dy, scale=1.0 / 32.0).reshape(work.shape)
+        out[:, a] = _bilinear(deriv[1:-1, 1:-1], positions)
+    return out.reshape(-1, k)
+
+
+def _bilinear(img: np.ndarray, positions: np.ndarray) -> np.ndarray:
+    """Bilinear samples ``(N, k)`` at mesh points of ``img (H + 2, W + 2, k)``, the
+    image with a margin of one pixel: its pixel (r, c) is the sample at
+    ``(c - 0.5, r - 0.5)``."""
+    height, width = img.shape[:2]
+    u = np.clip(positions[:, 0] + 0.5, 0.0, width - 1)
+    v = np.clip(positions[:, 1] + 0.5, 0.0, height - 1)
+    c0 = np.minimum(np.floor(u).astype(np.int64), width - 2)
+    r0 = np.minimum(np.floor(v).astype(np.int64), height - 2)
+    fu = (u - c0)[:, None]
+    fv = (v - r0)[:, None]
+    top = img[r0, c0] * (1.0 - fu) + img[r0, c0 + 1] * fu
+    bottom = img[r0 + 1, c0] * (1.0 - fu) + img[r0 + 1, c0 + 1] * fu
+    return top * (1.0 - fv) + bottom * fv
+
+
+def _solve(gram: sp.csc_matrix, rhs: np.ndarray, x0: np.ndarray, reg: float) -> np.ndarray:
+    """Minimize ``|W u - b|^2 + sum_u lam_u (u - x0_u)^2`` for all channels at once.
+
+    ``gram = W^T W``, ``rhs = W^T b``.  The SPD matrix is scaled to unit
+    diagonal (unknowns of very different face sizes then have comparable
+    pivots) and factorized once by SuperLU in symmetric mode without
+    pivoting, which for SPD matrices is a stable Cholesky-like elimination.
+    """
+    diag = gram.diagonal()
+    kind_mean = diag.reshape(-1, 3).mean(axis=0)
+    lam = reg * np.maximum(diag, _FLOOR * np.tile(kind_mean, len(diag) // 3))
+    total = diag + lam
+    if not (total > 0).all():
+        node = int(np.flatnonzero(total <= 0)[0]) // 3
+        raise ValueError(f"node {node} influences no pixel; the least-squares system is "
+                         "singular without regularization (use reg > 0)")
+    scale = 1.0 / np.sqrt(total)
+    s = sp.diags(scale)
+    system = (s @ (gram + sp.diags(lam)) @ s).tocsc()
+    try:
+        lu = splu(system, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
+                  options={"SymmetricMode": True})
+    except RuntimeError as exc:  # SuperLU: "Factor is exactly singular"
+        raise ValueError(f"the least-squares system is singular ({exc}); use reg > 0") from None
+    return scale[:, None] * lu.solve(scale[:, None] * (rhs + lam[:, None] * x0))

@@ -1,0 +1,408 @@
+"""Least-squares fit: exactness on quadratics, brute-force normal equations,
+cached regular path vs general path, coverage, channels, PSNR on the samples,
+input validation; and the quality metrics with the raster baseline."""
+
+from pathlib import Path
+
+import numba
+import numpy as np
+import pytest
+
+import reference as ref
+from gradmesh import fit as F
+from gradmesh.coords import cmv_node_weights
+from gradmesh.fit import fit_mesh, fit_regular, grid_shape
+from gradmesh.io import read_image
+from gradmesh.mesh import GradientMesh
+from gradmesh.metrics import (PSNR_CAP, baseline_raster, baseline_size, psnr, rms255,
+                              ssim)
+from gradmesh.raster import render
+
+SAMPLES = Path(__file__).resolve().parent.parent / "samples"
+CH = ("R", "G", "B")
+
+
+def quadratic(rng, k, height, width):
+    """A random quadratic per channel, of order 1 over the image, with its gradient."""
+    coef = rng.normal(size=(k, 6)) / np.array([1, width, height, width ** 2,
+                                                width * height, height ** 2])
+
+    def f(x, y):
+        return np.stack([np.ones_like(x), x, y, x * x, x * y, y * y], -1) @ coef.T
+
+    def g(x, y):
+        dx = np.stack([0 * x, 1 + 0 * x, 0 * x, 2 * x, y, 0 * x], -1) @ coef.T
+        dy = np.stack([0 * x, 0 * x, 1 + 0 * x, 0 * x, x, 2 * y], -1) @ coef.T
+        return np.stack([dx, dy], -1)
+    return f, g
+
+
+def centres(height, width):
+    yy, xx = np.mgrid[0:height, 0:width]
+    return xx + 0.5, yy + 0.5
+
+
+def _fixed(pos, faces, width, height, channels=CH):
+    """A mesh with every face listed with positive shoelace area."""
+    return GradientMesh(pos, [f[::-1] if ref.signed_area(pos[f]) < 0 else f for f in faces],
+                        width=width, height=height, channels=channels)
+
+
+def irregular_mesh():
+    """40 x 30 tiling with a pentagon, a non-convex hexagon and a triangle; no
+    pixel centre lies on an edge (checked in the test that uses it)."""
+    pos = np.array([[0, 0], [21.2, 0], [40, 0], [0, 30], [12.7, 30], [40, 30],
+                    [23.3, 19.1], [11.1, 14.3], [40, 13.6], [0, 16.2]], dtype=float)
+    faces = [[0, 9, 7, 6, 1], [1, 6, 8, 2], [9, 3, 4, 7], [7, 4, 5, 6], [6, 5, 8]]
+    return _fixed(pos, faces, 40, 30)
+
+
+def dense_system(mesh, img):
+    """Brute force: the (pixels x 3N) CMV weight matrix from ``cmv_node_weights``,
+    each pixel assigned to its face by winding number (no edge passes through a
+    pixel centre in the meshes used here), and the image as ``(pixels, k)``."""
+    h, w, k = img.shape
+    x, y = centres(h, w)
+    pts = np.column_stack([x.ravel(), y.ravel()])
+    owner = np.full(len(pts), -1)
+    for fi, face in enumerate(mesh.faces):
+        poly = mesh.positions[face]
+        for p, q in enumerate(pts):
+            assert ref.distance_to_boundary(poly, q) > 1e-9
+            if ref.winding_number(poly, q) != 0:
+                assert owner[p] == -1
+                owner[p] = fi
+    assert (owner >= 0).all()
+    A = np.zeros((len(pts), 3 * mesh.n_nodes))
+    for fi, face in enumerate(mesh.faces):
+        sel = np.flatnonzero(owner == fi)
+        W = cmv_node_weights(mesh.positions[face], pts[sel])       # (m, n, 3)
+        cols = (3 * np.asarray(face)[:, None] + np.arange(3)).ravel()
+        A[np.ix_(sel, cols)] = W.reshape(len(sel), -1)
+    return A, img.reshape(-1, k)
+
+
+def no_progress(stage, fraction):
+    pass
+
+
+# ----------------------------------------------------------------------
+# Exactness and independent references
+
+@pytest.mark.parametrize("shape, kw", [((48, 64), dict(grid=(3, 4))), ((37, 53), dict(cell=8)),
+                                       ((30, 30), dict(cell=30))])
+def test_quadratic_image_is_reproduced_exactly(shape, kw):
+    h, w = shape
+    f, g = quadratic(np.random.default_rng(0), 3, h, w)
+    img = f(*centres(h, w))
+    mesh = fit_regular(img, reg=0.0, **kw)
+    # CMV reproduces quadratics, so the least-squares optimum is the quadratic's
+    # own node data, and the render matches every pixel.
+    x, y = mesh.positions.T
+    np.testing.assert_allclose(mesh.colors, f(x, y), rtol=0, atol=1e-9)
+    np.testing.assert_allclose(mesh.gradients, g(x, y), rtol=0, atol=1e-9)
+    np.testing.assert_allclose(render(mesh), img, rtol=0, atol=1e-8)
+    # The default regularization pulls only slightly towards the prior, whose
+    # value is off by sigma^2 / 2 * laplacian (blur) and whose derivative is
+    # off by f'' / 2 on the border (odd reflection): 1e-6 to 6e-6 here (the
+    # single cell is all border).
+    np.testing.assert_allclose(render(fit_regular(img, **kw)), img, rtol=0, atol=1e-5)
+
+
+def test_quadratic_on_irregular_faces_is_reproduced_exactly():
+    mesh = irregular_mesh()
+    f, g = quadratic(np.random.default_rng(1), 3, mesh.height, mesh.width)
+    img = f(*centres(mesh.height, mesh.width))
+    fitted = fit_mesh(mesh, img, reg=0.0)
+    x, y = mesh.positions.T
+    np.testing.assert_allclose(fitted.colors, f(x, y), rtol=0, atol=1e-9)
+    np.testing.assert_allclose(fitted.gradients, g(x, y), rtol=0, atol=1e-9)
+    np.testing.assert_allclose(render(fitted), img, rtol=0, atol=1e-8)
+    assert fitted.positions is not mesh.positions
+    np.testing.assert_array_equal(fitted.positions, mesh.positions)
+    assert all(np.array_equal(a, b) for a, b in zip(fitted.faces, mesh.faces))
+
+
+@pytest.mark.parametrize("make", [lambda: GradientMesh.regular(12, 10, 2, 3, CH), irregular_mesh],
+                         ids=["regular", "irregular"])
+def test_normal_equations_equal_dense_brute_force(make):
+    mesh = make()
+    rng = np.random.default_rng(2)
+    img = rng.random((mesh.height, mesh.width, 3))
+    A, b = dense_system(mesh, img)
+    paths = [F._face_equations]
+    if make is not irregular_mesh:
+        paths.append(F._template_equations)
+    for equations in paths:
+        gram, rhs = equations(mesh, img, no_progress)
+        np.testing.assert_allclose(gram.toarray(), A.T @ A, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(rhs, A.T @ b, rtol=0, atol=1e-12)
+    # The solve, unregularized and regularized, against dense linear algebra.
+    fitted = fit_mesh(mesh, img, reg=0.0)
+    u = np.linalg.lstsq(A, b, rcond=None)[0].reshape(-1, 3, 3)
+    np.testing.assert_allclose(fitted.colors, u[:, 0], rtol=0, atol=1e-9)
+    np.testing.assert_allclose(fitted.gradients, np.moveaxis(u[:, 1:], 1, 2), rtol=0, atol=1e-9)
+    reg = 0.05
+    x0 = F._prior(img, mesh.positions, 1.0)
+    lam = reg * np.diag(A.T @ A)
+    u = np.linalg.solve(A.T @ A + np.diag(lam), A.T @ b + lam[:, None] * x0).reshape(-1, 3, 3)
+    fitted = fit_mesh(mesh, img, reg=reg, smooth_sigma=1.0)
+    np.testing.assert_allclose(fitted.colors, u[:, 0], rtol=0, atol=1e-10)
+    np.testing.assert_allclose(fitted.gradients, np.moveaxis(u[:, 1:], 1, 2), rtol=0, atol=1e-10)
+
+
+@pytest.mark.parametrize("shape, kw", [((48, 64), dict(cell=16)),   # divisible: one template
+                                       ((70, 70), dict(grid=(4, 4))),  # cells of 17.5 px
+                                       ((37, 53), dict(cell=8)),
+                                       ((61, 45), dict(cell=5.5))])
+def test_cached_regular_path_equals_general_path(shape, kw):
+    rng = np.random.default_rng(3)
+    img = rng.random(shape + (3,))
+    mesh = fit_regular(img, **kw)
+    gram_t, rhs_t = F._template_equations(mesh, img, no_progress)
+    gram_f, rhs_f = F._face_equations(mesh, img, no_progress)
+    assert abs(gram_t - gram_f).max() < 1e-12
+    np.testing.assert_allclose(rhs_t, rhs_f, rtol=0, atol=1e-12)
+    general = fit_mesh(mesh, img)
+    np.testing.assert_allclose(mesh.colors, general.colors, rtol=0, atol=1e-10)
+    np.testing.assert_allclose(mesh.gradients, general.gradients, rtol=0, atol=1e-10)
+
+
+def test_template_memory_chunks_give_the_same_system(monkeypatch):
+    img = np.random.default_rng(4).random((61, 45, 3))
+    mesh = GradientMesh.regular(45, 61, 11, 8, CH)
+    whole = F._template_equations(mesh, img, no_progress)
+    monkeypatch.setattr(F, "_MIN_TEMPLATE_ROWS", 1)
+    monkeypatch.setattr(F, "_TEMPLATE_MEMORY", 1e-3)   # about one template per chunk
+    seen = []
+    chunked = F._template_equations(mesh, img, lambda stage, fraction: seen.append(fraction))
+    assert len(seen) > 10
+    assert abs(whole[0] - chunked[0]).max() == 0
+    np.testing.assert_array_equal(whole[1], chunked[1])
+
+
+@pytest.mark.parametrize("shape, cell", [((37, 53), 8), ((29, 31), 7.3), ((17, 100), 16)])
+def test_every_pixel_counted_once(shape, cell):
+    # Constant-value weights sum to 1 (CMV reproduces constants), so the value
+    # rows of the right-hand side sum to the image total and the value block
+    # of the Gram matrix to the pixel count exactly when each pixel is in one face.
+    img = np.random.default_rng(5).random(shape + (2,))
+    rows, cols = grid_shape(*shape, cell)
+    mesh = GradientMesh.regular(shape[1], shape[0], rows, cols, ("Y", "A"))
+    for equations in (F._template_equations, F._face_equations):
+        gram, rhs = equations(mesh, img, no_progress)
+        np.testing.assert_allclose(rhs[0::3].sum(axis=0), img.sum(axis=(0, 1)), rtol=1e-12)
+        assert gram[0::3, 0::3].sum() == pytest.approx(shape[0] * shape[1], rel=1e-12)
+    fitted = fit_regular(img, cell=cell)
+    assert fitted.n_nodes == (rows + 1) * (cols + 1)
+    assert psnr(render(fitted), img) > 5
+
+
+def test_node_seeing_no_pixel_takes_the_prior():
+    # A fan of four tiny triangles around node 8 holds no pixel centre.
+    pos = np.array([[0, 0], [2, 0], [2, 2], [0, 2], [0.9, 0.9], [1.1, 0.9], [1.1, 1.1],
+                    [0.9, 1.1], [1, 1]], dtype=float)
+    faces = [[0, 1, 5, 4], [1, 2, 6, 5], [2, 3, 7, 6], [3, 0, 4, 7],
+             [4, 5, 8], [5, 6, 8], [6, 7, 8], [7, 4, 8]]
+    mesh = _fixed(pos, faces, 2, 2, ("Y",))
+    x, y = centres(2, 2)
+    img = (0.3 + 0.1 * x - 0.05 * y)[:, :, None]
+    with pytest.raises(ValueError, match="node 8 influences no pixel"):
+        fit_mesh(mesh, img, reg=0.0)
+    fitted = fit_mesh(mesh, img)
+    # The prior of a linear image is exact (odd reflection continues it).
+    np.testing.assert_allclose(fitted.colors[8], [0.3 + 0.1 - 0.05], atol=1e-6)
+    np.testing.assert_allclose(fitted.gradients[8], [[0.1, -0.05]], atol=1e-6)
+
+
+# ----------------------------------------------------------------------
+# Channels, determinism, progress
+
+def test_channels_are_independent_right_hand_sides():
+    rng = np.random.default_rng(6)
+    img = rng.random((40, 36, 4)).astype(np.float32)
+    rgba = fit_regular(img, cell=8)
+    assert rgba.channels == ("R", "G", "B", "A")
+    assert rgba.colors.shape == (rgba.n_nodes, 4)
+    assert rgba.gradients.shape == (rgba.n_nodes, 4, 2)
+    # Not bitwise: OpenCV blurs 1 and 4 channels with different float32 code,
+    # which moves the prior, and so the result, by ~1e-11.
+    for c in range(4):
+        gray = fit_regular(img[:, :, c:c + 1], cell=8)
+        assert gray.channels == ("Y",)
+        np.testing.assert_allclose(gray.colors[:, 0], rgba.colors[:, c], rtol=0, atol=1e-9)
+        np.testing.assert_allclose(gray.gradients[:, 0], rgba.gradients[:, c], rtol=0,
+                                   atol=1e-9)
+    five = fit_regular(rng.random((20, 20, 5)), cell=5, channels=list("abcde"))
+    assert five.channels == tuple("abcde")
+
+
+def test_float32_and_float64_agree():
+    img = np.random.default_rng(7).random((32, 48, 3)).astype(np.float32)
+    a = fit_regular(img, cell=8)
+    b = fit_regular(img.astype(np.float64), cell=8)
+    np.testing.assert_allclose(a.colors, b.colors, rtol=0, atol=1e-6)
+
+
+def test_deterministic_and_thread_count_independent():
+    img = np.random.default_rng(8).random((64, 80, 3))
+    mesh = irregular_mesh()
+    threads = numba.get_num_threads()
+    try:
+        results = []
+        for n in sorted({1, threads}):
+            numba.set_num_threads(n)
+            results.append((fit_regular(img, cell=8), fit_mesh(mesh, img[:30, :40])))
+            results.append((fit_regular(img, cell=8), fit_mesh(mesh, img[:30, :40])))
+    finally:
+        numba.set_num_threads(threads)
+    for reg_mesh, gen_mesh in results[1:]:
+        assert reg_mesh.colors.tobytes() == results[0][0].colors.tobytes()
+        assert reg_mesh.gradients.tobytes() == results[0][0].gradients.tobytes()
+        assert gen_mesh.gradients.tobytes() == results[0][1].gradients.tobytes()
+
+
+def test_progress_reports_stages():
+    calls = []
+    fit_regular(np.zeros((32, 32, 1)), progress=lambda s, f: calls.append((s, f)))
+    assert calls[0] == ("assemble", 0.0) and calls[-1] == ("solve", 1.0)
+    assert ("assemble", 1.0) in calls and ("solve", 0.0) in calls
+
+
+def test_grid_shape_rule():
+    assert grid_shape(256, 256) == (16, 16)
+    assert grid_shape(37, 53, 8) == (5, 7)            # 4.625 -> 5, 6.625 -> 7
+    assert grid_shape(40, 40, 16) == (2, 2)           # 2.5 -> 2 (half to even)
+    assert grid_shape(10, 10, 100) == (1, 1)
+    assert grid_shape(10, 10, 1) == (10, 10)
+    assert grid_shape(10, 12, 3, grid=(2, 5)) == (2, 5)
+    mesh = fit_regular(np.zeros((37, 53, 3)), cell=8)
+    assert mesh.n_nodes == 6 * 8
+    assert mesh.positions[:, 0].max() == 53 and mesh.positions[:, 1].max() == 37
+
+
+# ----------------------------------------------------------------------
+# Quality on the samples
+
+@pytest.mark.parametrize("name", ["smooth", "astronaut", "camera", "chelsea", "coffee"])
+@pytest.mark.parametrize("cell", [16, 8])
+def test_samples_beat_the_same_size_raster(name, cell):
+    img = read_image(SAMPLES / f"{name}.png").pixels
+    mesh = fit_regular(img, cell=cell)
+    mesh_psnr = psnr(render(mesh), img)
+    base = psnr(baseline_raster(img, 3 * mesh.n_nodes), img)
+    assert mesh_psnr >= base, (mesh_psnr, base)
+    if name == "smooth" and cell == 16:
+        assert mesh_psnr >= 45.0
+
+
+# ----------------------------------------------------------------------
+# Validation
+
+@pytest.mark.parametrize("kw, match", [
+    (dict(cell=0), "cell"), (dict(cell=-4), "cell"), (dict(cell=0.5), "cell"),
+    (dict(cell=float("nan")), "cell"), (dict(cell=float("inf")), "cell"),
+    (dict(cell=True), "cell"), (dict(cell="16"), "cell"),
+    (dict(grid=(0, 3)), "grid"), (dict(grid=(3, -1)), "grid"), (dict(grid=(3,)), "grid"),
+    (dict(grid=(2.0, 3)), "grid"), (dict(grid=(21, 3)), "grid"), (dict(grid="23"), "grid"),
+    (dict(reg=-1e-4), "reg"), (dict(reg=float("nan")), "reg"),
+    (dict(smooth_sigma=-1), "smooth_sigma"), (dict(channels=("R", "G")), "channels"),
+    (dict(channels="RGB"), "channels"),
+])
+def test_bad_parameters_raise(kw, match):
+    with pytest.raises(ValueError, match=match):
+        fit_regular(np.zeros((20, 30, 3)), **kw)
+
+
+@pytest.mark.parametrize("pixels", [np.zeros((20, 30)), np.zeros((2, 20, 30, 3)),
+                                    np.zeros((0, 30, 3)), np.zeros((20, 30, 3), np.uint8),
+                                    [[[1, 2, 3]]], np.full((20, 30, 3), np.nan)],
+                         ids=["2d", "4d", "empty", "uint8", "list-of-ints", "nan"])
+def test_bad_pixels_raise(pixels):
+    with pytest.raises(ValueError, match="pixels"):
+        fit_regular(pixels)
+
+
+def test_nan_pixel_is_located():
+    img = np.zeros((20, 30, 3))
+    img[4, 7, 2] = np.inf
+    with pytest.raises(ValueError, match="row 4, column 7, channel 2"):
+        fit_regular(img)
+
+
+def test_fit_mesh_rejects_bad_input():
+    mesh = irregular_mesh()
+    with pytest.raises(ValueError, match="shape"):
+        fit_mesh(mesh, np.zeros((30, 41, 3)))
+    with pytest.raises(ValueError, match="shape"):
+        fit_mesh(mesh, np.zeros((30, 40, 1)))
+    with pytest.raises(ValueError, match="GradientMesh"):
+        fit_mesh("mesh", np.zeros((30, 40, 3)))
+    mv = mesh.copy()
+    mv.interpolant = "mv"
+    with pytest.raises(ValueError, match="cmv"):
+        fit_mesh(mv, np.zeros((30, 40, 3)))
+    broken = mesh.copy()
+    broken.positions[6] = [50.0, 10.0]
+    with pytest.raises(ValueError):
+        fit_mesh(broken, np.zeros((30, 40, 3)))
+
+
+def test_singular_unregularized_system_raises():
+    with pytest.raises(ValueError, match="singular"):
+        fit_regular(np.random.default_rng(9).random((6, 5, 1)), grid=(6, 5), reg=0.0)
+
+
+# ----------------------------------------------------------------------
+# Metrics
+
+def test_psnr_values_and_cap():
+    a = np.full((4, 5, 3), 0.25)
+    assert psnr(a, a) == PSNR_CAP == 200.0
+    assert psnr(a, a + 0.1) == pytest.approx(20.0)
+    assert psnr(a, a + 0.1, peak=255.0) == pytest.approx(20.0 + 20 * np.log10(255.0))
+    assert psnr(a, a + 1e-12) == PSNR_CAP            # 240 dB: capped, finite
+    assert rms255(a, a + 2 / 255) == pytest.approx(2.0)
+    with pytest.raises(ValueError, match="same shape"):
+        psnr(a, a[:, :4])
+
+
+def test_ssim():
+    rng = np.random.default_rng(10)
+    a = rng.random((32, 40, 3))
+    assert ssim(a, a) == pytest.approx(1.0)
+    assert ssim(a, rng.random((32, 40, 3))) < 0.2
+    assert ssim(a[:, :, 0], a[:, :, 0]) == pytest.approx(1.0)
+
+
+def test_baseline_size_rule():
+    assert baseline_size(256, 256, 867) == (29, 29)
+    assert baseline_size(100, 200, 5000) == (50, 100)
+    assert baseline_size(37, 53, 144) == (11, 13)    # 143 px beats 10 x 14 = 140
+    assert baseline_size(10, 1000, 50) == (1, 50)
+    assert baseline_size(1000, 10, 50) == (50, 1)
+    assert baseline_size(4, 4, 100) == (4, 4)
+    for h, w, n in [(37, 53, 144), (256, 320, 1000), (3, 500, 7), (9, 9, 80)]:
+        bh, bw = baseline_size(h, w, n)
+        assert bh * bw <= n and 1 <= bh <= h and 1 <= bw <= w
+    with pytest.raises(ValueError):
+        baseline_size(10, 10, 0)
+
+
+def test_baseline_raster():
+    rng = np.random.default_rng(11)
+    img = rng.random((40, 60, 3))
+    out = baseline_raster(img, 10 ** 6)                # no budget limit: the image itself
+    np.testing.assert_allclose(out, img, atol=1e-12)
+    const = np.full((40, 60, 1), 0.3)
+    np.testing.assert_allclose(baseline_raster(const, 24), const, atol=1e-12)
+    assert baseline_raster(img, 24).shape == img.shape
+    # Independent check of the rule: an exactly 4x smaller raster of block means.
+    blocks = img.reshape(10, 4, 15, 4, 3).mean(axis=(1, 3))
+    import cv2
+    expected = cv2.resize(blocks, (60, 40), interpolation=cv2.INTER_CUBIC)
+    np.testing.assert_allclose(baseline_raster(img, 150), expected, atol=1e-12)
+    with pytest.raises(ValueError):
+        baseline_raster(img, 0)
+    with pytest.raises(ValueError):
+        baseline_raster(img[:, :, 0], 10)
