@@ -6,6 +6,24 @@ coords
     Generalized barycentric coordinates: cubic mean value (CMV), mean value,
     Wachspress, and Warren's coordinates for convex polytopes and smooth
     convex curves.
+io
+    Reading and writing images (OpenImageIO).
+mesh
+    The gradient mesh data model and its JSON file format.
+fit
+    Least-squares fitting of node colours and gradients to an image.
+raster
+    Rendering a mesh at any resolution.
+simplify
+    Greedy CMV-scored simplification and threshold sweeps.
+metrics
+    PSNR, SSIM, RMS and the same-size raster baseline.
 """
 
+import os as _os
+
+from . import _numba_cache
+
 __version__ = "0.1.0"
+
+_numba_cache.refresh(_os.path.dirname(_os.path.abspath(__file__)))

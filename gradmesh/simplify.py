@@ -20,7 +20,8 @@ a threshold, which is exactly where a single run at that threshold stops.
 Costs are in 8-bit units (0-255 scale) of the image values: RMS over the
 face's pixels and channels (default), the maximum, or the 95th percentile.
 Faces covering more than ``cap`` pixel centres are scored on ``cap`` evenly
-spaced pixels in raster order (default 256).
+spaced pixels in raster order (default 128); no face gets more than
+``max_corners`` corners (default 24).
 """
 
 from __future__ import annotations
@@ -39,8 +40,8 @@ REMOVE, STRAIGHTEN = 0, 1
 METRICS = {"rms": K.RMS, "max": K.MAX, "p95": K.P95}
 KINDS = {"cmv": CMV, "mv": MV, "wachspress": WACHSPRESS}
 SCHEDULES = ("interleaved", "sequential")
-DEFAULT_CAP = 256
-DEFAULT_MAX_CORNERS = 64
+DEFAULT_CAP = 128
+DEFAULT_MAX_CORNERS = 24
 
 
 @dataclass

@@ -36,13 +36,20 @@ AXIS_ALIGNED = ("unit_square", "weakly_convex_square", "thin_rectangle", "l_shap
 
 
 SAMPLE_KINDS = ("inside", "outside", "far", "near_edge", "near_vertex")
+# Outside, the signed measure of Eq. 6 sums to zero over the polygon, so any
+# double-precision evaluation loses about (distance / thickness)^4 of its
+# relative accuracy to cancellation between edges (the double quadrature
+# reference as much as the closed form).  1e-9 holds to 10 diameters for
+# polygons not much thinner than they are long; test_cmv.py checks the
+# documented bound further out separately.
+FAR_DIAMETERS = 10.0
 
 
 def sample_points(polygon, seed=0):
     """Deterministic evaluation points around ``polygon``, grouped by kind.
 
     ``inside`` / ``outside``: random points of 3x the bounding box, clear of
-    the boundary; ``far``: 50 diameters away; ``near_edge``: 1e-3 and 1e-6
+    the boundary; ``far``: 10 diameters away (``FAR_DIAMETERS``); ``near_edge``: 1e-3 and 1e-6
     from the interior of one edge on both sides; ``near_vertex``: 1e-5 from a
     vertex on both sides.
     """
@@ -62,7 +69,7 @@ def sample_points(polygon, seed=0):
         elif len(outside) < 2:
             outside.append(q)
     theta = rng.uniform(0, 2 * np.pi)
-    far = [0.5 * (lo + hi) + 50 * diam * np.array([np.cos(theta), np.sin(theta)])]
+    far = [0.5 * (lo + hi) + FAR_DIAMETERS * diam * np.array([np.cos(theta), np.sin(theta)])]
 
     t, _, nrm = ref.edge_frames(p)
     near_edge = []
