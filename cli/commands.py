@@ -6,7 +6,7 @@ import os
 import time
 
 # Preset: (cell size, simplification threshold in 8-bit RMS units).
-PRESETS = {"fast": (16.0, 4.0), "balanced": (12.0, 2.0), "quality": (8.0, 1.0)}
+PRESETS = {"fast": (16.0, 8.0), "balanced": (8.0, 4.0), "quality": (4.0, 2.0)}
 
 
 def _size(path: str) -> str:
