@@ -23,7 +23,7 @@ import numpy as np
 from numba import njit, prange
 
 from ._scan import polygon_pixels, polygon_spans, span_capacity
-from .coords._cmv_kernels import cmv_point, edge_frames, node_weights_from_coords
+from .coords._cmv_kernels import MOM_COLS, cmv_point, edge_frames, node_weights_from_coords
 
 
 @njit(cache=True, error_model="numpy")
@@ -39,7 +39,7 @@ def _pixel_weights(poly, pix, width):
     tau, nrm, elen = edge_frames(poly)
     ux = np.empty(n)
     uy = np.empty(n)
-    mom = np.empty((n, 9))
+    mom = np.empty((n, MOM_COLS))
     c = np.empty((5, 1, n))
     out = np.empty((m, n, 3))
     for p in range(m):

@@ -10,7 +10,7 @@ matching node indices; ``tau, nrm, elen`` the per-corner edge frames of
 import numpy as np
 from numba import njit, prange
 
-from .coords._cmv_kernels import cmv_point, edge_frames, node_weights_from_coords
+from .coords._cmv_kernels import MOM_COLS, cmv_point, edge_frames, node_weights_from_coords
 from .coords._polygon_kernels import (mean_value_point, wachspress_corners,
                                       wachspress_point)
 
@@ -38,7 +38,7 @@ def face_frames(corners, offsets):
 @njit(cache=True, error_model="numpy")
 def make_scratch(maxn):
     """Per-thread scratch for ``interpolate_point`` on faces of up to ``maxn`` corners."""
-    return (np.empty(maxn), np.empty(maxn), np.empty((maxn, 9)), np.empty((5, 1, maxn)),
+    return (np.empty(maxn), np.empty(maxn), np.empty((maxn, MOM_COLS)), np.empty((5, 1, maxn)),
             np.empty((1, maxn, 3)), np.empty(maxn), np.empty(maxn + 1), np.empty(maxn + 1))
 
 

@@ -47,6 +47,11 @@ FAR8 = 6.0
 FAR6 = 16.0
 
 
+# Columns of the per-point scratch ``mom`` that cmv_point needs (callers
+# allocate ``np.empty((n, MOM_COLS))``).
+MOM_COLS = 10
+
+
 def _gauss01(k):
     x, w = np.polynomial.legendre.leggauss(k)
     return 0.5 * (x + 1.0), 0.5 * w
@@ -177,7 +182,7 @@ def cmv_point(poly, tau, nrm, elen, vx, vy, ux, uy, mom, a, bm, bp, cm, cp, p):
     """CMV coordinates of one point into row ``p`` of ``a, bm, bp, cm, cp`` (each ``(m, n)``).
 
     ``tau``/``nrm`` are unit edge directions and outward normals, ``elen`` the
-    edge lengths; ``ux, uy, mom`` are scratch of shapes (n,), (n,), (n, 9).
+    edge lengths; ``ux, uy, mom`` are scratch of shapes (n,), (n,), (n, MOM_COLS).
     """
     n = poly.shape[0]
     for i in range(n):
@@ -223,7 +228,20 @@ def cmv_point(poly, tau, nrm, elen, vx, vy, ux, uy, mom, a, bm, bp, cm, cp, p):
         if abs(w) <= SNAP and s0 < 0.0 < s1:
             _boundary(n, i, -s0 / (s1 - s0), elen[i], a, bm, bp, p)
             return
-        K0, K1, K2, T1, T2, T3 = _edge_moments(s0, s1, w, rad[i], rad[j], irad[i], irad[j])
+        # Moments are taken from the end nearer the point: near a vertex the
+        # edge basis functions vanishing there are then polynomials without
+        # constant terms in t, instead of differences of huge nearly equal
+        # moments.  Walking the edge backwards flips tau and sigma; omega and
+        # the measure stay.
+        if d1 < d0:
+            tx = -tx
+            ty = -ty
+            s0, s1 = -s1, -s0
+            K0, K1, K2, T1, T2, T3 = _edge_moments(s0, s1, w, rad[j], rad[i], irad[j], irad[i])
+            mom[i, 9] = 1.0
+        else:
+            K0, K1, K2, T1, T2, T3 = _edge_moments(s0, s1, w, rad[i], rad[j], irad[i], irad[j])
+            mom[i, 9] = 0.0
         mom[i, 0] = s0
         mom[i, 1] = s1 - s0
         mom[i, 2] = w
@@ -252,7 +270,10 @@ def cmv_point(poly, tau, nrm, elen, vx, vy, ux, uy, mom, a, bm, bp, cm, cp, p):
         T1 = mom[i, 4]
         T2 = mom[i, 5]
         T3 = mom[i, 6]
+        rev = mom[i, 9] != 0.0
         rt = rx * tau[i, 0] + ry * tau[i, 1]
+        if rev:
+            rt = -rt
         rn = rx * nrm[i, 0] + ry * nrm[i, 1]
         # Coefficient of a datum = int (l0 + l1 t) G(t) - 3 rho0 F(t) dmu,
         # F its edge profile, G = 3F - (sigma / L) dF/dt - omega h.
@@ -268,12 +289,30 @@ def cmv_point(poly, tau, nrm, elen, vx, vy, ux, uy, mom, a, bm, bp, cm, cp, p):
         F1 = r3 * T1
         F2 = r3 * T2
         F3 = r3 * T3
-        a[p, i] += 3.0 * P0 + 6.0 * be * P1 - (3.0 + 6.0 * be) * P2 - F0 + 3.0 * F2 - 2.0 * F3
-        a[p, j] += -6.0 * be * P1 + (3.0 + 6.0 * be) * P2 - 3.0 * F2 + 2.0 * F3
-        bp[p, i] += L * (-be * P0 + (2.0 + 4.0 * be) * P1 - (2.0 + 3.0 * be) * P2 - F1 + 2.0 * F2 - F3)
-        bm[p, j] += L * (-2.0 * be * P1 + (1.0 + 3.0 * be) * P2 - F2 + F3)
-        cp[p, i] -= w * (P0 - P1)
-        cm[p, j] -= w * P1
+        # Value, derivative (along the walk) and normal derivative at the
+        # start (s) and end (e) of the walk.
+        vs = 3.0 * P0 + 6.0 * be * P1 - (3.0 + 6.0 * be) * P2 - F0 + 3.0 * F2 - 2.0 * F3
+        ve = -6.0 * be * P1 + (3.0 + 6.0 * be) * P2 - 3.0 * F2 + 2.0 * F3
+        ds = L * (-be * P0 + (2.0 + 4.0 * be) * P1 - (2.0 + 3.0 * be) * P2 - F1 + 2.0 * F2 - F3)
+        de = L * (-2.0 * be * P1 + (1.0 + 3.0 * be) * P2 - F2 + F3)
+        hs = -w * (P0 - P1)
+        he = -w * P1
+        if rev:
+            # Walking j -> i: the derivative at j towards i is f-_j, the one at
+            # i towards j is f+_i; the normal data swap the same way.
+            a[p, j] += vs
+            a[p, i] += ve
+            bm[p, j] += ds
+            bp[p, i] += de
+            cm[p, j] += hs
+            cp[p, i] += he
+        else:
+            a[p, i] += vs
+            a[p, j] += ve
+            bp[p, i] += ds
+            bm[p, j] += de
+            cp[p, i] += hs
+            cm[p, j] += he
     # Derivative data carry a length unit: undo the per-point scaling by R.
     for i in range(n):
         bm[p, i] *= R
@@ -311,7 +350,7 @@ def cmv_coordinates_kernel(poly, pts, a, bm, bp, cm, cp):
     for blk in prange(nblocks):
         ux = np.empty(n)
         uy = np.empty(n)
-        mom = np.empty((n, 9))
+        mom = np.empty((n, MOM_COLS))
         for p in range(blk * BLOCK, min(m, (blk + 1) * BLOCK)):
             cmv_point(poly, tau, nrm, elen, pts[p, 0], pts[p, 1], ux, uy, mom, a, bm, bp, cm, cp, p)
 
@@ -342,7 +381,7 @@ def cmv_node_weights_kernel(poly, pts, out):
     for blk in prange(nblocks):
         ux = np.empty(n)
         uy = np.empty(n)
-        mom = np.empty((n, 9))
+        mom = np.empty((n, MOM_COLS))
         c = np.empty((5, 1, n))
         for p in range(blk * BLOCK, min(m, (blk + 1) * BLOCK)):
             cmv_point(poly, tau, nrm, elen, pts[p, 0], pts[p, 1], ux, uy, mom, c[0], c[1], c[2], c[3], c[4], 0)
