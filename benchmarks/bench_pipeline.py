@@ -146,6 +146,45 @@ def timing_table(repeat: int, skip_large: bool) -> None:
               f"{r['extra_mem']:8.2f}x {r['psnr']:8.2f}")
 
 
+def render_table(repeat: int, skip_large: bool) -> None:
+    """Render time of regular and adaptive meshes, 1 thread and all threads."""
+    import numba
+
+    from gradmesh.fit import fit_regular
+    from gradmesh.raster import render
+    from gradmesh.simplify import simplify
+
+    sizes = ["astronaut", "1024"] + ([] if skip_large else ["2048"])
+    meshes = []
+    for kind in sizes:
+        img = make_image(kind)
+        mesh = fit_regular(img)
+        meshes.append((f"{kind} regular", mesh))
+        if kind == "astronaut":
+            meshes.append(("astronaut adaptive t=8", simplify(mesh, img, 8.0)[0].mesh))
+    render(meshes[0][1], scale=0.1)  # load the compiled kernels
+    threads = numba.config.NUMBA_NUM_THREADS
+    print(f"render (CMV), best of {repeat}; MP/s = output megapixels per second")
+    print(f"{'mesh':>24s} {'nodes':>6s} {'faces':>6s} {'corners':>7s} {'scale':>5s} {'output':>10s} "
+          f"{'1 thread s':>10s} {f'{threads} threads s':>11s} {'MP/s':>6s}")
+    for name, mesh in meshes:
+        corners = max(len(f) for f in mesh.faces)
+        for scale in (1.0, 2.0):
+            row = []
+            for th in (1, threads):
+                numba.set_num_threads(th)
+                best = float("inf")
+                for _ in range(repeat):
+                    t = time.perf_counter()
+                    out = render(mesh, scale=scale)
+                    best = min(best, time.perf_counter() - t)
+                row.append(best)
+            numba.set_num_threads(threads)
+            h, w = out.shape[:2]
+            print(f"{name:>24s} {mesh.n_nodes:6d} {mesh.n_faces:6d} {corners:7d} {scale:5g} "
+                  f"{f'{w}x{h}':>10s} {row[0]:10.3f} {row[1]:11.3f} {h * w / 1e6 / row[1]:6.2f}")
+
+
 def psnr_table() -> None:
     from gradmesh.fit import fit_regular
     from gradmesh.io import read_image
@@ -188,6 +227,7 @@ def main() -> None:
         print(f"numba compile of the fit kernels (cold cache): {cold:.1f} s; "
               f"load from cache: {cached:.2f} s")
     timing_table(a.repeat, a.skip_large)
+    render_table(a.repeat, a.skip_large)
     psnr_table()
 
 

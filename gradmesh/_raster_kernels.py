@@ -11,6 +11,7 @@ import numpy as np
 from numba import njit, prange
 
 from .coords._cmv_kernels import MOM_COLS, cmv_point, edge_frames, node_weights_from_coords
+from ._scan import polygon_spans, span_capacity
 from .coords._polygon_kernels import (mean_value_point, wachspress_corners,
                                       wachspress_point)
 
@@ -75,25 +76,33 @@ def interpolate_point(kind, poly, tau, nrm, elen, wcor, nodes, colors, gradients
 
 
 @njit(cache=True, error_model="numpy", parallel=True)
-def render_kernel(fmap, corners, offsets, nodes, tau, nrm, elen, wcor, colors, gradients,
-                  sx, sy, kind, out):
-    """Interpolate every pixel of ``out (H, W, k)`` inside the face ``fmap`` names.
+def render_kernel(corners, offsets, nodes, tau, nrm, elen, wcor, colors, gradients, sx, sy, kind,
+                  out):
+    """Interpolate the pixels of ``out (H, W, k)`` face by face.
 
-    ``colors (N, k)``, ``gradients (N, k, 2)``; pixels with ``fmap < 0`` get 0.
+    ``colors (N, k)``, ``gradients (N, k, 2)``.  Each face's pixels come from
+    the same scanline rule as the face map, so faces write disjoint pixels
+    and run in parallel; the face's arrays are sliced once per face, not per
+    pixel (slicing shared arrays per pixel costs reference-count traffic
+    that also stops the threads from scaling).  Pixels of no face are left
+    as they are.
     """
     H, W, k = out.shape
-    maxn = 0
-    for f in range(offsets.shape[0] - 1):
-        maxn = max(maxn, offsets[f + 1] - offsets[f])
-    for r in prange(H):
-        scratch = make_scratch(maxn)
-        y = (r + 0.5) / sy
-        for col in range(W):
-            f = fmap[r, col]
-            if f < 0:
-                out[r, col, :] = 0.0
-                continue
-            lo, hi = offsets[f], offsets[f + 1]
-            interpolate_point(kind, corners[lo:hi], tau[lo:hi], nrm[lo:hi], elen[lo:hi],
-                              wcor[lo:hi], nodes[lo:hi], colors, gradients, (col + 0.5) / sx, y,
-                              scratch, out[r, col])
+    for f in prange(offsets.shape[0] - 1):
+        lo, hi = offsets[f], offsets[f + 1]
+        n = hi - lo
+        poly = corners[lo:hi]
+        ftau, fnrm, felen, fwcor, fnodes = tau[lo:hi], nrm[lo:hi], elen[lo:hi], wcor[lo:hi], nodes[lo:hi]
+        ys = poly[:, 1].copy()
+        spans = np.empty((span_capacity(ys, n, sy), 3), np.int64)
+        ns = polygon_spans(poly[:, 0].copy(), ys, sx, sy, H, W, spans)
+        scratch = make_scratch(n)
+        vals = np.empty(k)
+        for q in range(ns):
+            r = spans[q, 0]
+            y = (r + 0.5) / sy
+            for col in range(spans[q, 1], spans[q, 2]):
+                interpolate_point(kind, poly, ftau, fnrm, felen, fwcor, fnodes, colors, gradients,
+                                  (col + 0.5) / sx, y, scratch, vals)
+                for ch in range(k):
+                    out[r, col, ch] = vals[ch]

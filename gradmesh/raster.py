@@ -82,12 +82,11 @@ def render(mesh: GradientMesh, scale: float | None = None, width: int | None = N
         Interpolated colours, not clipped (clip before quantizing).
     """
     h, w = output_size(mesh, scale, width)
-    fmap = pixel_faces(mesh, h, w)
     flat, offsets = mesh.flat_faces()
     corners = np.ascontiguousarray(mesh.positions[flat])
     tau, nrm, elen, wcor = K.face_frames(corners, offsets)
-    out = np.empty((h, w, mesh.n_channels))
-    K.render_kernel(fmap, corners, offsets, flat, tau, nrm, elen, wcor,
+    out = np.zeros((h, w, mesh.n_channels))
+    K.render_kernel(corners, offsets, flat, tau, nrm, elen, wcor,
                     np.ascontiguousarray(mesh.colors), np.ascontiguousarray(mesh.gradients),
                     w / mesh.width, h / mesh.height, _KINDS[mesh.interpolant], out)
     return out
