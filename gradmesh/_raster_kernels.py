@@ -10,7 +10,8 @@ matching node indices; ``tau, nrm, elen`` the per-corner edge frames of
 import numpy as np
 from numba import njit, prange
 
-from .coords._cmv_kernels import MOM_COLS, cmv_point, edge_frames, node_weights_from_coords
+from .coords._cmv_kernels import (MOM_COLS, cmv_node_weights_block, cmv_point, edge_frames,
+                                  node_weights_from_coords)
 from ._scan import polygon_spans, span_capacity
 from .coords._polygon_kernels import (mean_value_point, wachspress_corners,
                                       wachspress_point)
@@ -75,19 +76,59 @@ def interpolate_point(kind, poly, tau, nrm, elen, wcor, nodes, colors, gradients
             out[ch] += c[0, 0, i] * colors[v, ch]
 
 
+# Points per call of face_values: enough for the batched CMV kernel to pay
+# off, small enough that the (CHUNK, n, 3) weights stay in cache.
+CHUNK = 256
+
+
+@njit(cache=True, error_model="numpy")
+def face_values(kind, poly, tau, nrm, elen, wcor, nodes, colors, gradients, xs, ys, scratch,
+                wbuf, out):
+    """Interpolated colours ``out[p] (k,)`` at ``(xs[p], ys[p])``, all in one face.
+
+    CMV goes through the batched kernel (``wbuf`` is ``(>= m, n, 3)``
+    scratch); MV and Wachspress point by point.
+    """
+    m = xs.shape[0]
+    k = out.shape[1]
+    if kind != CMV:
+        for p in range(m):
+            interpolate_point(kind, poly, tau, nrm, elen, wcor, nodes, colors, gradients,
+                              xs[p], ys[p], scratch, out[p])
+        return
+    n = poly.shape[0]
+    cmv_node_weights_block(poly, tau, nrm, elen, xs, ys, wbuf)
+    for p in range(m):
+        for ch in range(k):
+            out[p, ch] = 0.0
+        for i in range(n):
+            v = nodes[i]
+            for ch in range(k):
+                out[p, ch] += (wbuf[p, i, 0] * colors[v, ch] + wbuf[p, i, 1] * gradients[v, ch, 0]
+                               + wbuf[p, i, 2] * gradients[v, ch, 1])
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _flush(kind, poly, tau, nrm, elen, wcor, nodes, colors, gradients, px, py, pix, m, scratch,
+           wbuf, vals, out):
+    face_values(kind, poly, tau, nrm, elen, wcor, nodes, colors, gradients, px[:m], py[:m],
+                scratch, wbuf, vals)
+    for p in range(m):
+        for ch in range(out.shape[1]):
+            out[pix[p], ch] = vals[p, ch]
+
+
 @njit(cache=True, error_model="numpy", parallel=True)
 def render_kernel(corners, offsets, nodes, tau, nrm, elen, wcor, colors, gradients, sx, sy, kind,
-                  out):
-    """Interpolate the pixels of ``out (H, W, k)`` face by face.
+                  height, width, out):
+    """Interpolate the pixels of ``out (height * width, k)`` face by face.
 
     ``colors (N, k)``, ``gradients (N, k, 2)``.  Each face's pixels come from
     the same scanline rule as the face map, so faces write disjoint pixels
-    and run in parallel; the face's arrays are sliced once per face, not per
-    pixel (slicing shared arrays per pixel costs reference-count traffic
-    that also stops the threads from scaling).  Pixels of no face are left
-    as they are.
+    and run in parallel; the face's arrays are sliced once per face, and its
+    pixels go to the batched kernel CHUNK at a time.  Pixels of no face are
+    left as they are.
     """
-    H, W, k = out.shape
     for f in prange(offsets.shape[0] - 1):
         lo, hi = offsets[f], offsets[f + 1]
         n = hi - lo
@@ -95,14 +136,26 @@ def render_kernel(corners, offsets, nodes, tau, nrm, elen, wcor, colors, gradien
         ftau, fnrm, felen, fwcor, fnodes = tau[lo:hi], nrm[lo:hi], elen[lo:hi], wcor[lo:hi], nodes[lo:hi]
         ys = poly[:, 1].copy()
         spans = np.empty((span_capacity(ys, n, sy), 3), np.int64)
-        ns = polygon_spans(poly[:, 0].copy(), ys, sx, sy, H, W, spans)
+        ns = polygon_spans(poly[:, 0].copy(), ys, sx, sy, height, width, spans)
         scratch = make_scratch(n)
-        vals = np.empty(k)
+        px = np.empty(CHUNK)
+        py = np.empty(CHUNK)
+        pix = np.empty(CHUNK, np.int64)
+        wbuf = np.empty((CHUNK, n, 3))
+        vals = np.empty((CHUNK, out.shape[1]))
+        m = 0
         for q in range(ns):
             r = spans[q, 0]
             y = (r + 0.5) / sy
             for col in range(spans[q, 1], spans[q, 2]):
-                interpolate_point(kind, poly, ftau, fnrm, felen, fwcor, fnodes, colors, gradients,
-                                  (col + 0.5) / sx, y, scratch, vals)
-                for ch in range(k):
-                    out[r, col, ch] = vals[ch]
+                px[m] = (col + 0.5) / sx
+                py[m] = y
+                pix[m] = r * width + col
+                m += 1
+                if m == CHUNK:
+                    _flush(kind, poly, ftau, fnrm, felen, fwcor, fnodes, colors, gradients, px, py,
+                           pix, m, scratch, wbuf, vals, out)
+                    m = 0
+        if m > 0:
+            _flush(kind, poly, ftau, fnrm, felen, fwcor, fnodes, colors, gradients, px, py, pix, m,
+                   scratch, wbuf, vals, out)

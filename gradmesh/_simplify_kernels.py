@@ -3,7 +3,7 @@
 import numpy as np
 from numba import njit, prange
 
-from ._raster_kernels import WACHSPRESS, interpolate_point, make_scratch
+from ._raster_kernels import CHUNK, WACHSPRESS, face_values, make_scratch
 from ._scan import polygon_pixels
 from .coords._cmv_kernels import edge_frames
 from .coords._polygon_kernels import wachspress_corners
@@ -40,22 +40,33 @@ def face_costs(offsets, loops, positions, colors, gradients, image, kind, metric
             out[j] = 0.0
             continue
         scratch = make_scratch(n)
-        vals = np.empty(k)
+        px = np.empty(CHUNK)
+        py = np.empty(CHUNK)
+        qs = np.empty(CHUNK, np.int64)
+        wbuf = np.empty((CHUNK, n, 3))
+        vals = np.empty((CHUNK, k))
         errs = np.empty(take * k if metric == P95 else 0)
         acc = 0.0
         worst = 0.0
-        for s in range(take):
-            q = pix[s if take == cnt else int((s + 0.5) * cnt / take)]
-            r = q // W
-            c = q - r * W
-            interpolate_point(kind, poly, tau, nrm, elen, wcor, nodes, colors, gradients,
-                              c + 0.5, r + 0.5, scratch, vals)
-            for ch in range(k):
-                d = abs(vals[ch] - image[r, c, ch]) * 255.0
-                acc += d * d
-                worst = max(worst, d)
-                if metric == P95:
-                    errs[s * k + ch] = d
+        for s0 in range(0, take, CHUNK):
+            m = min(CHUNK, take - s0)
+            for s in range(m):
+                q = pix[s0 + s if take == cnt else int((s0 + s + 0.5) * cnt / take)]
+                r = q // W
+                qs[s] = q
+                px[s] = q - r * W + 0.5
+                py[s] = r + 0.5
+            face_values(kind, poly, tau, nrm, elen, wcor, nodes, colors, gradients, px[:m], py[:m],
+                        scratch, wbuf, vals)
+            for s in range(m):
+                r = qs[s] // W
+                c = qs[s] - r * W
+                for ch in range(k):
+                    d = abs(vals[s, ch] - image[r, c, ch]) * 255.0
+                    acc += d * d
+                    worst = max(worst, d)
+                    if metric == P95:
+                        errs[(s0 + s) * k + ch] = d
         if metric == RMS:
             out[j] = np.sqrt(acc / (take * k))
         elif metric == MAX:

@@ -85,11 +85,11 @@ def render(mesh: GradientMesh, scale: float | None = None, width: int | None = N
     flat, offsets = mesh.flat_faces()
     corners = np.ascontiguousarray(mesh.positions[flat])
     tau, nrm, elen, wcor = K.face_frames(corners, offsets)
-    out = np.zeros((h, w, mesh.n_channels))
+    out = np.zeros((h * w, mesh.n_channels))
     K.render_kernel(corners, offsets, flat, tau, nrm, elen, wcor,
                     np.ascontiguousarray(mesh.colors), np.ascontiguousarray(mesh.gradients),
-                    w / mesh.width, h / mesh.height, _KINDS[mesh.interpolant], out)
-    return out
+                    w / mesh.width, h / mesh.height, _KINDS[mesh.interpolant], h, w, out)
+    return out.reshape(h, w, mesh.n_channels)
 
 
 def draw_wireframe(image: np.ndarray, mesh: GradientMesh, color=None) -> np.ndarray:
