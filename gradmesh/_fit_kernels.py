@@ -23,7 +23,7 @@ import numpy as np
 from numba import njit, prange
 
 from ._scan import polygon_pixels, polygon_spans, span_capacity
-from .coords._cmv_kernels import MOM_COLS, cmv_point, edge_frames, node_weights_from_coords
+from .coords._cmv_kernels import cmv_node_weights_block, edge_frames
 
 
 @njit(cache=True, error_model="numpy")
@@ -37,16 +37,11 @@ def _pixel_weights(poly, pix, width):
     n = poly.shape[0]
     m = pix.shape[0]
     tau, nrm, elen = edge_frames(poly)
-    ux = np.empty(n)
-    uy = np.empty(n)
-    mom = np.empty((n, MOM_COLS))
-    c = np.empty((5, 1, n))
+    rows = pix // width
+    xs = (pix - rows * width) + 0.5
+    ys = rows + 0.5
     out = np.empty((m, n, 3))
-    for p in range(m):
-        r = pix[p] // width
-        x = pix[p] - r * width + 0.5
-        cmv_point(poly, tau, nrm, elen, x, r + 0.5, ux, uy, mom, c[0], c[1], c[2], c[3], c[4], 0)
-        node_weights_from_coords(n, tau, nrm, c, out, p)
+    cmv_node_weights_block(poly, tau, nrm, elen, xs, ys, out)
     return out.reshape((m, 3 * n))
 
 
