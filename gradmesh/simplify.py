@@ -169,14 +169,11 @@ class Simplifier:
         edges = set()
         for f in fids:
             loop = st.faces[f]
-            for i in range(len(loop)):
-                edges.add((loop[i - 1], loop[i]))
-        succ = {}
-        for a, b in edges:
-            if (b, a) not in edges:
-                if a in succ:
-                    return None  # the union pinches at a: not a simple loop
-                succ[a] = b
+            edges.update(zip(loop[-1:] + loop[:-1], loop))
+        kept = [(a, b) for a, b in edges if (b, a) not in edges]
+        succ = dict(kept)
+        if len(succ) != len(kept):
+            return None  # the union pinches at a node: not a simple loop
         if not succ:
             return None
         start = min(succ)
@@ -240,15 +237,23 @@ class Simplifier:
         a, b = sorted(nbrs)
         xy = self.xy
         pa, pb = xy[a], xy[b]
+        xlo, xhi = min(pa[0], pb[0]), max(pa[0], pb[0])
+        ylo, yhi = min(pa[1], pb[1]), max(pa[1], pb[1])
         loops = []
         for f in fids:
             loop = [u for u in st.faces[f] if u != v]
             if len(loop) < 3 or _shoelace(xy, loop) <= 0:
                 return None
-            # The new edge ab must not touch any edge of the face not at a or b.
-            for i in range(len(loop)):
-                c, d = loop[i - 1], loop[i]
-                if c != a and c != b and d != a and d != b and _seg_touch(pa, pb, xy[c], xy[d]):
+            # The new edge ab must not touch any edge of the face not at a or b
+            # (a bounding-box test first: most edges are far from ab).
+            for c, d in zip(loop[-1:] + loop[:-1], loop):
+                if c == a or c == b or d == a or d == b:
+                    continue
+                pc, pd = xy[c], xy[d]
+                if (max(pc[0], pd[0]) < xlo or min(pc[0], pd[0]) > xhi
+                        or max(pc[1], pd[1]) < ylo or min(pc[1], pd[1]) > yhi):
+                    continue
+                if _seg_touch(pa, pb, pc, pd):
                     return None
             loops.append(_canonical(loop))
         return loops, fids
