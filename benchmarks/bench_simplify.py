@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import argparse
 import glob
-import math
 import os
 import time
 
@@ -26,12 +25,9 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 
 def regular_like(pixels, nodes):
     """A regular mesh fitted with about ``nodes`` nodes, the image's aspect ratio."""
-    from gradmesh.fit import fit_regular
+    from gradmesh.fit import fit_regular, grid_for_nodes
 
-    h, w = pixels.shape[:2]
-    cols = max(1, round(math.sqrt(nodes * w / h)) - 1)
-    rows = max(1, round(nodes / (cols + 1)) - 1)
-    return fit_regular(pixels, grid=(min(rows, h), min(cols, w)))
+    return fit_regular(pixels, grid=grid_for_nodes(pixels.shape[0], pixels.shape[1], nodes))
 
 
 def large_image():

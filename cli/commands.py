@@ -91,6 +91,7 @@ def simplify_sweep(args) -> None:
     import io as _io
 
     from gradmesh._atomic import atomic_write
+    from gradmesh.fit import fit_regular, grid_for_nodes
     from gradmesh.io import read_image
     from gradmesh.mesh import GradientMesh
     from gradmesh.metrics import psnr, ssim
@@ -122,6 +123,13 @@ def simplify_sweep(args) -> None:
                      "psnr": round(psnr(img, image.pixels), 4),
                      "ssim": round(ssim(img, image.pixels), 5), "seconds": round(s.seconds, 3)})
         renders.append((s, text, img))
+    # The regular mesh of the same size is the curve to beat.
+    h, w = image.pixels.shape[:2]
+    regular = []
+    for r in rows:
+        m = fit_regular(image.pixels, grid=grid_for_nodes(h, w, max(4, r["nodes"])),
+                        channels=image.channels)
+        regular.append((m.n_scalars, psnr(render(m), image.pixels)))
     for s, text, img in renders:
         name = f"t{s.threshold:g}"
         with atomic_write(os.path.join(args.out_dir, f"mesh_{name}.json"), "w") as f:
@@ -134,7 +142,7 @@ def simplify_sweep(args) -> None:
     writer.writerows(rows)
     with atomic_write(os.path.join(args.out_dir, "sweep.csv"), "w") as f:
         f.write(buf.getvalue())
-    plot_rate_distortion(rows, os.path.join(args.out_dir, "sweep.png"))
+    plot_rate_distortion(rows, os.path.join(args.out_dir, "sweep.png"), baseline=regular)
     print(f"{'threshold':>9s} {'nodes':>7s} {'faces':>7s} {'scalars':>8s} {'bytes':>9s} "
           f"{'PSNR':>7s} {'SSIM':>7s} {'s':>7s}")
     for r in rows:

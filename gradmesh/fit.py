@@ -115,6 +115,19 @@ def grid_shape(height: int, width: int, cell: float = DEFAULT_CELL,
     return max(1, round(height / cell)), max(1, round(width / cell))
 
 
+def grid_for_nodes(height: int, width: int, nodes: int) -> tuple[int, int]:
+    """Cell rows and columns of a regular grid with about ``nodes`` nodes.
+
+    The cells keep the image's aspect ratio; used to compare an adaptive mesh
+    with a regular one of the same size.
+    """
+    if nodes < 4:
+        raise ValueError(f"a grid has at least 4 nodes, got {nodes}")
+    cols = max(1, round(math.sqrt(nodes * width / height)) - 1)
+    rows = max(1, round(nodes / (cols + 1)) - 1)
+    return min(rows, height), min(cols, width)
+
+
 def fit_regular(pixels, cell: float = DEFAULT_CELL, grid: tuple[int, int] | None = None,
                 reg: float = DEFAULT_REG, smooth_sigma: float = DEFAULT_SMOOTH_SIGMA,
                 channels: Sequence[str] | None = None,
