@@ -406,3 +406,22 @@ def test_baseline_raster():
         baseline_raster(img, 0)
     with pytest.raises(ValueError):
         baseline_raster(img[:, :, 0], 10)
+
+
+@pytest.mark.parametrize("h,w,nodes", [(256, 256, 900), (1024, 512, 5000), (40, 300, 64), (10, 10, 4)])
+def test_grid_for_nodes_is_close_and_keeps_aspect(h, w, nodes):
+    from gradmesh.fit import grid_for_nodes
+
+    rows, cols = grid_for_nodes(h, w, nodes)
+    got = (rows + 1) * (cols + 1)
+    assert abs(got - nodes) <= 0.25 * nodes + 2 * (rows + cols + 2)
+    assert 1 <= rows <= h and 1 <= cols <= w
+    if nodes >= 64:
+        assert abs(np.log((w / cols) / (h / rows))) < 0.5  # cells roughly square
+
+
+def test_grid_for_nodes_rejects_too_few():
+    from gradmesh.fit import grid_for_nodes
+
+    with pytest.raises(ValueError, match="at least 4"):
+        grid_for_nodes(10, 10, 3)
