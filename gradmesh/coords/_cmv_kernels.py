@@ -205,6 +205,39 @@ def _first_row_inverse(A00, A01, A02, A11, A12, A22):
     return y0 * d0, y1 * d1, y2 * d2
 
 
+@njit(cache=True, error_model="numpy", inline="always")
+def _edge_coefficients(rho0, rt, rn, w, s0, L, T0, T1, T2, T3):
+    """One edge's share of the coordinates of its six data.
+
+    ``rho0, rt, rn``: first row of A^{-1} in the edge frame (rt along the
+    walk); ``s0, L, w``: the walk's start, length and omega; ``T_k`` its t
+    moments.  The coefficient of a datum is
+    ``int (l0 + l1 t) G(t) - 3 rho0 F(t) dmu`` with F its edge profile and
+    G = 3F - (sigma / L) dF/dt - omega h.  Returns the value, derivative
+    (along the walk) and normal-derivative coefficients at the start (s) and
+    end (e) of the walk: ``vs, ve, ds, de, hs, he``.
+    """
+    l0 = 3.0 * rho0 + rn * w + rt * s0
+    l1 = rt * L
+    r3 = 3.0 * rho0
+    be = s0 / L
+    # int t^k (l0 + l1 t) dmu for the G part, int t^k dmu for the F part.
+    P0 = l0 * T0 + l1 * T1
+    P1 = l0 * T1 + l1 * T2
+    P2 = l0 * T2 + l1 * T3
+    F0 = r3 * T0
+    F1 = r3 * T1
+    F2 = r3 * T2
+    F3 = r3 * T3
+    vs = 3.0 * P0 + 6.0 * be * P1 - (3.0 + 6.0 * be) * P2 - F0 + 3.0 * F2 - 2.0 * F3
+    ve = -6.0 * be * P1 + (3.0 + 6.0 * be) * P2 - 3.0 * F2 + 2.0 * F3
+    ds = L * (-be * P0 + (2.0 + 4.0 * be) * P1 - (2.0 + 3.0 * be) * P2 - F1 + 2.0 * F2 - F3)
+    de = L * (-2.0 * be * P1 + (1.0 + 3.0 * be) * P2 - F2 + F3)
+    hs = -w * (P0 - P1)
+    he = -w * P1
+    return vs, ve, ds, de, hs, he
+
+
 @njit(cache=True, error_model="numpy")
 def cmv_point(poly, tau, nrm, elen, vx, vy, ux, uy, mom, a, bm, bp, cm, cp, p):
     """CMV coordinates of one point into row ``p`` of ``a, bm, bp, cm, cp`` (each ``(m, n)``).
@@ -303,28 +336,7 @@ def cmv_point(poly, tau, nrm, elen, vx, vy, ux, uy, mom, a, bm, bp, cm, cp, p):
         if rev:
             rt = -rt
         rn = rx * nrm[i, 0] + ry * nrm[i, 1]
-        # Coefficient of a datum = int (l0 + l1 t) G(t) - 3 rho0 F(t) dmu,
-        # F its edge profile, G = 3F - (sigma / L) dF/dt - omega h.
-        l0 = 3.0 * rho0 + rn * w + rt * s0
-        l1 = rt * L
-        r3 = 3.0 * rho0
-        be = s0 / L
-        # int t^k (l0 + l1 t) dmu for the G part, int t^k dmu for the F part.
-        P0 = l0 * T0 + l1 * T1
-        P1 = l0 * T1 + l1 * T2
-        P2 = l0 * T2 + l1 * T3
-        F0 = r3 * T0
-        F1 = r3 * T1
-        F2 = r3 * T2
-        F3 = r3 * T3
-        # Value, derivative (along the walk) and normal derivative at the
-        # start (s) and end (e) of the walk.
-        vs = 3.0 * P0 + 6.0 * be * P1 - (3.0 + 6.0 * be) * P2 - F0 + 3.0 * F2 - 2.0 * F3
-        ve = -6.0 * be * P1 + (3.0 + 6.0 * be) * P2 - 3.0 * F2 + 2.0 * F3
-        ds = L * (-be * P0 + (2.0 + 4.0 * be) * P1 - (2.0 + 3.0 * be) * P2 - F1 + 2.0 * F2 - F3)
-        de = L * (-2.0 * be * P1 + (1.0 + 3.0 * be) * P2 - F2 + F3)
-        hs = -w * (P0 - P1)
-        he = -w * P1
+        vs, ve, ds, de, hs, he = _edge_coefficients(rho0, rt, rn, w, s0, L, T0, T1, T2, T3)
         if rev:
             # Walking j -> i: the derivative at j towards i is f-_j, the one at
             # i towards j is f+_i; the normal data swap the same way.
@@ -785,25 +797,8 @@ def _batch_coefficients(i, tau, nrm, G, V, M, D):
         rt = rx * tx + ry * ty
         rt = _sel(rev, -rt, rt)
         rn = rx * nx + ry * ny
-        l0 = 3.0 * rho0 + rn * w + rt * s0
-        l1 = rt * L
-        r3 = 3.0 * rho0
-        be = s0 / L
-        P0 = l0 * T0 + l1 * T1
-        P1 = l0 * T1 + l1 * T2
-        P2 = l0 * T2 + l1 * T3
-        F0 = r3 * T0
-        F1 = r3 * T1
-        F2 = r3 * T2
-        F3 = r3 * T3
-        # Value, derivative and normal derivative at the start (s) and end
-        # (e) of the walk; walking backwards the start is vertex j.
-        vs = 3.0 * P0 + 6.0 * be * P1 - (3.0 + 6.0 * be) * P2 - F0 + 3.0 * F2 - 2.0 * F3
-        ve = -6.0 * be * P1 + (3.0 + 6.0 * be) * P2 - 3.0 * F2 + 2.0 * F3
-        ds = L * (-be * P0 + (2.0 + 4.0 * be) * P1 - (2.0 + 3.0 * be) * P2 - F1 + 2.0 * F2 - F3)
-        de = L * (-2.0 * be * P1 + (1.0 + 3.0 * be) * P2 - F2 + F3)
-        hs = -w * (P0 - P1)
-        he = -w * P1
+        # Walking backwards the start of the walk is vertex j.
+        vs, ve, ds, de, hs, he = _edge_coefficients(rho0, rt, rn, w, s0, L, T0, T1, T2, T3)
         D[i, 0, q] = _sel(rev, ve, vs)
         D[i, 1, q] = _sel(rev, vs, ve)
         D[i, 2, q] = _sel(rev, de, ds)
