@@ -144,3 +144,19 @@ def test_float_rgba_input_survives(tmp_path, capsys):
                             capsys)
     assert code == 0, err
     assert GradientMesh.from_json(str(out)).channels == ("R", "G", "B", "A")
+
+
+def test_interrupted_sweep_leaves_no_files(tmp_path, capsys, small_image, monkeypatch):
+    mesh_path = tmp_path / "m.json"
+    assert run(["vectorize", small_image, "-o", str(mesh_path), "--cell", "8", "--threshold", "0"],
+               capsys)[0] == 0
+    import gradmesh.simplify
+
+    def interrupt(*args, **kwargs):
+        raise KeyboardInterrupt
+    monkeypatch.setattr(gradmesh.simplify, "simplify", interrupt)
+    out = tmp_path / "sweep"
+    code, _, err = run(["simplify", str(mesh_path), "--image", small_image, "--thresholds", "1,2",
+                        "--out-dir", str(out)], capsys)
+    assert code == 130 and "interrupted" in err
+    assert not out.exists() or os.listdir(out) == []
