@@ -2,7 +2,8 @@
 
 Usage: python benchmarks/bench_simplify.py [--cell 8] [--thresholds 1,2,4,8] [--quick]
 
-For every image in samples/ and a 1024x1024 photograph (scikit-image's
+For every image in samples/ (from cell 8, and from cell 4 with one more
+threshold) and a 1024x1024 photograph (scikit-image's
 astronaut, upscaled): nodes and scalars at each threshold; PSNR of the
 simplified mesh with and without refit, of a regular mesh fitted with about
 the same scalar count, and of the same-size raster baseline; the sweep time.
@@ -92,6 +93,9 @@ def main():
         a.cell, ts[:1], False)
     for path in sorted(glob.glob(os.path.join(HERE, "..", "samples", "*.png"))):
         run(os.path.basename(path), read_image(path).pixels, a.cell, ts, True)
+        # The small samples are coarse at cell 8; a finer start shows what
+        # adaptivity buys there.
+        run(os.path.basename(path), read_image(path).pixels, a.cell / 2, ts + [2 * ts[-1]], False)
     if not a.quick:
         run("astronaut 1024x1024", large_image(), a.cell, ts, False)
 
