@@ -10,8 +10,7 @@ matching node indices; ``tau, nrm, elen`` the per-corner edge frames of
 import numpy as np
 from numba import njit, prange
 
-from .coords._cmv_kernels import (MOM_COLS, cmv_node_weights_block, cmv_point, edge_frames,
-                                  node_weights_from_coords)
+from .coords._cmv_kernels import cmv_node_weights_block, edge_frames
 from ._scan import polygon_spans, span_capacity
 from .coords._polygon_kernels import (mean_value_point, wachspress_corners,
                                       wachspress_point)
@@ -39,41 +38,31 @@ def face_frames(corners, offsets):
 
 @njit(cache=True, error_model="numpy")
 def make_scratch(maxn):
-    """Per-thread scratch for ``interpolate_point`` on faces of up to ``maxn`` corners."""
-    return (np.empty(maxn), np.empty(maxn), np.empty((maxn, MOM_COLS)), np.empty((5, 1, maxn)),
-            np.empty((1, maxn, 3)), np.empty(maxn), np.empty(maxn + 1), np.empty(maxn + 1))
+    """Per-thread scratch for ``value_only_point`` on faces of up to ``maxn`` corners."""
+    return (np.empty(maxn), np.empty(maxn), np.empty((1, maxn)), np.empty(maxn),
+            np.empty(maxn + 1), np.empty(maxn + 1))
 
 
 @njit(cache=True, error_model="numpy")
-def interpolate_point(kind, poly, tau, nrm, elen, wcor, nodes, colors, gradients, x, y,
-                      scratch, out):
-    """Interpolated colour ``out (k,)`` at (x, y) inside one face.
+def value_only_point(kind, poly, wcor, nodes, colors, x, y, scratch, out):
+    """Colour ``out (k,)`` at (x, y) in one face by mean value or Wachspress coordinates.
 
-    ``poly, tau, nrm, elen, wcor, nodes`` are the face's slices of the flat
-    arrays; CMV uses colours and gradients, MV and Wachspress colours only.
+    ``poly, wcor, nodes`` are the face's slices of the flat arrays; node
+    gradients play no part.
     """
-    ux, uy, mom, c, wts, s1, s2, s3 = scratch
+    ux, uy, w, s1, s2, s3 = scratch
     n = poly.shape[0]
     k = out.shape[0]
+    if kind == MV:
+        mean_value_point(poly, x, y, ux, uy, s1, s2, w, 0)
+    else:
+        wachspress_point(poly, wcor, x, y, ux, uy, s1, s2, s3, w, 0)
     for ch in range(k):
         out[ch] = 0.0
-    if kind == CMV:
-        cmv_point(poly, tau, nrm, elen, x, y, ux, uy, mom, c[0], c[1], c[2], c[3], c[4], 0)
-        node_weights_from_coords(n, tau, nrm, c, wts, 0)
-        for i in range(n):
-            v = nodes[i]
-            for ch in range(k):
-                out[ch] += (wts[0, i, 0] * colors[v, ch] + wts[0, i, 1] * gradients[v, ch, 0]
-                            + wts[0, i, 2] * gradients[v, ch, 1])
-        return
-    if kind == MV:
-        mean_value_point(poly, x, y, ux, uy, s1, s2, c[0], 0)
-    else:
-        wachspress_point(poly, wcor, x, y, ux, uy, s1, s2, s3, c[0], 0)
     for i in range(n):
         v = nodes[i]
         for ch in range(k):
-            out[ch] += c[0, 0, i] * colors[v, ch]
+            out[ch] += w[0, i] * colors[v, ch]
 
 
 # Points per call of face_values: enough for the batched CMV kernel to pay
@@ -87,14 +76,14 @@ def face_values(kind, poly, tau, nrm, elen, wcor, nodes, colors, gradients, xs, 
     """Interpolated colours ``out[p] (k,)`` at ``(xs[p], ys[p])``, all in one face.
 
     CMV goes through the batched kernel (``wbuf`` is ``(>= m, n, 3)``
-    scratch); MV and Wachspress point by point.
+    scratch); MV and Wachspress point by point (``scratch`` from
+    ``make_scratch``).
     """
     m = xs.shape[0]
     k = out.shape[1]
     if kind != CMV:
         for p in range(m):
-            interpolate_point(kind, poly, tau, nrm, elen, wcor, nodes, colors, gradients,
-                              xs[p], ys[p], scratch, out[p])
+            value_only_point(kind, poly, wcor, nodes, colors, xs[p], ys[p], scratch, out[p])
         return
     n = poly.shape[0]
     cmv_node_weights_block(poly, tau, nrm, elen, xs, ys, wbuf)

@@ -182,3 +182,19 @@ def test_render_is_deterministic():
     mesh.colors[:] = rng.random(mesh.colors.shape)
     a, b = render(mesh, scale=1.7), render(mesh, scale=1.7)
     assert a.tobytes() == b.tobytes()
+
+
+def test_wachspress_render_is_bilinear_on_a_regular_grid():
+    # Wachspress coordinates of a rectangle are the bilinear ones.
+    rng = np.random.default_rng(6)
+    mesh = GradientMesh.regular(30, 20, 2, 3, CH, interpolant="wachspress")
+    mesh.colors[:] = rng.random(mesh.colors.shape)
+    img = render(mesh)
+    grid = mesh.colors.reshape(3, 4, 3)  # nodes row by row: (rows + 1, cols + 1)
+    x, y = centres(20, 30)
+    u, v = x / 10.0, y / 10.0
+    j, i = np.floor(u).astype(int), np.floor(v).astype(int)
+    s, t = (u - j)[..., None], (v - i)[..., None]
+    ref = ((1 - s) * (1 - t) * grid[i, j] + s * (1 - t) * grid[i, j + 1]
+           + (1 - s) * t * grid[i + 1, j] + s * t * grid[i + 1, j + 1])
+    np.testing.assert_allclose(img, ref, rtol=0, atol=1e-12)
