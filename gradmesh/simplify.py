@@ -65,10 +65,11 @@ class _State:
     heap: list = field(default_factory=list)
     version: dict = field(default_factory=dict)  # (node, op) -> current version
 
-    def copy(self) -> "_State":
+    def topology_copy(self) -> "_State":
+        """A copy of the mesh state with an empty queue."""
         return _State({f: list(l) for f, l in self.faces.items()},
                       [set(s) for s in self.node_faces], self.alive.copy(), self.next_face,
-                      self.ops, list(self.heap), dict(self.version))
+                      self.ops)
 
 
 def _shoelace(xy: list, loop: list) -> float:
@@ -404,8 +405,7 @@ class Simplifier:
                     # The paper's second phase, on a copy: the removal phase
                     # goes on from the unstraightened state for the next
                     # threshold, exactly as a single run at it would.
-                    final = st.copy()
-                    final.heap, final.version = [], {}
+                    final = st.topology_copy()
                     self._rescore(final, range(self.mesh.n_nodes), (STRAIGHTEN,))
                     stop = min(stop, self._run(final, t, (STRAIGHTEN,), bar))
                 out.append(Snapshot(t, self._snapshot(final), final.ops, stop,
