@@ -45,16 +45,36 @@ def _pixel_weights(poly, pix, width):
     return out.reshape((m, 3 * n))
 
 
+# Pixels per pass of the Gram kernel: each pass reads and writes the upper
+# triangle of ``out`` once, so blocking cuts that traffic by this factor.
+_GRAM_BLOCK = 8
+
+
 @njit(cache=True, error_model="numpy")
 def _gram(w, out):
-    """``out (q, q) = w^T w`` for ``w (m, q)``: upper triangle summed, then mirrored."""
-    q = w.shape[1]
+    """``out (q, q) = w^T w`` for ``w (m, q)``: upper triangle summed, then mirrored.
+
+    Pixels are taken ``_GRAM_BLOCK`` at a time, their products summed in
+    pixel order before they are added to ``out`` (twice as fast as one pixel
+    at a time; a BLAS call is faster alone but slower inside the threaded
+    face loop).
+    """
+    m, q = w.shape
     out[:] = 0.0
-    for p in range(w.shape[0]):
+    blk = np.zeros((_GRAM_BLOCK, q))
+    b0, b1, b2, b3 = blk[0], blk[1], blk[2], blk[3]
+    b4, b5, b6, b7 = blk[4], blk[5], blk[6], blk[7]
+    for p0 in range(0, m, _GRAM_BLOCK):
+        nb = min(_GRAM_BLOCK, m - p0)
+        blk[:nb] = w[p0:p0 + nb]
+        blk[nb:] = 0.0
         for u in range(q):
-            wu = w[p, u]
+            a0, a1, a2, a3 = b0[u], b1[u], b2[u], b3[u]
+            a4, a5, a6, a7 = b4[u], b5[u], b6[u], b7[u]
+            row = out[u]
             for v in range(u, q):
-                out[u, v] += wu * w[p, v]
+                row[v] += (a0 * b0[v] + a1 * b1[v] + a2 * b2[v] + a3 * b3[v]
+                           + a4 * b4[v] + a5 * b5[v] + a6 * b6[v] + a7 * b7[v])
     for u in range(q):
         for v in range(u):
             out[u, v] = out[v, u]
@@ -74,9 +94,14 @@ def _rhs(w, pix, img, out):
 
 
 @njit(cache=True, error_model="numpy", parallel=True)
-def face_normal_equations(corners, offsets, goff, img, height, width, gram, rhs):
-    """Local Gram matrices and right-hand sides of every face, from its own pixels."""
-    for f in prange(offsets.shape[0] - 1):
+def face_normal_equations(corners, offsets, goff, order, img, height, width, gram, rhs):
+    """Local Gram matrices and right-hand sides of every face, from its own pixels.
+
+    Faces are visited in ``order`` (a permutation; only the work split
+    between threads depends on it, not the results).
+    """
+    for i in prange(order.shape[0]):
+        f = order[i]
         lo = offsets[f]
         hi = offsets[f + 1]
         q = 3 * (hi - lo)
