@@ -111,7 +111,8 @@ def simplify_sweep(args) -> None:
     os.makedirs(args.out_dir, exist_ok=True)
     print(f"{args.mesh}: {mesh.n_nodes} nodes, {mesh.n_faces} faces; image {args.image}")
     snaps = simplify(mesh, image.pixels, args.thresholds, refit=not args.no_refit, progress=True,
-                     metric=args.metric, schedule=args.schedule, cap=args.cap)
+                     metric=args.metric, schedule=args.schedule,
+                     **({} if args.cap is None else {"cap": args.cap}))
     # Everything is computed before anything is written, so an interrupt
     # leaves no partial set of results.
     rows, renders = [], []

@@ -118,8 +118,10 @@ def build_parser() -> Parser:
                    help="cost of a face: RMS (default), max or 95th percentile error, 8-bit units")
     s.add_argument("--schedule", choices=("interleaved", "sequential"), default="interleaved",
                    help="one queue for removal and straightening (default) or removal first")
-    s.add_argument("--cap", type=number(int, 0, 10 ** 7), default=128,
-                   help="pixel sample cap per scored face, 0 = all (default 128)")
+    # The default is gradmesh.simplify.DEFAULT_CAP (not imported here: it
+    # would load numba for --help; a test keeps the two in step).
+    s.add_argument("--cap", type=number(int, 0, 10 ** 7), default=None,
+                   help="pixel sample cap per scored face, 0 = all (default 96)")
     s.add_argument("--no-refit", action="store_true", help="do not refit node data per result")
     s.add_argument("--render", action="store_true", help="also write DIR/render_tT.png per threshold")
     s.set_defaults(func=commands.simplify_sweep)

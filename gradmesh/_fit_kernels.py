@@ -97,8 +97,8 @@ def _rhs(w, pix, img, out):
 def face_normal_equations(corners, offsets, goff, order, img, height, width, gram, rhs):
     """Local Gram matrices and right-hand sides of every face, from its own pixels.
 
-    Faces are visited in ``order`` (a permutation; only the work split
-    between threads depends on it, not the results).
+    Faces are visited in ``order`` (a permutation: see
+    :func:`gradmesh._threads.balanced_order`).
     """
     for i in prange(order.shape[0]):
         f = order[i]

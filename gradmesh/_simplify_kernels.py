@@ -12,7 +12,7 @@ RMS, MAX, P95 = 0, 1, 2
 
 
 @njit(cache=True, error_model="numpy", parallel=True)
-def face_costs(offsets, loops, positions, colors, gradients, image, kind, metric, cap, out):
+def face_costs(offsets, loops, order, positions, colors, gradients, image, kind, metric, cap, out):
     """Error of interpolating each candidate face against the image, in 8-bit units.
 
     ``loops[offsets[j]:offsets[j + 1]]`` is candidate face j (positive area).
@@ -21,10 +21,13 @@ def face_costs(offsets, loops, positions, colors, gradients, image, kind, metric
     are thinned to ``cap`` evenly spaced ones in raster order: a deterministic
     sample stratified over the face's rows.  ``out[j]`` gets the RMS over
     pixels and channels, the maximum, or the 95th percentile of the absolute
-    channel errors; 0 for a face that covers no pixel centre.
+    channel errors; 0 for a face that covers no pixel centre.  Faces are
+    visited in ``order`` (a permutation: see
+    :func:`gradmesh._threads.balanced_order`).
     """
     H, W, k = image.shape
-    for j in prange(offsets.shape[0] - 1):
+    for t in prange(order.shape[0]):
+        j = order[t]
         nodes = loops[offsets[j]:offsets[j + 1]]
         n = nodes.shape[0]
         poly = np.empty((n, 2))

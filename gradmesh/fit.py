@@ -42,12 +42,12 @@ import numbers
 from collections.abc import Callable, Sequence
 
 import cv2
-import numba
 import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.linalg import splu
 
 from . import _fit_kernels as K
+from ._threads import balanced_order
 from .io import CHANNEL_NAMES
 from .mesh import GradientMesh
 
@@ -304,22 +304,11 @@ def _face_equations(mesh: GradientMesh, img: np.ndarray, report: Progress):
     nodes, offsets, corners, goff = _flat(mesh)
     local_gram = np.empty(9 * goff[-1])
     local_rhs = np.empty((3 * offsets[-1], k))
-    K.face_normal_equations(corners, offsets, goff, _balanced_order(mesh, offsets),
+    K.face_normal_equations(corners, offsets, goff, balanced_order(mesh.face_areas() * np.diff(offsets) ** 2.0),
                             img.reshape(-1, k), height, width, local_gram, local_rhs)
     out = _global(mesh, nodes, offsets, goff, local_gram, local_rhs)
     report("assemble", 1.0)
     return out
-
-
-def _balanced_order(mesh: GradientMesh, offsets: np.ndarray) -> np.ndarray:
-    """Face order for the threaded loop: numba hands each thread one contiguous
-    run of iterations, and a simplified mesh's large faces cluster in smooth
-    regions, so faces are dealt out round-robin by decreasing work (pixels
-    times the squared unknowns of the Gram matrix)."""
-    work = mesh.face_areas() * np.diff(offsets).astype(np.float64) ** 2
-    rank = np.argsort(-work, kind="stable")
-    threads = numba.get_num_threads()
-    return np.ascontiguousarray(np.concatenate([rank[t::threads] for t in range(threads)]))
 
 
 def _template_equations(mesh: GradientMesh, img: np.ndarray, report: Progress):

@@ -20,7 +20,7 @@ a threshold, which is exactly where a single run at that threshold stops.
 Costs are in 8-bit units (0-255 scale) of the image values: RMS over the
 face's pixels and channels (default), the maximum, or the 95th percentile.
 Faces covering more than ``cap`` pixel centres are scored on ``cap`` evenly
-spaced pixels in raster order (default 128); no face gets more than
+spaced pixels in raster order (default 96); no face gets more than
 ``max_corners`` corners (default 24).
 """
 
@@ -34,14 +34,16 @@ import numpy as np
 
 from . import _simplify_kernels as K
 from ._raster_kernels import CMV, MV, WACHSPRESS
+from ._threads import balanced_order
 from .mesh import GradientMesh
 
 REMOVE, STRAIGHTEN = 0, 1
 METRICS = {"rms": K.RMS, "max": K.MAX, "p95": K.P95}
 KINDS = {"cmv": CMV, "mv": MV, "wachspress": WACHSPRESS}
 SCHEDULES = ("interleaved", "sequential")
-DEFAULT_CAP = 128
+DEFAULT_CAP = 96
 DEFAULT_MAX_CORNERS = 24
+_CACHE = 1 << 16  # face costs remembered (about 15 MB)
 
 
 @dataclass
@@ -161,6 +163,7 @@ class Simplifier:
         # Border side of each node: bit 0 left, 1 right, 2 top, 3 bottom.
         self.sides = ((x == 0) * 1 | (x == W) * 2 | (y == 0) * 4 | (y == H) * 8).astype(np.int64)
         self.corner = np.array([bin(s).count("1") >= 2 for s in self.sides])
+        self._cache: dict = {}
 
     # ------------------------------------------------------------------
     # Candidates
@@ -170,11 +173,14 @@ class Simplifier:
         edges = set()
         for f in fids:
             loop = st.faces[f]
-            edges.update(zip(loop[-1:] + loop[:-1], loop))
-        kept = [(a, b) for a, b in edges if (b, a) not in edges]
-        succ = dict(kept)
-        if len(succ) != len(kept):
-            return None  # the union pinches at a node: not a simple loop
+            edges.update(zip(loop, loop[1:]))
+            edges.add((loop[-1], loop[0]))
+        succ = {}
+        for a, b in edges:
+            if (b, a) not in edges:
+                if a in succ:
+                    return None  # the union pinches at a node: not a simple loop
+                succ[a] = b
         if not succ:
             return None
         start = min(succ)
@@ -266,16 +272,30 @@ class Simplifier:
     # Scoring
 
     def score(self, loops: list) -> np.ndarray:
-        """Cost of each face loop (node index lists) against the image."""
-        if not loops:
-            return np.empty(0)
-        offsets = np.zeros(len(loops) + 1, np.int64)
-        offsets[1:] = np.cumsum([len(l) for l in loops])
-        flat = np.fromiter((u for l in loops for u in l), np.int64, offsets[-1])
-        out = np.empty(len(loops))
-        K.face_costs(offsets, flat, self.pos, self.colors, self.gradients, self.image,
-                     KINDS[self.interpolant], METRICS[self.metric], self.cap, out)
-        return out
+        """Cost of each face loop (node index lists) against the image.
+
+        A loop's cost depends on nothing else (node data stay fixed), and the
+        same loops come back often (the unchanged face of a straightening,
+        the union of two faces for every node on their shared chain), so the
+        last ``_CACHE`` costs are kept.
+        """
+        cache = self._cache
+        keys = [tuple(l) for l in loops]
+        todo = list({k: None for k in keys if k not in cache})
+        if todo:
+            offsets = np.zeros(len(todo) + 1, np.int64)
+            offsets[1:] = np.cumsum([len(l) for l in todo])
+            flat = np.fromiter((u for l in todo for u in l), np.int64, offsets[-1])
+            out = np.empty(len(todo))
+            # Work grows with the corners (and the pixels, up to the cap,
+            # which grow with them).
+            K.face_costs(offsets, flat, balanced_order(np.diff(offsets)), self.pos, self.colors,
+                         self.gradients, self.image,
+                         KINDS[self.interpolant], METRICS[self.metric], self.cap, out)
+            cache.update(zip(todo, out.tolist()))
+            for _ in range(len(cache) - _CACHE):
+                del cache[next(iter(cache))]  # oldest first (dicts keep insertion order)
+        return np.array([cache[k] for k in keys], dtype=np.float64)
 
     def _rescore(self, st: _State, nodes, ops) -> None:
         """Recompute and push the candidates of ``nodes``; stale entries are skipped later."""

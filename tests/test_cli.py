@@ -160,3 +160,13 @@ def test_interrupted_sweep_leaves_no_files(tmp_path, capsys, small_image, monkey
                         "--out-dir", str(out)], capsys)
     assert code == 130 and "interrupted" in err
     assert not out.exists() or os.listdir(out) == []
+
+
+def test_simplify_help_states_the_library_sample_cap(capsys):
+    from gradmesh.simplify import DEFAULT_CAP
+
+    with pytest.raises(SystemExit) as exc:
+        main(["simplify", "--help"])
+    assert exc.value.code == 0
+    help_text = " ".join(capsys.readouterr().out.split())
+    assert f"0 = all (default {DEFAULT_CAP})" in help_text
