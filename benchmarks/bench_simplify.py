@@ -2,7 +2,7 @@
 
 Usage: python benchmarks/bench_simplify.py [--cell 8] [--thresholds 1,2,4,8] [--quick]
 
-For every image in samples/ (from cell 8, and from cell 4 with one more
+For every image in samples/ (from cell 8, and from cell 2 with one more
 threshold) and a 1024x1024 photograph (scikit-image's
 astronaut, upscaled): nodes and scalars at each threshold; PSNR of the
 simplified mesh with and without refit, of a regular mesh fitted with about
@@ -40,7 +40,7 @@ def large_image():
 
 
 def run(name, pixels, cell, thresholds, extras):
-    from gradmesh.fit import fit_regular
+    from gradmesh.fit import fit_mesh, fit_regular
     from gradmesh.metrics import baseline_raster, psnr
     from gradmesh.raster import render
     from gradmesh.simplify import simplify
@@ -55,18 +55,18 @@ def run(name, pixels, cell, thresholds, extras):
     raw = simplify(base, pixels, thresholds, refit=False)
     t_sweep = time.perf_counter() - t
     t = time.perf_counter()
-    refit = simplify(base, pixels, thresholds, refit=True)
-    t_refit = time.perf_counter() - t - t_sweep
+    refit = [fit_mesh(s.mesh, pixels) for s in raw]
+    t_refit = time.perf_counter() - t
     print(f"sweep over {','.join(f'{x:g}' for x in thresholds)}: {t_sweep:.2f} s "
-          f"(+ refits {max(t_refit, 0):.2f} s)")
+          f"+ refits {t_refit:.2f} s = {t_sweep + t_refit:.2f} s")
     print(f"{'t':>5s} {'nodes':>7s} {'scalars':>8s} {'PSNR raw':>9s} {'refit':>7s} "
           f"{'regular':>8s} {'raster':>7s} {'gain':>6s}")
     for a, b in zip(raw, refit):
-        reg = regular_like(pixels, b.mesh.n_nodes)
-        p_raw, p_ref = psnr(render(a.mesh), pixels), psnr(render(b.mesh), pixels)
+        reg = regular_like(pixels, b.n_nodes)
+        p_raw, p_ref = psnr(render(a.mesh), pixels), psnr(render(b), pixels)
         p_reg = psnr(render(reg), pixels)
-        p_ras = psnr(baseline_raster(pixels, 3 * b.mesh.n_nodes), pixels)
-        print(f"{a.threshold:5g} {b.mesh.n_nodes:7d} {b.mesh.n_scalars:8d} {p_raw:9.2f} {p_ref:7.2f} "
+        p_ras = psnr(baseline_raster(pixels, 3 * b.n_nodes), pixels)
+        print(f"{a.threshold:5g} {b.n_nodes:7d} {b.n_scalars:8d} {p_raw:9.2f} {p_ref:7.2f} "
               f"{p_reg:8.2f} {p_ras:7.2f} {p_ref - p_reg:+6.2f}")
     if not extras:
         return
@@ -93,9 +93,10 @@ def main():
         a.cell, ts[:1], False)
     for path in sorted(glob.glob(os.path.join(HERE, "..", "samples", "*.png"))):
         run(os.path.basename(path), read_image(path).pixels, a.cell, ts, True)
-        # The small samples are coarse at cell 8; a finer start shows what
+        # The small samples are coarse at cell 8 (a 256 px image at cell 2
+        # is what the 1024 px one is at cell 8); a finer start shows what
         # adaptivity buys there.
-        run(os.path.basename(path), read_image(path).pixels, a.cell / 2, ts + [2 * ts[-1]], False)
+        run(os.path.basename(path), read_image(path).pixels, a.cell / 4, ts + [2 * ts[-1]], False)
     if not a.quick:
         run("astronaut 1024x1024", large_image(), a.cell, ts, False)
 

@@ -293,9 +293,10 @@ class Simplifier:
                          self.gradients, self.image,
                          KINDS[self.interpolant], METRICS[self.metric], self.cap, out)
             cache.update(zip(todo, out.tolist()))
-            for _ in range(len(cache) - _CACHE):
-                del cache[next(iter(cache))]  # oldest first (dicts keep insertion order)
-        return np.array([cache[k] for k in keys], dtype=np.float64)
+        costs = np.array([cache[k] for k in keys], dtype=np.float64)
+        for _ in range(len(cache) - _CACHE):
+            del cache[next(iter(cache))]  # oldest first (dicts keep insertion order)
+        return costs
 
     def _rescore(self, st: _State, nodes, ops) -> None:
         """Recompute and push the candidates of ``nodes``; stale entries are skipped later."""

@@ -6,6 +6,7 @@ import pytest
 from gradmesh.mesh import GradientMesh
 from gradmesh.raster import pixel_faces, render
 from gradmesh.simplify import REMOVE, STRAIGHTEN, Simplifier
+import gradmesh.simplify as simplify_module
 
 CH = ("R", "G", "B")
 W, H = 72, 48
@@ -139,6 +140,17 @@ def test_sweep_snapshots_equal_single_runs(schedule):
     for t, sn in zip(ts, sweep):
         single = Simplifier(mesh, img, schedule=schedule).sweep([t])[0]
         assert single.mesh.to_json_text() == sn.mesh.to_json_text()
+
+
+def test_cost_cache_eviction_changes_nothing(monkeypatch):
+    # A tiny cache evicts on nearly every call, including entries the same
+    # call hits; the result must equal a run with nothing evicted.
+    mesh, img = scene(np.random.default_rng(8))
+    full = Simplifier(mesh, img).sweep([4.0])[0].mesh.to_json_text()
+    monkeypatch.setattr(simplify_module, "_CACHE", 3)
+    sim = Simplifier(mesh, img)
+    assert sim.sweep([4.0])[0].mesh.to_json_text() == full
+    assert len(sim._cache) <= 3
 
 
 def test_quadratic_collapses_and_renders_exactly():
