@@ -304,8 +304,10 @@ def _face_equations(mesh: GradientMesh, img: np.ndarray, report: Progress):
     nodes, offsets, corners, goff = _flat(mesh)
     local_gram = np.empty(9 * goff[-1])
     local_rhs = np.empty((3 * offsets[-1], k))
-    K.face_normal_equations(corners, offsets, goff, balanced_order(mesh.face_areas() * np.diff(offsets) ** 2.0),
-                            img.reshape(-1, k), height, width, local_gram, local_rhs)
+    # A face's work: its pixels times the squared unknowns of its Gram matrix.
+    order = balanced_order(mesh.face_areas() * np.diff(offsets) ** 2.0)
+    K.face_normal_equations(corners, offsets, goff, order, img.reshape(-1, k), height, width,
+                            local_gram, local_rhs)
     out = _global(mesh, nodes, offsets, goff, local_gram, local_rhs)
     report("assemble", 1.0)
     return out

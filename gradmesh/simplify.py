@@ -287,11 +287,10 @@ class Simplifier:
             offsets[1:] = np.cumsum([len(l) for l in todo])
             flat = np.fromiter((u for l in todo for u in l), np.int64, offsets[-1])
             out = np.empty(len(todo))
-            # Work grows with the corners (and the pixels, up to the cap,
-            # which grow with them).
+            # Work grows with the corner count (so do the pixels, up to the cap).
             K.face_costs(offsets, flat, balanced_order(np.diff(offsets)), self.pos, self.colors,
-                         self.gradients, self.image,
-                         KINDS[self.interpolant], METRICS[self.metric], self.cap, out)
+                         self.gradients, self.image, KINDS[self.interpolant],
+                         METRICS[self.metric], self.cap, out)
             cache.update(zip(todo, out.tolist()))
         costs = np.array([cache[k] for k in keys], dtype=np.float64)
         for _ in range(len(cache) - _CACHE):

@@ -3,10 +3,10 @@
 import numpy as np
 import pytest
 
+from gradmesh import simplify as simplify_module
 from gradmesh.mesh import GradientMesh
 from gradmesh.raster import pixel_faces, render
 from gradmesh.simplify import REMOVE, STRAIGHTEN, Simplifier
-import gradmesh.simplify as simplify_module
 
 CH = ("R", "G", "B")
 W, H = 72, 48
