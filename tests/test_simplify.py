@@ -1,12 +1,15 @@
-"""Simplifier: costs against an independent render, validity, sweep = single runs."""
+"""Simplifier: the compiled engine against a plain-Python reference, costs against
+independent renders, validity, sweep = single runs, determinism."""
 
 import numpy as np
 import pytest
 
 from gradmesh import simplify as simplify_module
 from gradmesh.mesh import GradientMesh
-from gradmesh.raster import pixel_faces, render
-from gradmesh.simplify import REMOVE, STRAIGHTEN, Simplifier
+from gradmesh.raster import render
+from gradmesh.simplify import REMOVE, STRAIGHTEN, Simplifier, simplify
+
+from reference_simplify import ReferenceSimplifier
 
 CH = ("R", "G", "B")
 W, H = 72, 48
@@ -43,80 +46,189 @@ def quadratic_scene():
     return mesh, basis(xx, yy) @ coef.T
 
 
-def apply_to_mesh(mesh, s, v, op, st=None):
-    """The mesh after one operation, built independently of the simplifier's bookkeeping.
+def noisy_scene(seed, rows=8, cols=12):
+    """A textured image (noise plus a disc edge) and its fitted regular mesh: many operations
+    of both kinds, faces of many shapes."""
+    from gradmesh.fit import fit_regular
 
-    Returns it and the index of its first changed face (changed faces come last).
-    """
-    st = st or s._initial_state()
-    loops, fids = s._candidate(st, v, op)
-    faces = [list(f) for i, f in sorted(st.faces.items()) if i not in fids] + loops
-    used = sorted({u for f in faces for u in f})
-    remap = {u: i for i, u in enumerate(used)}
-    m2 = GradientMesh(mesh.positions[used], [[remap[u] for u in f] for f in faces], width=W,
-                      height=H, channels=CH, colors=mesh.colors[used], gradients=mesh.gradients[used])
-    return m2, len(faces) - len(loops)
+    rng = np.random.default_rng(seed)
+    yy, xx = np.mgrid[0:H, 0:W] + 0.5
+    disc = 1 / (1 + np.exp((np.hypot(xx - 30, yy - 22) - 14) / 1.5))
+    img = np.stack([0.3 + 0.4 * disc, 0.5 - 0.2 * disc + 0.002 * xx, 0.2 + 0.003 * yy], -1)
+    img = img + rng.normal(scale=0.01, size=img.shape)
+    return fit_regular(img, grid=(rows, cols), channels=CH), img
 
 
-def test_removal_cost_equals_rasterizer_error():
-    mesh, img = scene(np.random.default_rng(0))
-    s = Simplifier(mesh, img, cap=0)
-    st = s._initial_state()
+def input_ids(mesh, snap_mesh):
+    """Face loops of a snapshot in the input mesh's node ids (matched by position)."""
+    ids = {tuple(p): i for i, p in enumerate(mesh.positions.tolist())}
+    rows = [ids[tuple(p)] for p in snap_mesh.positions.tolist()]
+    out = []
+    for f in snap_mesh.faces:
+        loop = [rows[u] for u in f]
+        i = loop.index(min(loop))
+        out.append(loop[i:] + loop[:i])
+    return sorted(out)
+
+
+def winding_pixels(poly, height, width):
+    """Pixel centres strictly inside a polygon by the crossing rule, and those within 1e-9
+    of its boundary (where the library's half-open tie rule decides)."""
+    yy, xx = np.mgrid[0:height, 0:width] + 0.5
+    inside = np.zeros((height, width), bool)
+    near = np.zeros((height, width), bool)
+    n = len(poly)
+    for i in range(n):
+        (x0, y0), (x1, y1) = poly[i], poly[(i + 1) % n]
+        crosses = (y0 > yy) != (y1 > yy)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            xc = x0 + (yy - y0) * (x1 - x0) / (y1 - y0)
+        inside ^= crosses & (xx < xc)
+        ex, ey = x1 - x0, y1 - y0
+        t = np.clip(((xx - x0) * ex + (yy - y0) * ey) / (ex * ex + ey * ey), 0, 1)
+        near |= np.hypot(xx - x0 - t * ex, yy - y0 - t * ey) < 1e-9
+    return inside & ~near, near
+
+
+def independent_rms(mesh, img, loop):
+    """RMS error (8-bit) of CMV over one face from ``cmv_interpolate`` and winding-number
+    membership; None if a pixel centre lies on the face's boundary."""
+    from gradmesh.coords import cmv_interpolate
+
+    poly = mesh.positions[loop]
+    sel, near = winding_pixels(poly, mesh.height, mesh.width)
+    if near.any():
+        return None
+    r, c = np.nonzero(sel)
+    pts = np.stack([c + 0.5, r + 0.5], -1)
+    vals = cmv_interpolate(poly, mesh.colors[loop], mesh.gradients[loop], pts)
+    return float(np.sqrt(np.mean(((vals - img[r, c]) * 255) ** 2)))
+
+
+@pytest.mark.parametrize("schedule", ["interleaved", "sequential"])
+@pytest.mark.parametrize("metric,cap,ts", [("rms", 96, [0.8, 2.0, 5.0]), ("rms", 0, [0.8, 2.0, 5.0]),
+                                           ("max", 40, [5.0, 9.0, 16.0]),
+                                           ("p95", 96, [3.0, 5.0, 9.0])])
+def test_engine_matches_reference_operation_by_operation(schedule, metric, cap, ts):
+    mesh, img = noisy_scene(11)
+    sim = Simplifier(mesh, img, metric=metric, cap=cap, max_corners=12, schedule=schedule)
+    snaps = sim.sweep(ts)
+    ref = ReferenceSimplifier(mesh, img, metric=metric, cap=cap, max_corners=12,
+                              schedule=schedule).sweep(ts)
+    assert len(ref[-1][2]) > 40  # a real run: many operations of both kinds
+    assert {op for _, op, _ in ref[-1][2]} == {REMOVE, STRAIGHTEN}
+    got = [(int(v), int(op), c) for v, op, c in sim.history]
+    assert got == ref[-1][2]
+    for snap, (faces, stop, log) in zip(snaps, ref):
+        assert input_ids(mesh, snap.mesh) == faces
+        assert snap.stop_cost == stop and snap.operations == len(log)
+
+
+def test_engine_matches_reference_on_a_fine_quadtree_like_mesh():
+    # A second shape of input: finer cells, more corners allowed.
+    mesh, img = noisy_scene(12, rows=12, cols=18)
+    ts = [1.0, 3.0]
+    sim = Simplifier(mesh, img, max_corners=24)
+    snaps = sim.sweep(ts)
+    ref = ReferenceSimplifier(mesh, img, max_corners=24).sweep(ts)
+    assert [(int(v), int(op), c) for v, op, c in sim.history] == ref[-1][2]
+    assert [input_ids(mesh, s.mesh) for s in snaps] == [r[0] for r in ref]
+
+
+def test_costs_of_removal_and_straightening_equal_independent_renders():
+    # Every operation's cost, recomputed from the faces it made with cmv_interpolate over
+    # winding-number pixels (cap 0: every pixel), at that point of the run.
+    mesh, img = noisy_scene(13)
+    sim = Simplifier(mesh, img, cap=0)
+    ts = []
+    log = sim.sweep([3.0]) and sim.history
+    ref = ReferenceSimplifier(mesh, img, cap=0)
+    st = ref._initial()
+    checked = {REMOVE: 0, STRAIGHTEN: 0}
+    for v, op, cost in log:
+        v, op = int(v), int(op)
+        loops, _ = ref._candidate(st, v, op)
+        errs = [independent_rms(mesh, img, l) for l in loops]
+        if None not in errs:
+            assert cost == pytest.approx(max(errs), rel=1e-9, abs=1e-12)
+            checked[op] += 1
+        ref._apply(st, v, op)
+    assert checked[REMOVE] > 20 and checked[STRAIGHTEN] > 5
+
+
+def test_final_faces_within_threshold_and_corner_cap():
+    mesh, img = noisy_scene(14)
+    t = 2.5
+    snap = Simplifier(mesh, img, cap=0, max_corners=10).sweep([t])[0]
+    original = {tuple(sorted(map(tuple, mesh.positions[f].tolist()))) for f in mesh.faces}
     checked = 0
-    for v in [20, 31, 5, 45]:  # interior nodes and a border node
-        cand = s._candidate(st, v, REMOVE)
-        assert cand is not None
-        cost = s.score(cand[0])[0]
-        m2, first_new = apply_to_mesh(mesh, s, v, REMOVE)
-        fmap = pixel_faces(m2, H, W)
-        sel = fmap == first_new
-        err = (render(m2)[sel] - img[sel]) * 255
-        assert cost == pytest.approx(np.sqrt(np.mean(err ** 2)), rel=1e-9)
-        checked += 1
-    assert checked == 4
+    for f in snap.mesh.faces:
+        assert 3 <= len(f) <= 10
+        if tuple(sorted(map(tuple, snap.mesh.positions[f].tolist()))) in original:
+            continue  # never touched: its error is the fit's
+        err = independent_rms(snap.mesh, img, list(f))
+        if err is not None:
+            assert err <= t * (1 + 1e-9)
+            checked += 1
+    assert checked >= 5
+    assert snap.stop_cost > t
 
 
-def test_max_and_p95_metrics_against_render():
-    mesh, img = scene(np.random.default_rng(1))
-    v = 31
-    m2 = None
-    for metric in ["max", "p95"]:
-        s = Simplifier(mesh, img, cap=0, metric=metric)
-        cost = s.score(s._candidate(s._initial_state(), v, REMOVE)[0])[0]
-        m2, new = apply_to_mesh(mesh, s, v, REMOVE)
-        sel = pixel_faces(m2, H, W) == new
-        err = np.abs(render(m2)[sel] - img[sel]).ravel() * 255
-        ref = err.max() if metric == "max" else np.sort(err)[int(np.ceil(0.95 * err.size)) - 1]
-        assert cost == pytest.approx(ref, rel=1e-9)
+def test_sampled_cost_follows_the_stated_sample_rule():
+    # More than cap pixels: cap of them, sample s at index int((s + 0.5) * cnt / cap) of the
+    # face's pixels in raster order; recomputed here from winding-number pixels.
+    from gradmesh import _simplify_kernels as K
+    from gradmesh.coords import cmv_interpolate
+
+    mesh, img = noisy_scene(15)
+    loop = [0, 1, 2, 15, 28, 27, 26, 13]  # the 2x2 block of cells at the top-left corner
+    cap = 50
+    poly = mesh.positions[loop]
+    sel, near = winding_pixels(poly, H, W)
+    assert not near.any()
+    flat = np.flatnonzero(sel.ravel())
+    assert flat.size > cap
+    pick = flat[((np.arange(cap) + 0.5) * flat.size / cap).astype(int)]
+    r, c = np.divmod(pick, W)
+    vals = cmv_interpolate(poly, mesh.colors[loop], mesh.gradients[loop],
+                           np.stack([c + 0.5, r + 0.5], -1))
+    ref = np.sqrt(np.mean(((vals - img[r, c]) * 255) ** 2))
+    out = np.empty(1)
+    K.face_costs(np.array([0, 8]), np.array(loop, np.int64), np.zeros(1, np.int64),
+                 mesh.positions, mesh.colors, mesh.gradients, np.ascontiguousarray(img, np.float64),
+                 0, K.RMS, cap, out)
+    assert out[0] == pytest.approx(ref, rel=1e-9)
+    full = np.empty(1)
+    K.face_costs(np.array([0, 8]), np.array(loop, np.int64), np.zeros(1, np.int64),
+                 mesh.positions, mesh.colors, mesh.gradients, np.ascontiguousarray(img, np.float64),
+                 0, K.RMS, 0, full)
+    assert full[0] != out[0]
 
 
-def test_sampled_cost_close_to_full_cost():
-    mesh, img = scene(np.random.default_rng(2))
-    full = Simplifier(mesh, img, cap=0)
-    sampled = Simplifier(mesh, img, cap=64)
-    loops = full._candidate(full._initial_state(), 31, REMOVE)[0]
-    a, b = full.score(loops)[0], sampled.score(loops)[0]
-    assert a != b and b == pytest.approx(a, rel=0.3)
+def test_refit_equals_fit_mesh_of_the_snapshot():
+    from gradmesh.fit import fit_mesh
+
+    mesh, img = noisy_scene(16)
+    raw = simplify(mesh, img, [2.0, 4.0], refit=False)
+    fitted = simplify(mesh, img, [2.0, 4.0], refit=True)
+    for a, b in zip(raw, fitted):
+        assert b.mesh.to_json_text() == fit_mesh(a.mesh, img).to_json_text()
 
 
-def test_straightening_cost_is_worse_of_two_faces():
-    mesh, img = scene(np.random.default_rng(3))
-    s = Simplifier(mesh, img, cap=0)
-    st = s._initial_state()
-    # Nodes 22 and 24 gone, node 23 between them lies on exactly two edges.
-    s._apply(st, 22, REMOVE)
-    s._apply(st, 24, REMOVE)
-    assert len(st.node_faces[23]) == 2
-    loops, fids = s._straightening(st, 23)
-    cost = max(s.score(loops))
-    m2, first = apply_to_mesh(mesh, s, 23, STRAIGHTEN, st)
-    fmap = pixel_faces(m2, H, W)
-    r = render(m2)
-    errs = []
-    for f in (first, first + 1):
-        sel = fmap == f
-        errs.append(np.sqrt(np.mean(((r[sel] - img[sel]) * 255) ** 2)))
-    assert cost == pytest.approx(max(errs), rel=1e-9)
+def test_sweep_is_identical_on_one_and_two_threads():
+    import numba
+
+    mesh, img = noisy_scene(17)
+    before = numba.get_num_threads()
+    out = []
+    try:
+        for threads in (1, min(2, numba.config.NUMBA_NUM_THREADS)):
+            numba.set_num_threads(threads)
+            snaps = simplify(mesh, img, [1.0, 3.0], refit=True)
+            out.append([s.mesh.to_json_text() for s in snaps])
+    finally:
+        numba.set_num_threads(before)
+    assert out[0] == out[1]
 
 
 @pytest.mark.parametrize("schedule", ["interleaved", "sequential"])
@@ -142,15 +254,13 @@ def test_sweep_snapshots_equal_single_runs(schedule):
         assert single.mesh.to_json_text() == sn.mesh.to_json_text()
 
 
-def test_cost_cache_eviction_changes_nothing(monkeypatch):
-    # A tiny cache evicts on nearly every call, including entries the same
-    # call hits; the result must equal a run with nothing evicted.
-    mesh, img = scene(np.random.default_rng(8))
+def test_small_cost_cache_changes_nothing(monkeypatch):
+    # A cache that fills on nearly every operation is emptied again and again; the result
+    # must equal a run with the normal cache.
+    mesh, img = noisy_scene(8)
     full = Simplifier(mesh, img).sweep([4.0])[0].mesh.to_json_text()
-    monkeypatch.setattr(simplify_module, "_CACHE", 3)
-    sim = Simplifier(mesh, img)
-    assert sim.sweep([4.0])[0].mesh.to_json_text() == full
-    assert len(sim._cache) <= 3
+    monkeypatch.setattr(simplify_module, "_CACHE_SLOTS", 64)
+    assert Simplifier(mesh, img).sweep([4.0])[0].mesh.to_json_text() == full
 
 
 def test_quadratic_collapses_and_renders_exactly():
@@ -164,13 +274,6 @@ def test_value_only_interpolant_cannot_collapse_quadratic():
     mesh, img = quadratic_scene()
     sn = Simplifier(mesh, img, interpolant="mv").sweep([1e-6])[0]
     assert sn.mesh.n_faces > 4  # MV reproduces only linear functions
-
-
-def test_deterministic():
-    mesh, img = scene(np.random.default_rng(6))
-    a = Simplifier(mesh, img).sweep([3.0])[0].mesh.to_json_text()
-    b = Simplifier(mesh, img).sweep([3.0])[0].mesh.to_json_text()
-    assert a == b
 
 
 @pytest.mark.parametrize("ts", [[-1.0], [float("nan")], [2.0, 1.0], [1.0, 1.0], [], [float("inf")]])
