@@ -192,3 +192,85 @@ def scatter_rhs(nodes, rhs, out):
     for c in range(nodes.shape[0]):
         for a in range(3):
             out[3 * nodes[c] + a] += rhs[3 * c + a]
+
+
+# ----------------------------------------------------------------------
+# The normal equations as 3x3 blocks per node pair, and their CG solve.
+
+@njit(cache=True, error_model="numpy")
+def assemble_blocks(nodes, offsets, goff, local_gram, indptr, indices, out):
+    """Sum every face's local Gram matrix into the blocks ``out (nnzb, 3, 3)``.
+
+    Block row i of the node-pair pattern ``indptr, indices`` (CSR over
+    nodes, columns sorted) holds the node pairs (i, j) that share a face.
+    Serial, in face order, so the sums are reproducible.
+    """
+    out[:] = 0.0
+    for f in range(offsets.shape[0] - 1):
+        lo = offsets[f]
+        n = offsets[f + 1] - lo
+        q = 3 * n
+        base = 9 * goff[f]
+        for a in range(n):
+            i = nodes[lo + a]
+            row = indices[indptr[i]:indptr[i + 1]]
+            for b in range(n):
+                j = nodes[lo + b]
+                s = indptr[i] + np.searchsorted(row, j)
+                for p in range(3):
+                    for r in range(3):
+                        out[s, p, r] += local_gram[base + (3 * a + p) * q + 3 * b + r]
+
+
+@njit(cache=True, error_model="numpy", parallel=True)
+def block_matvec(indptr, indices, data, x, out):
+    """``out = A x`` for the block matrix A, ``x, out (N, 3, k)``; each row in a fixed order."""
+    n = indptr.shape[0] - 1
+    k = x.shape[2]
+    for i in prange(n):
+        for p in range(3):
+            for c in range(k):
+                out[i, p, c] = 0.0
+        for s in range(indptr[i], indptr[i + 1]):
+            j = indices[s]
+            for p in range(3):
+                for r in range(3):
+                    a = data[s, p, r]
+                    for c in range(k):
+                        out[i, p, c] += a * x[j, r, c]
+
+
+@njit(cache=True, error_model="numpy", parallel=True)
+def block_apply(blocks, x, out):
+    """``out[i] = blocks[i] @ x[i]`` for ``blocks (N, 3, 3)``, ``x, out (N, 3, k)``."""
+    for i in prange(x.shape[0]):
+        for p in range(3):
+            for c in range(x.shape[2]):
+                s = 0.0
+                for r in range(3):
+                    s += blocks[i, p, r] * x[i, r, c]
+                out[i, p, c] = s
+
+
+@njit(cache=True, error_model="numpy")
+def column_dots(a, b):
+    """Per-channel dot products of ``a, b (N, 3, k)``, summed serially (reproducible)."""
+    k = a.shape[2]
+    out = np.zeros(k)
+    for i in range(a.shape[0]):
+        for p in range(3):
+            for c in range(k):
+                out[c] += a[i, p, c] * b[i, p, c]
+    return out
+
+
+@njit(cache=True, error_model="numpy")
+def face_pairs(nodes, offsets, goff, n_nodes, out):
+    """Keys ``i * n_nodes + j`` of every corner pair (i, j) of every face, ``out (goff[-1],)``."""
+    for f in range(offsets.shape[0] - 1):
+        lo = offsets[f]
+        n = offsets[f + 1] - lo
+        base = goff[f]
+        for a in range(n):
+            for b in range(n):
+                out[base + a * n + b] = nodes[lo + a] * n_nodes + nodes[lo + b]

@@ -69,6 +69,10 @@ _KEY_QUANTUM = 2.0 ** -32
 # held at once (templates are processed in chunks), but at least 64 K rows.
 _TEMPLATE_MEMORY = 1.0
 _MIN_TEMPLATE_ROWS = 1 << 16
+# Conjugate gradients: relative residual per channel, and the iterations
+# after which the direct solver takes over.
+_CG_RTOL = 1e-11
+_CG_MAXITER = 2000
 
 Progress = Callable[[str, float], None]
 
@@ -359,16 +363,19 @@ def _template_equations(mesh: GradientMesh, img: np.ndarray, report: Progress):
 
 
 def _global(mesh, nodes, offsets, goff, local_gram, local_rhs):
-    """Sum per-face slots into the global ``G (3N, 3N)`` (CSC) and ``R (3N, k)``."""
-    n = 3 * mesh.n_nodes
-    rows = np.empty(len(local_gram), np.int64)
-    cols = np.empty(len(local_gram), np.int64)
-    K.gram_triplets(nodes, offsets, goff, rows, cols)
-    # Duplicates are summed in the fixed order of the triplets.
-    gram = sp.csc_matrix((local_gram, (rows, cols)), shape=(n, n))
-    rhs = np.zeros((n, local_rhs.shape[1]))
+    """Sum per-face slots into the global Gram matrix, as 3x3 blocks per node
+    pair ``(indptr, indices, blocks)``, and ``R (3N, k)``."""
+    n = mesh.n_nodes
+    keys = np.empty(goff[-1], np.int64)
+    K.face_pairs(nodes, offsets, goff, n, keys)
+    keys = np.unique(keys)
+    indices = keys % n
+    indptr = np.searchsorted(keys // n, np.arange(n + 1))
+    blocks = np.empty((len(keys), 3, 3))
+    K.assemble_blocks(nodes, offsets, goff, local_gram, indptr, indices, blocks)
+    rhs = np.zeros((3 * n, local_rhs.shape[1]))
     K.scatter_rhs(nodes, local_rhs, rhs)
-    return gram, rhs
+    return (indptr, indices, blocks), rhs
 
 
 # ----------------------------------------------------------------------
@@ -418,15 +425,26 @@ def _bilinear(img: np.ndarray, positions: np.ndarray) -> np.ndarray:
     return top * (1.0 - fv) + bottom * fv
 
 
-def _solve(gram: sp.csc_matrix, rhs: np.ndarray, x0: np.ndarray, reg: float) -> np.ndarray:
+def _solve(gram, rhs: np.ndarray, x0: np.ndarray, reg: float) -> np.ndarray:
     """Minimize ``|W u - b|^2 + sum_u lam_u (u - x0_u)^2`` for all channels at once.
 
-    ``gram = W^T W``, ``rhs = W^T b``.  The SPD matrix is scaled to unit
-    diagonal (unknowns of very different face sizes then have comparable
-    pivots) and factorized once by SuperLU in symmetric mode without
-    pivoting, which for SPD matrices is a stable Cholesky-like elimination.
+    ``gram = W^T W`` as node blocks (see ``_global``), ``rhs = W^T b``.  The
+    SPD matrix is scaled to unit diagonal (unknowns of very different face
+    sizes then have comparable pivots) and solved by conjugate gradients
+    with the inverse 3x3 diagonal blocks as preconditioner, started from the
+    prior, to a relative residual of ``_CG_RTOL`` per channel.  The matrix
+    is a mass-matrix-like Gram plus a diagonal, so its condition does not
+    grow with the mesh size and CG needs 40-120 iterations at any size (a
+    direct factorization's fill grows faster than linearly).  With
+    ``reg = 0``, or should CG not converge in ``_CG_MAXITER`` iterations,
+    SuperLU solves it directly (and detects a singular system).
     """
-    diag = gram.diagonal()
+    indptr, indices, blocks = gram
+    n = len(indptr) - 1
+    k = rhs.shape[1]
+    rows = np.repeat(np.arange(n), np.diff(indptr))
+    dslot = np.flatnonzero(indices == rows)  # the (i, i) block of every row
+    diag = np.diagonal(blocks[dslot], axis1=1, axis2=2).ravel()
     kind_mean = diag.reshape(-1, 3).mean(axis=0)
     lam = reg * np.maximum(diag, _FLOOR * np.tile(kind_mean, len(diag) // 3))
     total = diag + lam
@@ -435,11 +453,57 @@ def _solve(gram: sp.csc_matrix, rhs: np.ndarray, x0: np.ndarray, reg: float) -> 
         raise ValueError(f"node {node} influences no pixel; the least-squares system is "
                          "singular without regularization (use reg > 0)")
     scale = 1.0 / np.sqrt(total)
-    s = sp.diags(scale)
-    system = (s @ (gram + sp.diags(lam)) @ s).tocsc()
-    try:
-        lu = splu(system, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
-                  options={"SymmetricMode": True})
-    except RuntimeError as exc:  # SuperLU: "Factor is exactly singular"
-        raise ValueError(f"the least-squares system is singular ({exc}); use reg > 0") from None
-    return scale[:, None] * lu.solve(scale[:, None] * (rhs + lam[:, None] * x0))
+    s3 = scale.reshape(n, 3)
+    a = blocks * s3[rows][:, :, None] * s3[indices][:, None, :]
+    for c in range(3):
+        a[dslot, c, c] += (lam * scale * scale)[c::3]
+    b = (scale[:, None] * (rhs + lam[:, None] * x0)).reshape(n, 3, k)
+    # Without regularization the system may be singular (cells of a pixel or
+    # two), which only the direct solver detects.
+    y = None
+    if reg > 0:
+        y = _cg(indptr, indices, a, b, (x0 / scale[:, None]).reshape(n, 3, k),
+                np.linalg.inv(a[dslot]))
+    if y is None:
+        system = as_sparse((indptr, indices, a)).tocsc()
+        try:
+            lu = splu(system, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
+                      options={"SymmetricMode": True})
+        except RuntimeError as exc:  # SuperLU: "Factor is exactly singular"
+            raise ValueError(f"the least-squares system is singular ({exc}); use reg > 0") from None
+        y = lu.solve(b.reshape(3 * n, k))
+    return scale[:, None] * y.reshape(3 * n, k)
+
+
+def as_sparse(gram) -> sp.bsr_matrix:
+    """The block Gram matrix of ``_global`` as a scipy sparse matrix ``(3N, 3N)``."""
+    indptr, indices, blocks = gram
+    n = 3 * (len(indptr) - 1)
+    return sp.bsr_matrix((blocks, indices, indptr), shape=(n, n))
+
+
+def _cg(indptr, indices, a, b, x, pinv):
+    """Preconditioned conjugate gradients on every channel at once; None if not converged."""
+    ax = np.empty_like(x)
+    K.block_matvec(indptr, indices, a, x, ax)
+    r = b - ax
+    z = np.empty_like(r)
+    K.block_apply(pinv, r, z)
+    p = z.copy()
+    rz = K.column_dots(r, z)
+    goal = (_CG_RTOL ** 2) * K.column_dots(b, b)
+    for _ in range(_CG_MAXITER):
+        if (K.column_dots(r, r) <= goal).all():
+            return x
+        K.block_matvec(indptr, indices, a, p, ax)
+        pap = K.column_dots(p, ax)
+        alpha = np.divide(rz, pap, out=np.zeros_like(rz), where=pap > 0)
+        x += alpha * p
+        r -= alpha * ax
+        K.block_apply(pinv, r, z)
+        rz_new = K.column_dots(r, z)
+        beta = np.divide(rz_new, rz, out=np.zeros_like(rz), where=rz > 0)
+        p *= beta
+        p += z
+        rz = rz_new
+    return None

@@ -135,7 +135,7 @@ def test_normal_equations_equal_dense_brute_force(make):
         paths.append(F._template_equations)
     for equations in paths:
         gram, rhs = equations(mesh, img, no_progress)
-        np.testing.assert_allclose(gram.toarray(), A.T @ A, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(F.as_sparse(gram).toarray(), A.T @ A, rtol=0, atol=1e-12)
         np.testing.assert_allclose(rhs, A.T @ b, rtol=0, atol=1e-12)
     # The solve, unregularized and regularized, against dense linear algebra.
     fitted = fit_mesh(mesh, img, reg=0.0)
@@ -161,7 +161,7 @@ def test_cached_regular_path_equals_general_path(shape, kw):
     mesh = fit_regular(img, **kw)
     gram_t, rhs_t = F._template_equations(mesh, img, no_progress)
     gram_f, rhs_f = F._face_equations(mesh, img, no_progress)
-    assert abs(gram_t - gram_f).max() < 1e-12
+    assert abs(F.as_sparse(gram_t) - F.as_sparse(gram_f)).max() < 1e-12
     np.testing.assert_allclose(rhs_t, rhs_f, rtol=0, atol=1e-12)
     general = fit_mesh(mesh, img)
     np.testing.assert_allclose(mesh.colors, general.colors, rtol=0, atol=1e-10)
@@ -177,7 +177,7 @@ def test_template_memory_chunks_give_the_same_system(monkeypatch):
     seen = []
     chunked = F._template_equations(mesh, img, lambda stage, fraction: seen.append(fraction))
     assert len(seen) > 10
-    assert abs(whole[0] - chunked[0]).max() == 0
+    assert abs(F.as_sparse(whole[0]) - F.as_sparse(chunked[0])).max() == 0
     np.testing.assert_array_equal(whole[1], chunked[1])
 
 
@@ -192,7 +192,7 @@ def test_every_pixel_counted_once(shape, cell):
     for equations in (F._template_equations, F._face_equations):
         gram, rhs = equations(mesh, img, no_progress)
         np.testing.assert_allclose(rhs[0::3].sum(axis=0), img.sum(axis=(0, 1)), rtol=1e-12)
-        assert gram[0::3, 0::3].sum() == pytest.approx(shape[0] * shape[1], rel=1e-12)
+        assert F.as_sparse(gram).tocsr()[0::3, 0::3].sum() == pytest.approx(shape[0] * shape[1], rel=1e-12)
     fitted = fit_regular(img, cell=cell)
     assert fitted.n_nodes == (rows + 1) * (cols + 1)
     assert psnr(render(fitted), img) > 5
