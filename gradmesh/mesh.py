@@ -22,6 +22,7 @@ GradientMesh
 
 from __future__ import annotations
 
+import itertools
 import json
 import numbers
 import os
@@ -46,6 +47,8 @@ AREA_RTOL = 1e-9
 # A node closer than this fraction of an edge's length to the edge's line,
 # and strictly between its ends, makes a T-junction.
 TJUNCTION_RTOL = 1e-9
+# JSON true/false (and numpy's bool) are not numbers in the file format.
+_BOOL_TYPES = frozenset({bool, np.bool_})
 
 
 def _as_float_array(value, name: str) -> np.ndarray:
@@ -60,7 +63,33 @@ def _as_float_array(value, name: str) -> np.ndarray:
                          "has a different shape from entry 0") from None
     if arr.dtype.kind not in "iuf":
         raise ValueError(f"{name}: expected numbers, got array of dtype {arr.dtype}")
+    _reject_booleans(value, arr.shape, name)
     return arr.astype(np.float64)
+
+
+def _reject_booleans(value, shape: tuple, name: str) -> None:
+    """Reject ``true``/``false`` among numbers: numpy would read them as 1 and 0.
+
+    ``value`` is the nested list that numpy read as an array of ``shape``, so
+    it nests exactly ``len(shape)`` deep; arrays passed in are already typed
+    (a boolean array fails the dtype check).
+    """
+    if isinstance(value, np.ndarray) or not shape:
+        return
+    leaves = value
+    for _ in range(len(shape) - 1):
+        leaves = itertools.chain.from_iterable(leaves)
+    if not _BOOL_TYPES.isdisjoint(map(type, leaves)):
+        where = np.argwhere(np.frompyfunc(lambda v: type(v) in _BOOL_TYPES, 1, 1)(
+            _object_array(value, shape)).astype(bool))[0]
+        raise ValueError(f"{name}: expected numbers, got a boolean at index "
+                         f"{[int(i) for i in where]}")
+
+
+def _object_array(value, shape: tuple) -> np.ndarray:
+    cells = np.empty(shape, dtype=object)
+    cells[...] = value
+    return cells
 
 
 def _first_odd_entry(rows) -> int:
@@ -79,7 +108,8 @@ def _first_odd_entry(rows) -> int:
 
 def _as_face(value, i: int) -> np.ndarray:
     arr = np.array(value)
-    if arr.ndim != 1 or (arr.size and arr.dtype.kind not in "iu"):
+    if (arr.ndim != 1 or (arr.size and arr.dtype.kind not in "iu")
+            or (not isinstance(value, np.ndarray) and not _BOOL_TYPES.isdisjoint(map(type, value)))):
         raise ValueError(f"face {i}: expected a list of integer node indices, got {value!r}")
     return arr.astype(np.int64)
 

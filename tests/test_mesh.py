@@ -278,6 +278,54 @@ def shrunk_image(doc):
     doc["width"] = 41
 
 
+# JSON true/false are not numbers (numpy would read them as 1 and 0): each
+# of these documents would otherwise load as the valid mesh it mimics.
+def boolean_index(doc):
+    doc["faces"][0] = [0, True, 6, 5]         # face 0 is [0, 1, 6, 5]
+
+
+def boolean_coordinate(doc):
+    doc["positions"][0] = [0.0, False]        # node 0 is at (0, 0)
+
+
+def boolean_color(doc):
+    doc["colors"][4][2] = True
+
+
+def boolean_gradient(doc):
+    doc["gradients"][19][1][0] = False
+
+
+def boolean_width(doc):
+    doc["width"] = True
+
+
+def boolean_version(doc):
+    doc["version"] = True                     # True == 1 in Python
+
+
+def duplicate_channel_names(doc):
+    doc["channels"] = ["R", "G", "R"]
+
+
+def no_faces(doc):
+    doc["faces"] = []
+
+
+def fold_back(doc):
+    # Node 20 at the midpoint of edge 6-7: face 5 runs 6 -> 7, then back to 20.
+    doc["positions"].append([15.0, 10.0])
+    doc["colors"].append([0.0, 0.0, 0.0])
+    doc["gradients"].append([[0.0, 0.0]] * 3)
+    doc["faces"][5] = [6, 7, 20, 12, 11]
+
+
+def fold_back_across_the_loop_end(doc):
+    # The same spike with the fold between the last edge and the first.
+    fold_back(doc)
+    doc["faces"][5] = [7, 20, 12, 11, 6]
+
+
 CORRUPTIONS = [
     (drop_interior_face, r"face 1: edge \(7, 6\) has no neighbouring face and is not on the "
                          r"image border \(a gap"),
@@ -307,6 +355,17 @@ CORRUPTIONS = [
     (bad_interpolant, r"interpolant must be one of"),
     (zero_width, r"width must be a positive integer"),
     (shrunk_image, r"not on the image border"),
+    (boolean_index, r"face 0: expected a list of integer node indices, got \[0, True, 6, 5\]"),
+    (boolean_coordinate, r"positions: expected numbers, got a boolean at index \[0, 1\]"),
+    (boolean_color, r"colors: expected numbers, got a boolean at index \[4, 2\]"),
+    (boolean_gradient, r"gradients: expected numbers, got a boolean at index \[19, 1, 0\]"),
+    (boolean_width, r"width must be an integer, got True"),
+    (boolean_version, r"unsupported version True"),
+    (duplicate_channel_names, r"channels must be distinct non-empty names"),
+    (no_faces, r"the mesh has no faces"),
+    (fold_back, r"face 5: not simple: edges \(6, 7\) and \(7, 20\) fold back onto each other"),
+    (fold_back_across_the_loop_end,
+     r"face 5: not simple: edges \(6, 7\) and \(7, 20\) fold back onto each other"),
 ]
 
 
@@ -354,6 +413,21 @@ def test_constructor_validates():
     single = GradientMesh([[0, 0], [1, 0], [1, 1], [0, 1]], [[0, 1, 2, 3]],
                           width=1, height=1, channels=("Y",))
     assert single.n_faces == 1 and single.colors.shape == (4, 1)
+
+
+def test_constructor_rejects_booleans_as_numbers():
+    square = [[0, 0], [1, 0], [1, 1], [0, 1]]
+    kw = dict(width=1, height=1, channels=("Y",))
+    with pytest.raises(ValueError, match=r"face 0: expected a list of integer node indices"):
+        GradientMesh(square, [[0, np.True_, 2, 3]], **kw)
+    with pytest.raises(ValueError, match=r"positions: expected numbers, got a boolean at index "
+                                         r"\[1, 0\]"):
+        GradientMesh([[0, 0], [True, 0], [1, 1], [0, 1]], [[0, 1, 2, 3]], **kw)
+    with pytest.raises(ValueError, match=r"positions: expected numbers, got array of dtype bool"):
+        GradientMesh(np.array(square, dtype=bool), [[0, 1, 2, 3]], **kw)
+    # Integer and float arrays and lists of numpy integers stay accepted.
+    GradientMesh(np.array(square), [np.array([0, 1, 2, 3])], **kw)
+    GradientMesh(square, [list(np.arange(4))], **kw)
 
 
 def test_two_triangles_tile_a_square():
