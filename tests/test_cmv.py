@@ -15,15 +15,18 @@ import pytest
 import reference as ref
 from conftest import AXIS_ALIGNED, POLYGONS, SAMPLE_KINDS, dense_grid, sample_points
 
-# Far points of the 1 x 1e-3 rectangle are 1e4 thicknesses away: cancellation
-# there is far beyond 1e-9 in double precision (see FAR_DIAMETERS).
-THIN_FAR = {("thin_rectangle", "far")}
-
-
-def _skip_thin_far(name, kind):
-    if (name, kind) in THIN_FAR:
-        pytest.skip("1e4 thicknesses away: covered by test_far_field_error_bound")
 from gradmesh.coords import cmv_coordinates, cmv_interpolate, cmv_node_weights
+
+# Relative accuracy against quadrature, 1e-9 except where double precision
+# cannot reach it: the far points of the 1 x 1e-3 rectangle are 1e4
+# thicknesses away, where cancellation between edges costs about
+# (distance / thickness)^4 (see FAR_DIAMETERS).  Measured there: 1.8e-5 for
+# the coordinates, 1.2e-5 of the condition scale for random data.
+QUADRATURE_RTOL = {("thin_rectangle", "far"): 5e-5}
+
+
+def _rtol(name, kind):
+    return QUADRATURE_RTOL.get((name, kind), 1e-9)
 
 
 def _coords(polygon, points):
@@ -40,7 +43,6 @@ def _random_gradient_data(n, k, rng):
 @pytest.mark.parametrize("kind", SAMPLE_KINDS)
 def test_coordinates_match_quadrature(named_polygon, kind, reference_coordinates):
     name, p = named_polygon
-    _skip_thin_far(name, kind)
     pts, expected = reference_coordinates(name, kind)
     got = _coords(p, pts)
     rel = []
@@ -48,7 +50,7 @@ def test_coordinates_match_quadrature(named_polygon, kind, reference_coordinates
         size = max(np.abs(exp[key]).max() for key in ref.COORD_KEYS)
         rel.append(max(np.abs(got[key][j] - exp[key]).max() for key in ref.COORD_KEYS) / size)
     worst = int(np.argmax(rel))
-    assert rel[worst] < 1e-9, (rel[worst], pts[worst])
+    assert rel[worst] < _rtol(name, kind), (rel[worst], pts[worst])
 
 
 @pytest.mark.parametrize("kind", SAMPLE_KINDS)
@@ -57,29 +59,40 @@ def test_value_matches_quadrature_for_random_data(named_polygon, kind, reference
     # gradients deliberately discontinuous at the vertices; the first point
     # of each kind keeps the quadrature cost down.
     name, p = named_polygon
-    _skip_thin_far(name, kind)
     pts, ref_coords = reference_coordinates(name, kind)
     data = ref.random_data(len(p), np.random.default_rng(20))
     got = ref.combine(_coords(p, pts[:1]), data)[0]
     expected = ref.cmv_quadrature(p, data, pts[0])
-    assert abs(got - expected) <= 1e-9 * ref.condition_scale(ref_coords[0], data), (got, expected)
+    tol = _rtol(name, kind) * ref.condition_scale(ref_coords[0], data)
+    assert abs(got - expected) <= tol, (got, expected)
+
+
+# Relative error of the coordinates 50 diameters away: the measured figure
+# (in the comment) times about 3.  The error grows as (distance /
+# thickness)^4, 70-80 thicknesses for the ordinary polygons, 5e4 for the
+# 1 x 1e-3 rectangle, so each polygon gets its own bound near its own error.
+FAR_FIELD_RTOL = {
+    "l_shape": 3e-9,                # 1.0e-9
+    "nonconvex_7": 3e-8,            # 9.8e-9
+    "star_10": 3e-7,                # 1.1e-7
+    "thin_rectangle": 0.2,          # 7.7e-2
+    "triangle": 1e-7,               # 2.7e-8
+    "unit_square": 1.5e-9,          # 4.2e-10
+    "weakly_convex_square": 1e-9,   # 3.0e-10
+}
 
 
 @pytest.mark.parametrize("name", sorted(POLYGONS))
 def test_far_field_error_bound(name):
-    # The documented far-field accuracy: relative error at most
-    # 1e-14 * (distance / thickness)^4 (measured: 5e-10..2e-8 at 50 diameters
-    # for the ordinary polygons, 1e-7 for the 10-gon, 1e-3 for the thin rectangle at 5e4
-    # thicknesses), checked at 50 diameters.
     p = POLYGONS[name]
     lo, hi = p.min(axis=0), p.max(axis=0)
-    diam, thick = float(np.hypot(*(hi - lo))), float(min(hi - lo))
+    diam = float(np.hypot(*(hi - lo)))
     v = 0.5 * (lo + hi) + 50 * diam * np.array([0.6, -0.8])
     exp = ref.cmv_coordinates_quadrature(p, v)
     got = _coords(p, v[None])
     size = max(np.abs(exp[key]).max() for key in ref.COORD_KEYS)
     rel = max(np.abs(got[key][0] - exp[key]).max() for key in ref.COORD_KEYS) / size
-    assert rel <= max(1e-9, 1e-14 * (50 * diam / thick) ** 4), rel
+    assert rel <= FAR_FIELD_RTOL[name], rel
 
 
 # ------------------------------------------------------------ reproduction
@@ -87,7 +100,6 @@ def test_far_field_error_bound(name):
 @pytest.mark.parametrize("kind", SAMPLE_KINDS)
 def test_reproduces_quadratics(named_polygon, kind, reference_coordinates):
     name, p = named_polygon
-    _skip_thin_far(name, kind)
     rng = np.random.default_rng(21)
     pts, ref_coords = reference_coordinates(name, kind)
     for _ in range(3):
