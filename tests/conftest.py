@@ -2,10 +2,44 @@
 
 from __future__ import annotations
 
+import contextlib
+import os
+
 import numpy as np
 import pytest
 
 import reference as ref
+
+# The thread-count tests compare 1 thread with 2; numba's pool holds
+# NUMBA_NUM_THREADS threads (default: the core count), read when numba is
+# first imported, so a one-core runner gets a pool of 2 here.
+if (os.cpu_count() or 1) < 2:
+    os.environ.setdefault("NUMBA_NUM_THREADS", "2")
+
+
+@contextlib.contextmanager
+def numba_threads(n):
+    """Run the block with ``n`` numba threads, then restore the previous count."""
+    import numba
+
+    if numba.config.NUMBA_NUM_THREADS < n:
+        pytest.skip(f"NUMBA_NUM_THREADS={numba.config.NUMBA_NUM_THREADS} allows fewer than "
+                    f"{n} threads")
+    before = numba.get_num_threads()
+    numba.set_num_threads(n)
+    try:
+        yield
+    finally:
+        numba.set_num_threads(before)
+
+
+def at_one_and_two_threads(fn):
+    """``fn()`` run with 1 and with 2 numba threads: ``(result_1, result_2)``."""
+    out = []
+    for n in (1, 2):
+        with numba_threads(n):
+            out.append(fn())
+    return tuple(out)
 
 
 def _star(n_tips=5):

@@ -4,11 +4,11 @@ input validation; and the quality metrics with the raster baseline."""
 
 from pathlib import Path
 
-import numba
 import numpy as np
 import pytest
 
 import reference as ref
+from conftest import at_one_and_two_threads
 from gradmesh import fit as F
 from gradmesh.coords import cmv_node_weights
 from gradmesh.fit import fit_mesh, fit_regular, grid_shape
@@ -193,9 +193,17 @@ def test_every_pixel_counted_once(shape, cell):
         gram, rhs = equations(mesh, img, no_progress)
         np.testing.assert_allclose(rhs[0::3].sum(axis=0), img.sum(axis=(0, 1)), rtol=1e-12)
         assert gram[0::3, 0::3].sum() == pytest.approx(shape[0] * shape[1], rel=1e-12)
-    fitted = fit_regular(img, cell=cell)
+    # The unregularized fit is the least-squares optimum over every pixel
+    # counted once: its residual is orthogonal to every function the mesh
+    # can represent, in particular (CMV reproduces them) to 1, x, y, x^2, xy
+    # and y^2 over the pixel centres.
+    fitted = fit_regular(img, cell=cell, reg=0.0)
     assert fitted.n_nodes == (rows + 1) * (cols + 1)
-    assert psnr(render(fitted), img) > 5
+    resid = render(fitted) - img
+    x, y = centres(*shape)
+    for b in (np.ones_like(x), x, y, x * x, x * y, y * y):
+        dots = np.einsum("hw,hwk->k", b, resid)
+        assert np.all(np.abs(dots) <= 1e-12 * np.linalg.norm(b) * np.linalg.norm(resid)), dots
 
 
 def test_node_seeing_no_pixel_takes_the_prior():
@@ -245,21 +253,19 @@ def test_float32_and_float64_agree():
 
 
 def test_deterministic_and_thread_count_independent():
+    # Byte for byte, colours and gradients, 1 thread against 2 (the faces are
+    # dealt to threads differently), and a repeated call.
     img = np.random.default_rng(8).random((64, 80, 3))
-    mesh = irregular_mesh()
-    threads = numba.get_num_threads()
-    try:
-        results = []
-        for n in sorted({1, threads}):
-            numba.set_num_threads(n)
-            results.append((fit_regular(img, cell=8), fit_mesh(mesh, img[:30, :40])))
-            results.append((fit_regular(img, cell=8), fit_mesh(mesh, img[:30, :40])))
-    finally:
-        numba.set_num_threads(threads)
-    for reg_mesh, gen_mesh in results[1:]:
-        assert reg_mesh.colors.tobytes() == results[0][0].colors.tobytes()
-        assert reg_mesh.gradients.tobytes() == results[0][0].gradients.tobytes()
-        assert gen_mesh.gradients.tobytes() == results[0][1].gradients.tobytes()
+
+    def fits():
+        return (fit_regular(img, cell=8), fit_regular(img, cell=5.5),
+                fit_mesh(irregular_mesh(), img[:30, :40]))
+    one, two = at_one_and_two_threads(fits)
+    again = fits()
+    for a, b, c in zip(one, two, again):
+        for name in ("colors", "gradients"):
+            assert getattr(a, name).tobytes() == getattr(b, name).tobytes(), name
+            assert getattr(a, name).tobytes() == getattr(c, name).tobytes(), name
 
 
 def test_progress_reports_stages():
@@ -284,6 +290,20 @@ def test_grid_shape_rule():
 # ----------------------------------------------------------------------
 # Quality on the samples
 
+# PSNR (dB) of the regular fit and of the same-size raster baseline, measured
+# (numpy 2.4, OpenCV 5.1, OpenImageIO 3.2): the fit is deterministic, so each
+# floor is the measured figure less 0.1 dB, and the gain over the baseline
+# must stay within 0.1 dB of the measured one.  smooth at cell 8 is at the
+# 16-bit quantization floor of the file (107.1 dB).
+SAMPLE_PSNR = {
+    ("smooth", 16): (94.38, 52.79), ("smooth", 8): (106.52, 59.97),
+    ("astronaut", 16): (18.99, 18.47), ("astronaut", 8): (22.78, 21.82),
+    ("camera", 16): (22.05, 21.86), ("camera", 8): (24.58, 24.22),
+    ("chelsea", 16): (25.90, 25.22), ("chelsea", 8): (29.78, 29.22),
+    ("coffee", 16): (23.52, 23.04), ("coffee", 8): (26.98, 26.66),
+}
+
+
 @pytest.mark.parametrize("name", ["smooth", "astronaut", "camera", "chelsea", "coffee"])
 @pytest.mark.parametrize("cell", [16, 8])
 def test_samples_beat_the_same_size_raster(name, cell):
@@ -291,9 +311,9 @@ def test_samples_beat_the_same_size_raster(name, cell):
     mesh = fit_regular(img, cell=cell)
     mesh_psnr = psnr(render(mesh), img)
     base = psnr(baseline_raster(img, 3 * mesh.n_nodes), img)
-    assert mesh_psnr >= base, (mesh_psnr, base)
-    if name == "smooth" and cell == 16:
-        assert mesh_psnr >= 45.0
+    measured, measured_base = SAMPLE_PSNR[name, cell]
+    assert mesh_psnr >= measured - 0.1, (mesh_psnr, measured)
+    assert mesh_psnr - base >= measured - measured_base - 0.1, (mesh_psnr, base)
 
 
 # ----------------------------------------------------------------------
@@ -408,16 +428,27 @@ def test_baseline_raster():
         baseline_raster(img[:, :, 0], 10)
 
 
-@pytest.mark.parametrize("h,w,nodes", [(256, 256, 900), (1024, 512, 5000), (40, 300, 64), (10, 10, 4)])
+@pytest.mark.parametrize("h,w,nodes", [(256, 256, 900), (1024, 512, 5000), (40, 300, 64), (10, 10, 4),
+                                       (480, 640, 1234), (300, 200, 77)])
 def test_grid_for_nodes_is_close_and_keeps_aspect(h, w, nodes):
+    # The rule: (cols + 1) is the node count per row of a grid with the image's
+    # aspect, sqrt(nodes * w / h) rounded; (rows + 1) = nodes / (cols + 1)
+    # rounded.  So the node count is within half a row of the request, and
+    # a request that is an exact grid of that aspect is met exactly.
     from gradmesh.fit import grid_for_nodes
 
     rows, cols = grid_for_nodes(h, w, nodes)
-    got = (rows + 1) * (cols + 1)
-    assert abs(got - nodes) <= 0.25 * nodes + 2 * (rows + cols + 2)
+    assert abs((cols + 1) - np.sqrt(nodes * w / h)) <= 0.5
+    assert abs((rows + 1) * (cols + 1) - nodes) <= (cols + 1) / 2
     assert 1 <= rows <= h and 1 <= cols <= w
-    if nodes >= 64:
-        assert abs(np.log((w / cols) / (h / rows))) < 0.5  # cells roughly square
+
+
+@pytest.mark.parametrize("h,w,rows,cols", [(256, 256, 29, 29), (1024, 512, 99, 49),
+                                           (480, 640, 30, 40), (100, 300, 9, 29)])
+def test_grid_for_nodes_returns_an_exact_grid(h, w, rows, cols):
+    from gradmesh.fit import grid_for_nodes
+
+    assert grid_for_nodes(h, w, (rows + 1) * (cols + 1)) == (rows, cols)
 
 
 def test_grid_for_nodes_rejects_too_few():

@@ -3,7 +3,8 @@
 import numpy as np
 import pytest
 
-from gradmesh.coords import cmv_interpolate, mean_value_coordinates
+from conftest import at_one_and_two_threads
+from gradmesh.coords import cmv_interpolate, mean_value_coordinates, wachspress_coordinates
 from gradmesh.mesh import GradientMesh
 from gradmesh.raster import draw_wireframe, output_size, pixel_faces, render
 
@@ -47,6 +48,51 @@ def adaptive_mesh(width=40, height=30):
     return m
 
 
+def jittered_mesh(interpolant, width=40, height=30, rows=3, cols=4, seed=7):
+    """A regular grid with its interior nodes moved up to 0.2 cells at random:
+    strictly convex quads of different shapes (Wachspress needs convex faces)."""
+    m = GradientMesh.regular(width, height, rows, cols, CH, interpolant=interpolant)
+    rng = np.random.default_rng(seed)
+    x, y = m.positions.T
+    inner = (x > 0) & (x < width) & (y > 0) & (y < height)
+    m.positions[inner] += rng.uniform(-0.2, 0.2, (inner.sum(), 2)) * [width / cols, height / rows]
+    m.validate()
+    return m
+
+
+def random_data(mesh, seed):
+    rng = np.random.default_rng(seed)
+    mesh.colors[:] = rng.random(mesh.colors.shape)
+    mesh.gradients[:] = rng.normal(scale=0.05, size=mesh.gradients.shape)
+    return mesh
+
+
+def winding_numbers(poly, pts):
+    """Winding number of polygon ``poly (n, 2)`` around each of ``pts (m, 2)``:
+    the signed angles its edges subtend, summed (independent of the scanline rule)."""
+    u = poly[None, :, :] - pts[:, None, :]
+    v = np.roll(u, -1, axis=1)
+    ang = np.arctan2(u[..., 0] * v[..., 1] - u[..., 1] * v[..., 0], (u * v).sum(axis=-1))
+    return np.rint(ang.sum(axis=1) / (2 * np.pi)).astype(int)
+
+
+def boundary_distance(poly, pts):
+    """Distance from each point to the polygon's boundary, ``(m,)``."""
+    a, b = poly, np.roll(poly, -1, axis=0)
+    d = b - a
+    t = np.clip(((pts[:, None, :] - a) * d).sum(-1) / (d * d).sum(-1), 0.0, 1.0)
+    return np.linalg.norm(pts[:, None, :] - (a + t[..., None] * d), axis=-1).min(axis=1)
+
+
+def interpolant_values(mesh, face, pts):
+    """The mesh's interpolant on one face at ``pts``, from the coordinates library."""
+    poly, nodes = mesh.positions[face], np.asarray(face)
+    if mesh.interpolant == "cmv":
+        return cmv_interpolate(poly, mesh.colors[nodes], mesh.gradients[nodes], pts)
+    coords = mean_value_coordinates if mesh.interpolant == "mv" else wachspress_coordinates
+    return coords(poly, pts) @ mesh.colors[nodes]
+
+
 def _area(p):
     return 0.5 * np.sum(p[:, 0] * np.roll(p[:, 1], -1) - np.roll(p[:, 0], -1) * p[:, 1])
 
@@ -79,21 +125,6 @@ def test_quadratic_reproduced_at_scale():
     assert (h, w) == (75, 100)
     x, y = centres(h, w, w / mesh.width, h / mesh.height)
     np.testing.assert_allclose(img, f(x, y), rtol=0, atol=1e-9)
-
-
-def test_pixel_equals_cmv_interpolate_on_its_face():
-    rng = np.random.default_rng(2)
-    mesh = adaptive_mesh()
-    mesh.colors[:] = rng.random(mesh.colors.shape)
-    mesh.gradients[:] = rng.normal(scale=0.05, size=mesh.gradients.shape)
-    img = render(mesh)
-    fmap = pixel_faces(mesh, mesh.height, mesh.width)
-    x, y = centres(mesh.height, mesh.width)
-    for fi, face in enumerate(mesh.faces):
-        sel = fmap == fi
-        pts = np.column_stack([x[sel], y[sel]])
-        ref = cmv_interpolate(mesh.positions[face], mesh.colors[face], mesh.gradients[face], pts)
-        np.testing.assert_allclose(img[sel], ref, rtol=0, atol=1e-12)
 
 
 def test_fixture_has_a_non_convex_face():
@@ -176,12 +207,56 @@ def test_wireframe_marks_edges_and_keeps_size():
     assert np.allclose(out[25, 30], 0.5)
 
 
-def test_render_is_deterministic():
-    rng = np.random.default_rng(5)
-    mesh = adaptive_mesh()
-    mesh.colors[:] = rng.random(mesh.colors.shape)
-    a, b = render(mesh, scale=1.7), render(mesh, scale=1.7)
-    assert a.tobytes() == b.tobytes()
+@pytest.mark.parametrize("interpolant", ["cmv", "mv", "wachspress"])
+def test_render_is_deterministic_and_thread_count_independent(interpolant):
+    # 1 thread against 2, byte for byte: with 48 faces both threads get work.
+    mesh = random_data(jittered_mesh(interpolant, 64, 48, 6, 8), seed=5)
+    one, two = at_one_and_two_threads(lambda: render(mesh, scale=1.7))
+    assert one.tobytes() == two.tobytes()
+    assert render(mesh, scale=1.7).tobytes() == one.tobytes()
+
+
+MESHES = {"adaptive": lambda interpolant: adaptive_mesh(), "jittered": jittered_mesh}
+
+
+@pytest.mark.parametrize("size, shape", [(dict(), (30, 40)), (dict(scale=2.5), (75, 100)),
+                                         (dict(scale=0.37), (11, 15)), (dict(width=57), (43, 57))],
+                         ids=["scale-1", "scale-2.5", "scale-0.37", "width-57"])
+@pytest.mark.parametrize("name, interpolant", [("adaptive", "cmv"), ("adaptive", "mv"),
+                                               ("jittered", "cmv"), ("jittered", "mv"),
+                                               ("jittered", "wachspress")])
+def test_pixel_equals_interpolant_of_its_winding_number_face(name, interpolant, size, shape):
+    # Random node data, so every face interpolates differently and a pixel
+    # evaluated in the wrong face, or at the wrong point, shows.  Each pixel
+    # centre ((c + 0.5) / sx, (r + 0.5) / sy), sx = W_out / W and sy = H_out / H,
+    # is given to the face whose winding number around it is not zero;
+    # centres within 1e-9 of an edge may go to either face (the interpolants
+    # agree there: at scale 1, column 20 of the adaptive mesh lies on edge 1-6).
+    # The adaptive mesh has non-convex faces, so no Wachspress there.
+    mesh = MESHES[name](interpolant)
+    mesh.interpolant = interpolant
+    random_data(mesh, seed=12)
+    img = render(mesh, **size)
+    assert img.shape == shape + (3,)
+    h, w = shape
+    x, y = centres(h, w, w / mesh.width, h / mesh.height)
+    pts = np.column_stack([x.ravel(), y.ravel()])
+    got = img.reshape(-1, 3)
+    checked = np.zeros(len(pts), bool)
+    for face in mesh.faces:
+        poly = mesh.positions[face]
+        inside = winding_numbers(poly, pts) != 0
+        on_edge = boundary_distance(poly, pts) <= 1e-9
+        sel = inside & ~on_edge
+        assert not checked[sel].any(), "a pixel centre inside two faces"
+        np.testing.assert_allclose(got[sel], interpolant_values(mesh, face, pts[sel]),
+                                   rtol=0, atol=1e-12)
+        checked |= sel
+        if on_edge.any():
+            np.testing.assert_allclose(got[on_edge], interpolant_values(mesh, face, pts[on_edge]),
+                                       rtol=0, atol=1e-9)
+            checked |= on_edge
+    assert checked.all()
 
 
 def test_wachspress_render_is_bilinear_on_a_regular_grid():
