@@ -308,3 +308,156 @@ def test_atomic_path_keeps_extension_and_directory(tmp_path):
             f.write("data")
     assert (tmp_path / "img.exr").read_text() == "data"
     assert [p.name for p in tmp_path.iterdir()] == ["img.exr"]
+
+
+# ----------------------------------------------------------------------
+# Files from elsewhere: sample types and encoders write_image never uses
+
+
+def oiio_write_typed(path, data, type_name):
+    """Write ``data (H, W, k)`` with OpenImageIO in the sample type ``type_name``."""
+    out = oiio.ImageOutput.create(str(path))
+    spec = oiio.ImageSpec(data.shape[1], data.shape[0], data.shape[2], type_name)
+    assert out.open(str(path), spec) and out.write_image(data), out.geterror()
+    out.close()
+
+
+def test_half_float_exr_reads_exactly(tmp_path):
+    # Every kind of half: subnormal, the largest finite (65504), negative,
+    # over 1 (kept: float data is not clipped) and ordinary fractions.
+    halves = np.array([2.0 ** -24, 6.1e-5, 65504.0, -3.25, 1.0 / 3.0, 0.0, 7.5, 1e-3, 0.999],
+                      np.float16)
+    data = np.resize(halves, (3, 4, 3)).astype(np.float16)
+    path = tmp_path / "half.exr"
+    oiio_write_typed(path, data, "half")
+    img = read_image(path)
+    assert img.bits == 32 and img.channels == ("R", "G", "B")
+    np.testing.assert_array_equal(img.pixels, data.astype(np.float32))
+
+
+@pytest.mark.parametrize("bits", [8, 16])
+def test_every_level_survives_read_and_write(tmp_path, bits):
+    # read_image gives float32(q / maxval); writing that back must store q
+    # for every level, not q - 1 or q + 1 from float32 rounding.
+    maxval = 2 ** bits - 1
+    q = np.arange(maxval + 1).reshape(-1, 256)
+    raw = tmp_path / "raw.png"
+    oiio_write_typed(raw, q.astype(f"uint{bits}")[:, :, None], f"uint{bits}")
+    pixels = read_image(raw).pixels
+    np.testing.assert_array_equal(pixels[:, :, 0], q.astype(np.float32) / np.float32(maxval))
+    again = tmp_path / "again.png"
+    write_image(again, pixels, bits=bits)
+    inp = oiio.ImageInput.open(str(again))
+    stored = inp.read_image(f"uint{bits}")
+    inp.close()
+    np.testing.assert_array_equal(stored[:, :, 0], q)
+
+
+def test_png16_stores_clipped_nearest_levels(tmp_path):
+    # 0.5 * 65535 = 32767.5 exactly, which rounds to the even 32768; 1000.5
+    # levels plus or minus a hair go to the nearer level; out of range clips.
+    values = np.array([[-0.3, 1.7, 0.5, (1000.5 - 1e-6) / 65535, (1000.5 + 1e-6) / 65535,
+                        0.49 / 65535, 0.51 / 65535, (65534.5 - 1e-6) / 65535]])
+    path = tmp_path / "r16.png"
+    write_image(path, values, bits=16)
+    inp = oiio.ImageInput.open(str(path))
+    raw = inp.read_image("uint16")
+    inp.close()
+    assert raw.ravel().tolist() == [0, 65535, 32768, 1000, 1001, 0, 1, 65534]
+
+
+@pytest.mark.parametrize("type_name", ["int8", "int16"])
+def test_read_rejects_signed_integer_samples(tmp_path, type_name):
+    # Signed samples have no agreed mapping to [0, 1]: refused, not guessed.
+    path = tmp_path / f"{type_name}.tif"
+    oiio_write_typed(path, np.zeros((2, 3, 3), type_name), type_name)
+    with pytest.raises(ValueError, match=read_error(path) + rf"unsupported sample type {type_name}"):
+        read_image(path)
+
+
+def test_read_rejects_32_bit_integer_samples(tmp_path):
+    pil = pytest.importorskip("PIL.Image")
+    path = tmp_path / "int32.tif"
+    pil.fromarray(np.arange(12, dtype=np.int32).reshape(3, 4) * 1000, mode="I").save(path)
+    with pytest.raises(ValueError, match=read_error(path) + r"unsupported sample type"):
+        read_image(path)
+
+
+@pytest.mark.parametrize("dtype", [np.int16, np.uint16, np.int64, np.bool_])
+def test_write_rejects_integer_and_boolean_pixels(tmp_path, dtype):
+    with pytest.raises(ValueError, match=r"must be a float array"):
+        write_image(tmp_path / "x.png", np.ones((2, 2, 3), dtype), bits=16)
+    assert list(tmp_path.iterdir()) == []
+
+
+def palette_png(width, height, palette, indices, alpha=None):
+    """A colour-type-3 (palette) PNG, built byte by byte from the PNG spec."""
+    raw = b"".join(b"\x00" + bytes(row) for row in indices)   # filter 0 per row
+    chunks = [png_chunk(b"IHDR", struct.pack(">IIBBBBB", width, height, 8, 3, 0, 0, 0)),
+              png_chunk(b"PLTE", bytes(np.asarray(palette, np.uint8).ravel()))]
+    if alpha is not None:
+        chunks.append(png_chunk(b"tRNS", bytes(alpha)))
+    chunks += [png_chunk(b"IDAT", zlib.compress(raw)), png_chunk(b"IEND", b"")]
+    return b"\x89PNG\r\n\x1a\n" + b"".join(chunks)
+
+
+@pytest.mark.parametrize("with_alpha", [False, True])
+def test_palette_png_expands_to_its_colours(tmp_path, with_alpha):
+    palette = [(255, 0, 0), (0, 128, 255), (10, 20, 30)]
+    indices = [[0, 1, 2], [2, 2, 1]]
+    alpha = [255, 128, 0] if with_alpha else None
+    path = tmp_path / "palette.png"
+    path.write_bytes(palette_png(3, 2, palette, indices, alpha))
+    img = read_image(path)
+    levels_ = np.array(palette)[np.array(indices)]
+    if with_alpha:
+        levels_ = np.concatenate([levels_, np.array(alpha)[np.array(indices)][..., None]], axis=-1)
+    assert img.channels == (("R", "G", "B", "A") if with_alpha else ("R", "G", "B"))
+    assert img.bits == 8
+    # Colour under partial and zero alpha is kept (not premultiplied).
+    np.testing.assert_array_equal(img.pixels, levels_.astype(np.float32) / np.float32(255))
+
+
+def jpeg_test_image():
+    """Smooth ramps (JPEG keeps them to a level or two) with distinct channels."""
+    yy, xx = np.mgrid[0:24, 0:32]
+    return np.stack([8 * xx, 10 * yy, 255 - 5 * (xx + yy)], -1).clip(0, 255).astype(np.uint8)
+
+
+def assert_levels_near(pixels, levels_):
+    """8-bit ``pixels`` are exactly ``level / 255``, each level within one of
+    another decoder's (which may round the inverse DCT differently)."""
+    np.testing.assert_array_equal(pixels, np.round(pixels * 255).astype(np.float32) / np.float32(255))
+    assert np.abs(pixels * 255 - levels_).max() <= 1.0
+
+
+@pytest.mark.parametrize("gray", [False, True], ids=["rgb", "gray"])
+def test_jpeg_written_by_opencv(tmp_path, gray):
+    import cv2
+
+    rgb = jpeg_test_image()
+    path = tmp_path / "cv.jpg"
+    assert cv2.imwrite(str(path), rgb[:, :, 0] if gray else rgb[:, :, ::-1])   # OpenCV is BGR
+    img = read_image(path)
+    decoded = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE if gray else cv2.IMREAD_COLOR)
+    expected = decoded[:, :, None] if gray else decoded[:, :, ::-1]
+    assert img.channels == (("Y",) if gray else ("R", "G", "B")) and img.bits == 8
+    assert_levels_near(img.pixels, expected)
+    # And close to what was encoded: channels in RGB order, not BGR.
+    source = rgb[:, :, :1] if gray else rgb
+    assert np.abs(img.pixels * 255 - source).mean() < 2.0
+
+
+@pytest.mark.parametrize("mode", ["RGB", "L", "CMYK"])
+def test_jpeg_written_by_pillow(tmp_path, mode):
+    pil = pytest.importorskip("PIL.Image")
+    rgb = jpeg_test_image()
+    path = tmp_path / f"pil_{mode}.jpg"
+    pil.fromarray(rgb).convert(mode).save(path, quality=95)
+    img = read_image(path)
+    # CMYK comes back as RGB (as Pillow converts it), gray as one channel.
+    with pil.open(path) as f:
+        expected = np.asarray(f.convert("L" if mode == "L" else "RGB"), dtype=np.float64)
+    expected = expected.reshape(img.pixels.shape)
+    assert img.channels == (("Y",) if mode == "L" else ("R", "G", "B"))
+    assert_levels_near(img.pixels, expected)
