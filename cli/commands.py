@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import contextlib
 import os
+import shutil
+import tempfile
 import time
 
 # Preset: (cell size, simplification threshold in 8-bit RMS units).
@@ -22,6 +25,20 @@ def _check_output(path: str, exts: tuple[str, ...], what: str) -> None:
     d = os.path.dirname(os.path.abspath(path))
     if not os.path.isdir(d):
         raise UsageError(f"output directory {d!r} does not exist")
+
+
+@contextlib.contextmanager
+def _staged(out_dir: str):
+    """A scratch directory inside ``out_dir`` whose files move into ``out_dir``
+    when the block succeeds.  On any exception (Ctrl-C too) it is deleted with
+    whatever it holds, so ``out_dir`` gets all of a sweep's files or none."""
+    stage = tempfile.mkdtemp(prefix=".partial-", dir=out_dir)
+    try:
+        yield stage
+        for name in sorted(os.listdir(stage)):
+            os.replace(os.path.join(stage, name), os.path.join(out_dir, name))
+    finally:
+        shutil.rmtree(stage, ignore_errors=True)
 
 
 def _write_render(path, img, bits):
@@ -113,8 +130,8 @@ def simplify_sweep(args) -> None:
     snaps = simplify(mesh, image.pixels, args.thresholds, refit=not args.no_refit, progress=True,
                      metric=args.metric, schedule=args.schedule,
                      **({} if args.cap is None else {"cap": args.cap}))
-    # Everything is computed before anything is written, so an interrupt
-    # leaves no partial set of results.
+    # Everything is computed before anything is written, and written to a
+    # scratch directory first, so an interrupt leaves no partial set of results.
     rows, renders = [], []
     for s in snaps:
         img = render(s.mesh)
@@ -131,19 +148,20 @@ def simplify_sweep(args) -> None:
         m = fit_regular(image.pixels, grid=grid_for_nodes(h, w, max(4, r["nodes"])),
                         channels=image.channels)
         regular.append((m.n_scalars, psnr(render(m), image.pixels)))
-    for s, text, img in renders:
-        name = f"t{s.threshold:g}"
-        with atomic_write(os.path.join(args.out_dir, f"mesh_{name}.json"), "w") as f:
-            f.write(text)
-        if args.render:
-            _write_render(os.path.join(args.out_dir, f"render_{name}.png"), img, 8)
     buf = _io.StringIO()
     writer = csv.DictWriter(buf, fieldnames=list(rows[0]), lineterminator="\n")
     writer.writeheader()
     writer.writerows(rows)
-    with atomic_write(os.path.join(args.out_dir, "sweep.csv"), "w") as f:
-        f.write(buf.getvalue())
-    plot_rate_distortion(rows, os.path.join(args.out_dir, "sweep.png"), baseline=regular)
+    with _staged(args.out_dir) as stage:
+        for s, text, img in renders:
+            name = f"t{s.threshold:g}"
+            with atomic_write(os.path.join(stage, f"mesh_{name}.json"), "w") as f:
+                f.write(text)
+            if args.render:
+                _write_render(os.path.join(stage, f"render_{name}.png"), img, 8)
+        with atomic_write(os.path.join(stage, "sweep.csv"), "w") as f:
+            f.write(buf.getvalue())
+        plot_rate_distortion(rows, os.path.join(stage, "sweep.png"), baseline=regular)
     print(f"{'threshold':>9s} {'nodes':>7s} {'faces':>7s} {'scalars':>8s} {'bytes':>9s} "
           f"{'PSNR':>7s} {'SSIM':>7s} {'s':>7s}")
     for r in rows:

@@ -1,5 +1,6 @@
 """Command line: what it prints, what it writes, and how it fails."""
 
+import csv
 import json
 import os
 import subprocess
@@ -9,8 +10,10 @@ import numpy as np
 import pytest
 
 from cli.main import main
+from gradmesh.fit import fit_mesh, fit_regular
 from gradmesh.io import read_image, write_image
 from gradmesh.mesh import GradientMesh
+from gradmesh.raster import render
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 SMOOTH = os.path.join(ROOT, "samples", "smooth.png")
@@ -22,6 +25,37 @@ def small_image(tmp_path_factory):
     path = tmp_path_factory.mktemp("img") / "small.png"
     write_image(str(path), read_image(SMOOTH).pixels[:40, :48], bits=16)
     return str(path)
+
+
+@pytest.fixture(scope="module")
+def photo_image(tmp_path_factory):
+    """A 48x40 crop of the cat photograph, 8-bit: detail enough that the
+    simplifier's thresholds and options change its results."""
+    path = tmp_path_factory.mktemp("photo") / "cat.png"
+    write_image(str(path), read_image(os.path.join(ROOT, "samples", "chelsea.png"))
+                .pixels[100:140, 100:148], bits=8)
+    return str(path)
+
+
+@pytest.fixture(scope="module")
+def fitted_mesh(tmp_path_factory, photo_image):
+    """``vectorize --cell 6 --threshold 0`` of the photo crop: a 9 x 8 regular mesh."""
+    path = tmp_path_factory.mktemp("mesh") / "m.json"
+    assert main(["vectorize", photo_image, "-o", str(path), "--cell", "6", "--threshold", "0"]) == 0
+    return str(path)
+
+
+def quantized(img, bits):
+    """What an integer PNG of ``img`` reads back as: levels computed here."""
+    maxval = 2 ** bits - 1
+    levels = np.round(np.clip(img, 0.0, 1.0) * maxval)
+    return levels.astype(np.float32) / np.float32(maxval)
+
+
+def psnr_here(a, b):
+    """PSNR of [0, 1] images, written out rather than taken from gradmesh.metrics."""
+    mse = np.mean((np.asarray(a, np.float64) - np.asarray(b, np.float64)) ** 2)
+    return 10.0 * np.log10(1.0 / mse)
 
 
 def run(argv, capsys):
@@ -57,18 +91,42 @@ def test_demo_writes_png(tmp_path, capsys):
 def test_vectorize_then_rasterize(tmp_path, capsys, small_image):
     mesh_path, render_path = tmp_path / "m.json", tmp_path / "r.png"
     code, stdout, err = run(["vectorize", small_image, "-o", str(mesh_path), "--cell", "8",
-                             "--threshold", "0", "--render", str(render_path)], capsys)
+                             "--threshold", "0", "--render", str(render_path), "--bits", "16"],
+                            capsys)
     assert code == 0, err
-    assert "PSNR" in stdout and "nodes" in stdout and "48x40" in stdout
+    assert "nodes" in stdout and "48x40" in stdout
+    pixels = read_image(small_image).pixels
+    # The file is the library's fit, through the library's loader.
     mesh = GradientMesh.from_json(str(mesh_path))
+    expected = fit_regular(pixels, cell=8)
     assert mesh.n_nodes == 7 * 6
-    assert read_image(str(render_path)).pixels.shape == (40, 48, 3)
-    big = tmp_path / "big.png"
-    code, stdout, err = run(["rasterize", str(mesh_path), "-o", str(big), "--scale", "2",
+    assert mesh.colors.tobytes() == expected.colors.tobytes()
+    assert mesh.gradients.tobytes() == expected.gradients.tobytes()
+    # The printed PSNR and the render's pixels, computed here.
+    img = render(mesh)
+    assert f"PSNR {psnr_here(img, pixels):.2f} dB" in stdout
+    rendered = read_image(str(render_path))
+    assert rendered.bits == 16
+    np.testing.assert_array_equal(rendered.pixels, quantized(img, 16))
+
+    for opts, size in ((["--scale", "2", "--bits", "16"], dict(scale=2.0)),
+                       (["--width", "60", "--bits", "8"], dict(width=60))):
+        out = tmp_path / "big.png"
+        code, stdout, err = run(["rasterize", str(mesh_path), "-o", str(out)] + opts, capsys)
+        assert code == 0, err
+        im = read_image(str(out))
+        assert im.bits == int(opts[-1])
+        np.testing.assert_array_equal(im.pixels, quantized(render(mesh, **size), im.bits))
+    wire = tmp_path / "wire.png"
+    code, stdout, err = run(["rasterize", str(mesh_path), "-o", str(wire), "--scale", "2",
                              "--wireframe", "--bits", "16"], capsys)
     assert code == 0, err
-    im = read_image(str(big))
+    im = read_image(str(wire))
     assert im.pixels.shape == (80, 96, 3) and im.bits == 16
+    plain = quantized(render(mesh, scale=2.0), 16)
+    changed = np.any(im.pixels != plain, axis=-1)
+    assert 0.05 < changed.mean() < 0.6        # the lines, not the whole image
+    assert changed[0::16, :].all()             # node rows at y = 0, 8, ... (2 px per unit)
 
 
 def test_outputs_are_deterministic(tmp_path, capsys, small_image):
@@ -79,23 +137,79 @@ def test_outputs_are_deterministic(tmp_path, capsys, small_image):
     assert paths[0].read_bytes() == paths[1].read_bytes()
 
 
-def test_simplify_sweep_writes_results(tmp_path, capsys, small_image):
-    mesh_path = tmp_path / "m.json"
-    assert run(["vectorize", small_image, "-o", str(mesh_path), "--cell", "6", "--threshold", "0"],
-               capsys)[0] == 0
+def test_simplify_sweep_writes_results(tmp_path, capsys, photo_image, fitted_mesh):
+    from skimage.metrics import structural_similarity
+
     out = tmp_path / "sweep"
-    code, stdout, err = run(["simplify", str(mesh_path), "--image", small_image, "--thresholds",
-                             "0.5,2", "--out-dir", str(out), "--render"], capsys)
+    code, stdout, err = run(["simplify", fitted_mesh, "--image", photo_image, "--thresholds",
+                             "6,12", "--out-dir", str(out), "--render"], capsys)
     assert code == 0, err
     names = sorted(os.listdir(out))
-    assert names == ["mesh_t0.5.json", "mesh_t2.json", "render_t0.5.png", "render_t2.png",
+    assert names == ["mesh_t12.json", "mesh_t6.json", "render_t12.png", "render_t6.png",
                      "sweep.csv", "sweep.png"]
-    rows = (out / "sweep.csv").read_text().splitlines()
-    assert rows[0] == "threshold,nodes,faces,scalars,file_bytes,psnr,ssim,seconds"
-    nodes = [int(r.split(",")[1]) for r in rows[1:]]
-    assert len(nodes) == 2 and nodes[0] >= nodes[1]
-    for name in ("mesh_t0.5.json", "mesh_t2.json"):
-        assert json.loads((out / name).read_text())["format"] == "gradmesh"
+    with open(out / "sweep.csv", newline="") as f:
+        assert f.readline().strip() == "threshold,nodes,faces,scalars,file_bytes,psnr,ssim,seconds"
+        f.seek(0)
+        rows = list(csv.DictReader(f))
+    assert [float(r["threshold"]) for r in rows] == [6.0, 12.0]
+    pixels = read_image(photo_image).pixels
+    source = GradientMesh.from_json(fitted_mesh)
+    nodes = []
+    for r in rows:
+        name = f"t{float(r['threshold']):g}"
+        path = out / f"mesh_{name}.json"
+        mesh = GradientMesh.from_json(str(path))
+        nodes.append(mesh.n_nodes)
+        assert int(r["file_bytes"]) == path.stat().st_size
+        assert (int(r["nodes"]), int(r["faces"]), int(r["scalars"])) == (
+            mesh.n_nodes, mesh.n_faces, mesh.n_nodes * mesh.n_channels * 3)
+        img = render(mesh)
+        assert float(r["psnr"]) == pytest.approx(psnr_here(img, pixels), abs=5e-5)
+        assert float(r["ssim"]) == pytest.approx(
+            structural_similarity(img, pixels.astype(np.float64), data_range=1.0,
+                                  channel_axis=-1), abs=5e-6)
+        # Refitted (the default): the node data is the least-squares fit of
+        # this topology, not the source mesh's values at those nodes.
+        refit = fit_mesh(mesh, pixels)
+        assert refit.colors.tobytes() == mesh.colors.tobytes()
+        assert mesh.colors.tobytes() != source.colors[node_index(source, mesh)].tobytes()
+        png = read_image(str(out / f"render_{name}.png"))
+        np.testing.assert_array_equal(png.pixels, quantized(img, png.bits))
+    assert source.n_nodes > nodes[0] > nodes[1]
+
+
+def node_index(source, mesh):
+    """For each node of ``mesh``, the node of ``source`` at the same position."""
+    where = {tuple(p): i for i, p in enumerate(source.positions.tolist())}
+    return [where[tuple(p)] for p in mesh.positions.tolist()]
+
+
+@pytest.mark.parametrize("flags, options", [
+    (["--no-refit"], dict(refit=False)),
+    (["--metric", "max"], dict(metric="max")),
+    (["--metric", "p95"], dict(metric="p95")),
+    (["--schedule", "sequential"], dict(schedule="sequential")),
+    (["--cap", "0"], dict(cap=0)),
+], ids=["no-refit", "metric-max", "metric-p95", "schedule", "cap"])
+def test_simplify_options_reach_the_library(tmp_path, capsys, photo_image, fitted_mesh, flags,
+                                            options):
+    from gradmesh.simplify import simplify
+
+    out = tmp_path / "sweep"
+    code, _, err = run(["simplify", fitted_mesh, "--image", photo_image, "--thresholds", "8",
+                        "--out-dir", str(out)] + flags, capsys)
+    assert code == 0, err
+    source = GradientMesh.from_json(fitted_mesh)
+    pixels = read_image(photo_image).pixels
+    got = (out / "mesh_t8.json").read_text()
+    with_option = simplify(source, pixels, [8], **options)[0].mesh
+    default = simplify(source, pixels, [8])[0].mesh
+    # The option changes the result here, and the file is the library's result with it.
+    assert with_option.to_json_text() != default.to_json_text()
+    assert got == with_option.to_json_text()
+    if options == dict(refit=False):
+        mesh = GradientMesh.from_json(str(out / "mesh_t8.json"))
+        assert mesh.colors.tobytes() == source.colors[node_index(source, mesh)].tobytes()
 
 
 @pytest.mark.parametrize("argv,pattern", [
@@ -113,11 +227,34 @@ def test_simplify_sweep_writes_results(tmp_path, capsys, small_image):
     (["simplify", "{bad}", "--image", "{img}", "--thresholds", "-1", "--out-dir", "{d}/s"], "--thresholds"),
     (["simplify", "{bad}", "--image", "{img}", "--thresholds", "nan", "--out-dir", "{d}/s"], "--thresholds"),
     (["frobnicate"], "invalid choice"),
+    (["vectorize", "{img}", "-o", "{d}/m.json", "--cell", "8", "--grid", "3x3"], "--grid"),
+    (["vectorize", "{img}", "-o", "{d}/m.json", "--render", "{d}/r.jpg"], "r.jpg"),
+    (["rasterize", "{mesh}", "-o", "{d}/o.png", "--scale", "2", "--width", "10"], "--width"),
+    (["rasterize", "{mesh}", "-o", "{d}/o.jpg"], "o.jpg"),
+    (["rasterize", "{tall}", "-o", "{d}/o.png", "--width", "65536"], "65536"),
+    (["demo", "-o", "{d}/demo.png", "--vertex", "99"], "--vertex"),
+    (["simplify", "{mesh}", "--image", "{img}", "--thresholds", "1", "--out-dir", "{file}"],
+     "a_file"),
+    (["simplify", "{mesh}", "--image", "{img}", "--thresholds", "1,abc", "--out-dir", "{d}/s"],
+     "--thresholds"),
+    (["simplify", "{mesh}", "--image", "{img}", "--thresholds", "1", "--out-dir", "{d}/s",
+      "--cap", "-1"], "--cap"),
+    (["simplify", "{mesh}", "--image", "{img}", "--thresholds", "1", "--out-dir", "{d}/s",
+      "--metric", "mean"], "--metric"),
+    (["simplify", "{mesh}", "--image", "{img}", "--thresholds", "1", "--out-dir", "{d}/s",
+      "--schedule", "random"], "--schedule"),
 ])
 def test_bad_input_exits_2_with_one_line_and_no_file(tmp_path, capsys, small_image, argv, pattern):
     bad = tmp_path / "bad.json"
     bad.write_text('{"format": "gradmesh", "version": 1}')
-    argv = [a.format(d=tmp_path, img=small_image, bad=bad) for a in argv]
+    mesh = tmp_path / "mesh.json"              # fits the 48x40 RGB image
+    GradientMesh.regular(48, 40, 2, 2, ("R", "G", "B")).to_json(str(mesh))
+    tall = tmp_path / "tall.json"              # 65536 wide is 6.5e9 pixels for this one
+    GradientMesh.regular(10, 1000, 1, 1, ("Y",)).to_json(str(tall))
+    a_file = tmp_path / "a_file"
+    a_file.write_text("not a directory")
+    argv = [a.format(d=tmp_path, img=small_image, bad=bad, mesh=mesh, tall=tall, file=a_file)
+            for a in argv]
     before = set(os.listdir(tmp_path))
     code, _, err = run(argv, capsys)
     assert_one_line_error(code, err, pattern)
@@ -146,19 +283,45 @@ def test_float_rgba_input_survives(tmp_path, capsys):
     assert GradientMesh.from_json(str(out)).channels == ("R", "G", "B", "A")
 
 
-def test_interrupted_sweep_leaves_no_files(tmp_path, capsys, small_image, monkeypatch):
-    mesh_path = tmp_path / "m.json"
-    assert run(["vectorize", small_image, "-o", str(mesh_path), "--cell", "8", "--threshold", "0"],
-               capsys)[0] == 0
+def test_interrupted_sweep_leaves_no_files(tmp_path, capsys, photo_image, fitted_mesh,
+                                           monkeypatch):
     import gradmesh.simplify
 
     def interrupt(*args, **kwargs):
         raise KeyboardInterrupt
     monkeypatch.setattr(gradmesh.simplify, "simplify", interrupt)
     out = tmp_path / "sweep"
-    code, _, err = run(["simplify", str(mesh_path), "--image", small_image, "--thresholds", "1,2",
+    code, _, err = run(["simplify", fitted_mesh, "--image", photo_image, "--thresholds", "1,2",
                         "--out-dir", str(out)], capsys)
     assert code == 130 and "interrupted" in err
+    assert not out.exists() or os.listdir(out) == []
+
+
+@pytest.mark.parametrize("at", [2, 6], ids=["second-file", "last-file"])
+def test_sweep_interrupted_while_writing_leaves_no_files(tmp_path, capsys, photo_image,
+                                                         fitted_mesh, monkeypatch, at):
+    # Every output goes through atomic_path (atomic_write, write_image, the
+    # plot); Ctrl-C when the at-th file is about to be written, the earlier
+    # ones complete.  There are 6: two meshes, two renders, the CSV, the plot.
+    import gradmesh._atomic
+    import gradmesh.io
+    import gradmesh.plots
+
+    real = gradmesh._atomic.atomic_path
+    calls = []
+
+    def counting(path):
+        calls.append(os.path.basename(path))
+        if len(calls) == at:
+            raise KeyboardInterrupt
+        return real(path)
+    for module in (gradmesh._atomic, gradmesh.io, gradmesh.plots):
+        monkeypatch.setattr(module, "atomic_path", counting)
+    out = tmp_path / "sweep"
+    code, _, err = run(["simplify", fitted_mesh, "--image", photo_image, "--thresholds", "1,2",
+                        "--out-dir", str(out), "--render"], capsys)
+    assert code == 130 and "interrupted" in err
+    assert len(calls) == at
     assert not out.exists() or os.listdir(out) == []
 
 
