@@ -212,6 +212,20 @@ def test_simplify_options_reach_the_library(tmp_path, capsys, photo_image, fitte
         assert mesh.colors.tobytes() == source.colors[node_index(source, mesh)].tobytes()
 
 
+@pytest.mark.parametrize("refit", [True, False], ids=["refit", "no-refit"])
+def test_vectorize_simplifies_as_the_library(tmp_path, capsys, photo_image, refit):
+    from gradmesh.simplify import simplify
+
+    out = tmp_path / "m.json"
+    code, stdout, err = run(["vectorize", photo_image, "-o", str(out), "--cell", "6",
+                             "--threshold", "8"] + ([] if refit else ["--no-refit"]), capsys)
+    assert code == 0, err
+    pixels = read_image(photo_image).pixels
+    expected = simplify(fit_regular(pixels, cell=6), pixels, 8, refit=refit)[0].mesh
+    assert out.read_text() == expected.to_json_text()
+    assert f"PSNR {psnr_here(render(expected), pixels):.2f} dB" in stdout
+
+
 @pytest.mark.parametrize("argv,pattern", [
     (["vectorize", "missing.png", "-o", "{d}/m.json"], "missing.png"),
     (["vectorize", "{img}", "-o", "{d}/m.txt"], ".json"),
