@@ -151,3 +151,90 @@ def simplify_sweep(args) -> None:
               f"{r['file_bytes']:9d} {r['psnr']:7.2f} {r['ssim']:7.4f} {r['seconds']:7.2f}")
     print(f"wrote {len(rows)} meshes, sweep.csv and sweep.png to {args.out_dir} "
           f"({time.perf_counter() - t0:.2f} s)")
+
+
+IMAGE_EXTS = (".png", ".tif", ".tiff", ".exr", ".jpg", ".jpeg")
+MESH_EXTS = (".json",)
+
+# The demo's two-cell network on a 400x300 checkerboard: the shared edge
+# (vertices 1 and 4) moves right and shears, stretching the left cell and
+# squeezing the right one, the outer corners stay.
+DEMO_SIZE = (300, 400)
+DEMO_REST = [(40.0, 40.0), (200.0, 40.0), (360.0, 40.0), (360.0, 260.0), (200.0, 260.0),
+             (40.0, 260.0)]
+DEMO_DEFORMED = [(40.0, 40.0), (265.0, 55.0), (360.0, 40.0), (360.0, 260.0), (235.0, 245.0),
+                 (40.0, 260.0)]
+DEMO_CELLS = [[0, 1, 4, 5], [1, 2, 3, 4]]
+
+
+def _is_mesh(path: str) -> bool:
+    return path.lower().endswith(MESH_EXTS)
+
+
+def deform(args) -> None:
+    from gradmesh.cage import Cage
+    from gradmesh.deform import deform_image, deform_mesh
+
+    from .main import UsageError
+
+    if _is_mesh(args.output):
+        if not _is_mesh(args.input):
+            raise UsageError(f"an image input gives an image output, not {args.output!r}")
+        _check_output(args.output, MESH_EXTS, "output")
+    else:
+        _check_output(args.output, IMAGE_EXTS[:4], "output")
+    t0 = time.perf_counter()
+    rest = Cage.from_json(args.cage)
+    deformed = Cage.from_json(args.to)
+    what = (f"{len(rest.cells)}-cell network" if rest.kind == "network"
+            else f"B-spline cage of {rest.n_vertices} control points")
+    if _is_mesh(args.input):
+        from gradmesh.mesh import GradientMesh
+        from gradmesh.raster import render
+
+        mesh = GradientMesh.from_json(args.input)
+        out = deform_mesh(mesh, rest, deformed, args.interpolant)
+        print(f"{args.input}: {mesh.n_nodes} nodes, {mesh.n_faces} faces, {mesh.width}x{mesh.height}; "
+              f"{what}, interpolant {args.interpolant}")
+        if _is_mesh(args.output):
+            out.to_json(args.output)
+        else:
+            _write_render(args.output, render(out), args.bits)
+    else:
+        import numpy as np
+
+        from gradmesh.io import read_image
+
+        image = read_image(args.input)
+        h, w, k = image.pixels.shape
+        print(f"{args.input}: {w}x{h}, {k} channel{'s' * (k > 1)}; {what}, "
+              f"interpolant {args.interpolant}")
+        out = deform_image(image.pixels, rest, deformed, args.interpolant, args.background)
+        bits = 32 if args.output.lower().endswith(".exr") else args.bits
+        from gradmesh.io import write_image
+
+        write_image(args.output, out if bits == 32 else np.clip(out, 0, 1), bits=bits)
+    print(f"wrote {args.output} ({_size(args.output)}), time {time.perf_counter() - t0:.2f} s")
+
+
+def demo_deform(args) -> None:
+    import numpy as np
+
+    from gradmesh.cage import Cage
+    from gradmesh.deform import deform_image
+    from gradmesh.plots import plot_deformation_comparison
+
+    t0 = time.perf_counter()
+    output = args.output or "deform_demo.png"
+    _check_output(output, (".png",), "output")
+    h, w = DEMO_SIZE
+    r, c = np.mgrid[0:h, 0:w]
+    board = ((r // 20 + c // 20) % 2).astype(np.float32)
+    image = np.stack([0.15 + 0.8 * board, 0.15 + 0.8 * board, 0.3 + 0.6 * board], axis=-1)
+    rest = Cage("network", DEMO_REST, DEMO_CELLS)
+    deformed = Cage("network", DEMO_DEFORMED, DEMO_CELLS)
+    panels = [(f"{name.upper()} coordinates", deform_image(image, rest, deformed, name, 1.0))
+              for name in ("mv", "cmv")]
+    plot_deformation_comparison(image, rest, deformed, output, panels)
+    print(f"checkerboard {w}x{h} through a {len(DEMO_CELLS)}-cell network, MV and CMV")
+    print(f"wrote {output} ({time.perf_counter() - t0:.2f} s)")

@@ -41,9 +41,15 @@ def number(kind, lo=None, hi=None, lo_open=False):
 
 
 def cmd_demo(args) -> None:
+    if args.what == "deform":
+        from . import commands
+
+        commands.demo_deform(args)
+        return
     from gradmesh.plots import plot_cmv_coordinates
 
     t0 = time.perf_counter()
+    args.output = args.output or "cmv_demo.png"
     if not 0 <= args.vertex < len(DEMO_POLYGON):
         raise UsageError(f"--vertex must be in [0, {len(DEMO_POLYGON) - 1}], got {args.vertex}")
     stats = plot_cmv_coordinates(DEMO_POLYGON, args.vertex, args.output, resolution=args.resolution)
@@ -77,12 +83,28 @@ def threshold_list(text):
     return ts
 
 
+def color_spec(text):
+    """argparse type for ``V[,V...]``: 1 to 4 values in [0, 1]."""
+    try:
+        vals = [float(v) for v in text.split(",")]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected numbers separated by commas, got {text!r}") from None
+    if not 1 <= len(vals) <= 4 or not all(0.0 <= v <= 1.0 for v in vals):
+        raise argparse.ArgumentTypeError(f"expected 1 to 4 values in [0, 1], got {text!r}")
+    return vals
+
+
 def build_parser() -> Parser:
     p = Parser(prog="gradmesh", description="Raster image to adaptive gradient mesh and back.")
     p.add_argument("--version", action="version", version=f"gradmesh {gradmesh.__version__}")
     sub = p.add_subparsers(dest="command", metavar="COMMAND", parser_class=Parser)
-    d = sub.add_parser("demo", help="plot CMV coordinate functions over a non-convex polygon")
-    d.add_argument("-o", "--output", default="cmv_demo.png", help="output PNG (default cmv_demo.png)")
+    d = sub.add_parser("demo", help="plot CMV coordinate functions over a non-convex polygon, or "
+                                    "(demo deform) the MV vs CMV cage-network comparison")
+    d.add_argument("what", nargs="?", choices=("coords", "deform"), default="coords",
+                   help="coords: CMV coordinate functions (default); deform: a checkerboard "
+                        "warped through a two-cell network by MV and by CMV")
+    d.add_argument("-o", "--output", default=None,
+                   help="output PNG (default cmv_demo.png, or deform_demo.png)")
     d.add_argument("--vertex", type=int, default=2, help="marked vertex (default 2)")
     d.add_argument("--resolution", type=number(int, 16, 4000), default=300,
                    help="grid points per side, 16..4000 (default 300)")
@@ -125,6 +147,21 @@ def build_parser() -> Parser:
     s.add_argument("--no-refit", action="store_true", help="do not refit node data per result")
     s.add_argument("--render", action="store_true", help="also write DIR/render_tT.png per threshold")
     s.set_defaults(func=commands.simplify_sweep)
+
+    df = sub.add_parser("deform", help="warp an image or a mesh with a cage")
+    df.add_argument("input", help="input image, or mesh (.json)")
+    df.add_argument("--cage", required=True, metavar="REST.json", help="rest cage (docs/cage-format.md)")
+    df.add_argument("--to", required=True, metavar="DEFORMED.json",
+                    help="deformed cage, same structure as the rest cage")
+    df.add_argument("-o", "--output", required=True,
+                    help="output image (.png, .tif, .exr), or mesh (.json) for a mesh input")
+    df.add_argument("--interpolant", choices=("cmv", "mv"), default="cmv",
+                    help="network interpolant: cmv (C1 across shared edges, default) or mv")
+    df.add_argument("--background", type=color_spec, default=None, metavar="V[,V...]",
+                    help="colour outside the deformed cage, 1 or k values in [0, 1] (default 0; "
+                         "images with alpha are transparent there)")
+    df.add_argument("--bits", type=int, choices=(8, 16), default=8, help="PNG bit depth (default 8)")
+    df.set_defaults(func=commands.deform)
 
     r = sub.add_parser("rasterize", help="render a gradient mesh to an image")
     r.add_argument("mesh", help="input mesh (.json)")

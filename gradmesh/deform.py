@@ -66,8 +66,6 @@ _PAD = 2
 # close to a cell a point counts as in it.
 _FD_STEP = 1e-6
 _ON_TOL = 1e-9
-# Samples per B-spline segment for its inside test (the inscribed polygon).
-_SPLINE_SAMPLES = 64
 _MAX_GRID = 64_000_000
 
 
@@ -197,61 +195,48 @@ class _NetworkMap:
 # --------------------------------------------------------------------------
 
 
-def _spline_outline(ctrl: np.ndarray) -> np.ndarray:
-    """Points of the uniform periodic quadratic B-spline, ``_SPLINE_SAMPLES`` per segment."""
-    t = (np.arange(_SPLINE_SAMPLES) / _SPLINE_SAMPLES)[:, None]
-    b0, b1, b2 = 0.5 * (1 - t) ** 2, 0.5 + t - t * t, 0.5 * t * t
-    p0, p1, p2 = ctrl, np.roll(ctrl, -1, axis=0), np.roll(ctrl, -2, axis=0)
-    return (b0[None] * p0[:, None] + b1[None] * p1[:, None] + b2[None] * p2[:, None]).reshape(-1, 2)
-
-
 class _SplineMap:
     """Warren's free-form deformation between two quadratic B-spline cages.
 
     Defined inside the rest curve; just outside it (the margin of the image
-    grid) it is continued by translation from the nearest point of the
-    curve's inscribed polygon.
+    grid) it is continued by translation from the foot point on the curve.
     """
 
     def __init__(self, rest: Cage, deformed: Cage):
+        from .coords import _warren
+
         self.ctrl = rest.vertices
         self.values = deformed.vertices
-        outline = _spline_outline(self.ctrl)
-        if not _ccw(outline):
-            outline = outline[::-1]
-        self.outline = np.ascontiguousarray(outline)
-        self.scale = float(np.ptp(outline, axis=0).max())
-        n = len(outline)
-        self.flat = np.arange(n, dtype=np.int64)
-        self.offsets = np.array([0, n], np.int64)
-        # Validates the control polygon (convexity, winding) with a clear error.
-        smooth_convex_interpolate(self.ctrl, self.values, self.ctrl.mean(axis=0)[None])
+        self.curve = _warren._curve(self.ctrl, None, None)
+        self.scale = float(np.ptp(self.ctrl, axis=0).max())
+
+    def _distance(self, pts):
+        from .coords import _warren_kernels as WK
+
+        c = self.curve
+        frame = np.ascontiguousarray((pts - c.center) / c.radius)
+        return WK.curve_distance(frame, c.hpow, c.kq)
 
     def locate(self, pts):
-        cell = np.empty(len(pts), np.int64)
-        dist = np.empty(len(pts))
-        K.locate(self.outline, self.flat, self.offsets, np.ascontiguousarray(pts[:, 0]),
-                 np.ascontiguousarray(pts[:, 1]), cell, dist)
-        return cell, dist
+        """``(zeros, distance outside the curve in pixels, 0 inside)``."""
+        dist = self._distance(pts)[0]
+        return np.zeros(len(pts), np.int64), np.maximum(0.0, -dist) * self.curve.radius
 
     def map(self, pts, cell=None):
-        dist = self.locate(pts)[1]
-        inside = dist == 0.0
+        from .coords._warren import _CURVE_TOL
+
+        dist, seg, tpar = self._distance(pts)
+        inside = dist >= -_CURVE_TOL
         out = np.empty_like(pts)
         if inside.any():
             out[inside] = smooth_convex_interpolate(self.ctrl, self.values, pts[inside])
         if (~inside).any():
-            q = pts[~inside]
-            a = self.outline
-            d = np.roll(a, -1, axis=0) - a
-            foot = np.empty_like(q)
-            for s in range(0, len(q), 512):
-                ap = q[s:s + 512, None, :] - a[None]
-                t = np.clip(np.einsum("pek,ek->pe", ap, d) / np.einsum("ek,ek->e", d, d), 0, 1)
-                cand = a[None] + t[..., None] * d[None]
-                k = np.argmin(((q[s:s + 512, None, :] - cand) ** 2).sum(-1), axis=1)
-                foot[s:s + 512] = cand[np.arange(len(k)), k]
-            out[~inside] = smooth_convex_interpolate(self.ctrl, self.values, foot) + (q - foot)
+            h = self.curve.hpow[seg[~inside]]
+            t = tpar[~inside][:, None]
+            hom = h[:, 0] + t * (h[:, 1] + t * h[:, 2])
+            foot = self.curve.center + self.curve.radius * hom[:, :2] / hom[:, 2:]
+            out[~inside] = smooth_convex_interpolate(self.ctrl, self.values, foot) \
+                + (pts[~inside] - foot)
         return out
 
 
@@ -349,8 +334,8 @@ def _source_points(fwd, post, height: int, width: int, clip: tuple | None):
     inverts it per output pixel, keeps pixels whose preimage lies in the
     domain and, for a curved rest cage, maps the preimage through S.
     """
-    if isinstance(fwd, _SplineMap):
-        lo, hi = fwd.outline.min(axis=0), fwd.outline.max(axis=0)
+    if isinstance(fwd, _SplineMap):  # the curve lies inside its control polygon
+        lo, hi = fwd.ctrl.min(axis=0), fwd.ctrl.max(axis=0)
     else:
         lo, hi = fwd.domain.vertices.min(axis=0), fwd.domain.vertices.max(axis=0)
     lo = np.floor(lo - _PAD) + 0.5

@@ -116,3 +116,39 @@ def plot_rate_distortion(rows, path, baseline=None) -> None:
     ax.grid(True, which="both", alpha=0.3)
     ax.legend()
     _save(plt, fig, path)
+
+
+def plot_deformation_comparison(image, rest, deformed, path, panels) -> None:
+    """Input with its rest cage beside deformed images with the deformed cage.
+
+    Like Figure 5 of the CMV paper.
+
+    Parameters
+    ----------
+    image : (H, W, k) array_like
+        The input image, values in [0, 1].
+    rest, deformed : gradmesh.cage.Cage
+        Straight-edged networks.
+    path : str or os.PathLike
+        Output PNG.
+    panels : sequence of (title, (H, W, k) array)
+        The deformed images.
+    """
+    plt, fig, axes = _figure(1 + len(panels))
+
+    def show(ax, img, cage, title):
+        img = np.clip(np.asarray(img, dtype=np.float64), 0, 1)
+        ax.imshow(img[..., 0] if img.shape[2] == 1 else img[..., :3],
+                  cmap="gray" if img.shape[2] == 1 else None, vmin=0, vmax=1,
+                  extent=(0, img.shape[1], img.shape[0], 0), interpolation="nearest")
+        for cell in cage.cells:
+            loop = cage.vertices[list(cell) + [cell[0]]]
+            ax.plot(loop[:, 0], loop[:, 1], "-", color="tab:blue", lw=1.5)
+        ax.plot(cage.vertices[:, 0], cage.vertices[:, 1], "o", color="gold", mec="k", ms=5)
+        ax.set_title(title, fontsize=11)
+        ax.set_axis_off()
+
+    show(axes[0], image, rest, "input and cage network")
+    for ax, (title, img) in zip(axes[1:], panels):
+        show(ax, img, deformed, title)
+    _save(plt, fig, path)
