@@ -14,15 +14,44 @@ from .coords._cmv_kernels import cmv_coordinates_block, edge_frames
 from .coords._polygon_kernels import mean_value_block, prange_chunk
 
 
+@njit(cache=True, error_model="numpy", inline="always")
+def _edge_distance(verts, flat, offsets, x, y):
+    """Distance from (x, y) to the nearest cell edge, and that edge's cell."""
+    best = 0
+    bestd = np.inf
+    for c in range(offsets.shape[0] - 1):
+        lo = offsets[c]
+        hi = offsets[c + 1]
+        for k in range(lo, hi):
+            a = flat[k]
+            b = flat[k + 1] if k + 1 < hi else flat[lo]
+            ax = verts[a, 0]
+            ay = verts[a, 1]
+            dx = verts[b, 0] - ax
+            dy = verts[b, 1] - ay
+            t = ((x - ax) * dx + (y - ay) * dy) / (dx * dx + dy * dy)
+            t = min(1.0, max(0.0, t))
+            ex = x - ax - t * dx
+            ey = y - ay - t * dy
+            d = np.sqrt(ex * ex + ey * ey)
+            if d < bestd:
+                bestd = d
+                best = c
+    return bestd, best
+
+
 @njit(cache=True, error_model="numpy", parallel=True)
-def locate(verts, flat, offsets, xs, ys, cell, dist):
+def locate(verts, flat, offsets, xs, ys, cell, dist, edist):
     """Cell of each point: the one containing it (``dist = 0``), else the nearest
-    cell and the distance to its boundary.
+    cell and the distance to its boundary (``dist > 0``, or 0 on it).
 
     The inside test is the crossing rule, so a point exactly on an edge may
     come out as "nearest" with distance 0; either cell gives the same map there.
+    If ``edist`` has one entry per point it receives the distance to the
+    nearest cell edge of every point, inside or not (else pass an empty array).
     """
     nc = offsets.shape[0] - 1
+    full = edist.shape[0] == xs.shape[0]
     for p in prange(xs.shape[0]):
         x = xs[p]
         y = ys[p]
@@ -44,32 +73,19 @@ def locate(verts, flat, offsets, xs, ys, cell, dist):
             if inside:
                 found = c
                 break
-        if found >= 0:
+        if found >= 0 and not full:
             cell[p] = found
             dist[p] = 0.0
             continue
-        best = 0
-        bestd = np.inf
-        for c in range(nc):
-            lo = offsets[c]
-            hi = offsets[c + 1]
-            for k in range(lo, hi):
-                a = flat[k]
-                b = flat[k + 1] if k + 1 < hi else flat[lo]
-                ax = verts[a, 0]
-                ay = verts[a, 1]
-                dx = verts[b, 0] - ax
-                dy = verts[b, 1] - ay
-                t = ((x - ax) * dx + (y - ay) * dy) / (dx * dx + dy * dy)
-                t = min(1.0, max(0.0, t))
-                ex = x - ax - t * dx
-                ey = y - ay - t * dy
-                d = np.sqrt(ex * ex + ey * ey)
-                if d < bestd:
-                    bestd = d
-                    best = c
-        cell[p] = best
-        dist[p] = bestd
+        bestd, best = _edge_distance(verts, flat, offsets, x, y)
+        if full:
+            edist[p] = bestd
+        if found >= 0:
+            cell[p] = found
+            dist[p] = 0.0
+        else:
+            cell[p] = best
+            dist[p] = bestd
 
 
 @njit(cache=True, error_model="numpy", parallel=True)
@@ -128,9 +144,10 @@ def mv_map(poly, q, xs, ys, out):
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def _triangle(ax, ay, bx, by, cx, cy, sa, sb, sc, r0, r1, width, srcx, srcy):
+def _triangle(ax, ay, bx, by, cx, cy, sa, sb, sc, r0, r1, width, deep, srcx, srcy, check):
     """Write into rows ``[r0, r1)`` the source point of every pixel centre inside the
-    mapped triangle (a, b, c): the barycentric mix of the grid points ``sa, sb, sc``."""
+    mapped triangle (a, b, c): the barycentric mix of the grid points ``sa, sb, sc``;
+    ``check`` is set unless the triangle is ``deep`` inside one cell."""
     det = (bx - ax) * (cy - ay) - (by - ay) * (cx - ax)
     if det == 0.0:
         return
@@ -154,10 +171,11 @@ def _triangle(ax, ay, bx, by, cx, cy, sa, sb, sc, r0, r1, width, srcx, srcy):
             if la >= eps and lb >= eps and lc >= eps:
                 srcx[r, c] = sa[0] + lb * (sb[0] - sa[0]) + lc * (sc[0] - sa[0])
                 srcy[r, c] = sa[1] + lb * (sb[1] - sa[1]) + lc * (sc[1] - sa[1])
+                check[r, c] = 0 if deep else 1
 
 
 @njit(cache=True, error_model="numpy", parallel=True)
-def invert_grid(mx, my, valid, x0, y0, step, nband, srcx, srcy):
+def invert_grid(mx, my, valid, deep, x0, y0, step, nband, srcx, srcy, check):
     """Invert a forward-mapped grid per output pixel.
 
     Grid point (i, j) sits at ``(x0 + j step, y0 + i step)`` and maps to
@@ -167,7 +185,9 @@ def invert_grid(mx, my, valid, x0, y0, step, nband, srcx, srcy):
     grid square that maps there (piecewise linear inverse).  Output rows are
     dealt to ``nband`` bands run in parallel; within a band triangles are
     drawn in grid order, so where mapped triangles overlap (a folding map)
-    the last in grid order wins whatever the number of threads.
+    the last in grid order wins whatever the number of threads.  ``deep[i, j]``
+    says the square with corner (i, j) lies inside one cell (its pixels get
+    ``check = 0``; the others ``check = 1``, to be tested exactly).
     """
     gh, gw = mx.shape
     height, width = srcx.shape
@@ -205,7 +225,8 @@ def invert_grid(mx, my, valid, x0, y0, step, nband, srcx, srcy):
                 sc[1] = sa[1] + step
                 sd[0] = sa[0]
                 sd[1] = sc[1]
+                dp = deep[i, j]
                 _triangle(mx[i, j], my[i, j], mx[i, j + 1], my[i, j + 1], mx[i + 1, j + 1],
-                          my[i + 1, j + 1], sa, sb, sc, r0, r1, width, srcx, srcy)
+                          my[i + 1, j + 1], sa, sb, sc, r0, r1, width, dp, srcx, srcy, check)
                 _triangle(mx[i, j], my[i, j], mx[i + 1, j + 1], my[i + 1, j + 1], mx[i + 1, j],
-                          my[i + 1, j], sa, sc, sd, r0, r1, width, srcx, srcy)
+                          my[i + 1, j], sa, sc, sd, r0, r1, width, dp, srcx, srcy, check)

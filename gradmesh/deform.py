@@ -51,16 +51,18 @@ from .coords import smooth_convex_interpolate
 from .coords._validate import as_points
 from .mesh import GradientMesh
 
-__all__ = ["INTERPOLANTS", "deform_points", "deform_image", "deform_mesh", "intermediate_image",
+__all__ = ["INTERPOLANTS", "GRID_STEP", "deform_points", "deform_image", "deform_mesh", "intermediate_image",
            "map_jacobian"]
 
 INTERPOLANTS = ("cmv", "mv")
 # Relative to the cage's size: a vertex Jacobian fit whose edge directions
 # span less than this is degenerate (collinear edges).
 _COLLINEAR = 1e-9
-# Grid step of the forward map, in pixels, and the margin around the rest
-# cage it covers (so boundary pixels have whole triangles around them).
-_STEP = 1.0
+# Default grid step of the forward map, in pixels, and the margin around the
+# rest cage it covers, in steps (so boundary pixels have whole triangles
+# around them).  The piecewise linear inverse is off by about
+# step^2 |f''| / 8: 1e-3 pixel or less for cage warps at step 2.
+GRID_STEP = 2.0
 _PAD = 2
 # Relative to the cage size: finite-difference step of the Jacobian, and how
 # close to a cell a point counts as in it.
@@ -154,12 +156,15 @@ class _NetworkMap:
             jac[v] = np.outer(gt, t) + np.outer(fit @ nn, nn)
         return jac
 
-    def locate(self, pts: np.ndarray):
+    def locate(self, pts: np.ndarray, edge_distance: bool = False):
+        """``(cell, distance outside it)`` per point, and with ``edge_distance`` the
+        distance of every point to the nearest cell edge."""
         cell = np.empty(len(pts), np.int64)
         dist = np.empty(len(pts))
+        edist = np.empty(len(pts) if edge_distance else 0)
         K.locate(self.domain.vertices, self.flat, self.offsets, np.ascontiguousarray(pts[:, 0]),
-                 np.ascontiguousarray(pts[:, 1]), cell, dist)
-        return cell, dist
+                 np.ascontiguousarray(pts[:, 1]), cell, dist, edist)
+        return (cell, dist, edist) if edge_distance else (cell, dist)
 
     def map(self, pts: np.ndarray, cell: np.ndarray | None = None) -> np.ndarray:
         """The map at ``pts (m, 2)``; points outside every cell use the nearest cell's
@@ -217,10 +222,12 @@ class _SplineMap:
         frame = np.ascontiguousarray((pts - c.center) / c.radius)
         return WK.curve_distance(frame, c.hpow, c.kq)
 
-    def locate(self, pts):
-        """``(zeros, distance outside the curve in pixels, 0 inside)``."""
-        dist = self._distance(pts)[0]
-        return np.zeros(len(pts), np.int64), np.maximum(0.0, -dist) * self.curve.radius
+    def locate(self, pts, edge_distance: bool = False):
+        """``(zeros, distance outside the curve in pixels, 0 inside)``, and with
+        ``edge_distance`` the distance to the curve (inside or out)."""
+        dist = self._distance(pts)[0] * self.curve.radius
+        out = (np.zeros(len(pts), np.int64), np.maximum(0.0, -dist))
+        return out + (np.abs(dist),) if edge_distance else out
 
     def map(self, pts, cell=None):
         from .coords._warren import _CURVE_TOL
@@ -327,10 +334,10 @@ def _background(background, k: int) -> np.ndarray:
     return np.broadcast_to(bg, (k,)).astype(np.float32)
 
 
-def _source_points(fwd, post, height: int, width: int, clip: tuple | None):
+def _source_points(fwd, post, height: int, width: int, clip: tuple | None, step: float):
     """Source position (input image coordinates) of every output pixel, NaN where none.
 
-    Forward-maps the grid of pixel centres around the straight domain,
+    Forward-maps a grid of spacing ``step`` around the straight domain,
     inverts it per output pixel, keeps pixels whose preimage lies in the
     domain and, for a curved rest cage, maps the preimage through S.
     """
@@ -338,39 +345,44 @@ def _source_points(fwd, post, height: int, width: int, clip: tuple | None):
         lo, hi = fwd.ctrl.min(axis=0), fwd.ctrl.max(axis=0)
     else:
         lo, hi = fwd.domain.vertices.min(axis=0), fwd.domain.vertices.max(axis=0)
-    lo = np.floor(lo - _PAD) + 0.5
-    hi = np.ceil(hi + _PAD) - 0.5
+    pad = _PAD * step
     if clip is not None:  # no need to map grid points beyond the image's margin
-        lo = np.maximum(lo, -_PAD + 0.5)
-        hi = np.minimum(hi, np.array(clip, float) + _PAD - 0.5)
-    gw = int(round((hi[0] - lo[0]) / _STEP)) + 1
-    gh = int(round((hi[1] - lo[1]) / _STEP)) + 1
+        lo = np.maximum(lo, -pad)
+        hi = np.minimum(hi, np.array(clip, float) + pad)
+    lo = np.floor(lo - pad) + 0.5
+    gw = int(np.ceil((hi[0] + pad - lo[0]) / step)) + 1
+    gh = int(np.ceil((hi[1] + pad - lo[1]) / step)) + 1
     srcx = np.full((height, width), np.nan)
     srcy = np.full((height, width), np.nan)
     if gw < 2 or gh < 2:
         return srcx, srcy
     if gw * gh > _MAX_GRID:
-        raise ValueError(f"the rest cage spans {gw}x{gh} pixels, too large to deform")
-    gx, gy = np.meshgrid(lo[0] + _STEP * np.arange(gw), lo[1] + _STEP * np.arange(gh))
+        raise ValueError(f"the rest cage spans a {gw}x{gh} grid, too large to deform")
+    gx, gy = np.meshgrid(lo[0] + step * np.arange(gw), lo[1] + step * np.arange(gh))
     grid = np.column_stack([gx.ravel(), gy.ravel()])
-    cell, dist = fwd.locate(grid)
-    valid = dist <= _PAD * _STEP * 1.5
+    cell, dist, edist = fwd.locate(grid, edge_distance=True)
+    valid = dist <= 1.5 * pad
+    # A square whose first corner is inside and farther than the square's
+    # diagonal from every edge lies in one cell: its pixels need no exact test.
+    deep = ((dist == 0) & (edist > 1.5 * step)).reshape(gh, gw)
     mx = np.full(len(grid), np.nan)
     my = np.full(len(grid), np.nan)
     mapped = fwd.map(grid[valid], cell[valid])
     mx[valid], my[valid] = mapped[:, 0], mapped[:, 1]
-    K.invert_grid(mx.reshape(gh, gw), my.reshape(gh, gw), valid.reshape(gh, gw), lo[0], lo[1],
-                  _STEP, 64, srcx, srcy)
-    hit = np.isfinite(srcx)
-    pre = np.column_stack([srcx[hit], srcy[hit]])
-    cell, dist = fwd.locate(pre)
-    inside = dist <= _ON_TOL * fwd.scale
-    keep = np.flatnonzero(hit.ravel())[inside]
-    out_x = np.full(height * width, np.nan)
-    out_y = np.full(height * width, np.nan)
-    src = pre[inside] if post is None else post.map(pre[inside], cell[inside])
-    out_x[keep], out_y[keep] = src[:, 0], src[:, 1]
-    return out_x.reshape(height, width), out_y.reshape(height, width)
+    check = np.zeros((height, width), np.uint8)
+    K.invert_grid(mx.reshape(gh, gw), my.reshape(gh, gw), valid.reshape(gh, gw), deep,
+                  lo[0], lo[1], step, 64, srcx, srcy, check)
+    near = np.flatnonzero(check.ravel())
+    if near.size:
+        pre = np.column_stack([srcx.ravel()[near], srcy.ravel()[near]])
+        out = fwd.locate(pre)[1] > _ON_TOL * fwd.scale
+        srcx.ravel()[near[out]] = np.nan
+        srcy.ravel()[near[out]] = np.nan
+    if post is not None:
+        hit = np.flatnonzero(np.isfinite(srcx.ravel()))
+        src = post.map(np.column_stack([srcx.ravel()[hit], srcy.ravel()[hit]]))
+        srcx.ravel()[hit], srcy.ravel()[hit] = src[:, 0], src[:, 1]
+    return srcx, srcy
 
 
 def _remap(img: np.ndarray, srcx: np.ndarray, srcy: np.ndarray, bg: np.ndarray) -> np.ndarray:
@@ -395,7 +407,7 @@ def _remap(img: np.ndarray, srcx: np.ndarray, srcy: np.ndarray, bg: np.ndarray) 
 
 
 def deform_image(pixels, rest: Cage, deformed: Cage, interpolant: str = "cmv",
-                 background=None) -> np.ndarray:
+                 background=None, grid_step: float = GRID_STEP) -> np.ndarray:
     """Warp an image by the cage deformation.
 
     The rest cage's domain (straightened, for a curved network) is sampled
@@ -413,6 +425,9 @@ def deform_image(pixels, rest: Cage, deformed: Cage, interpolant: str = "cmv",
     background : float or (k,) array_like, optional
         Colour of output pixels outside the deformed cage (default 0).
         Images with alpha are transparent there instead.
+    grid_step : float, optional
+        Spacing of the forward-mapped grid in pixels, in [0.25, 16]
+        (default 2).
 
     Returns
     -------
@@ -422,8 +437,11 @@ def deform_image(pixels, rest: Cage, deformed: Cage, interpolant: str = "cmv",
     img = _as_image(pixels)
     height, width, k = img.shape
     bg = _background(background, k)
+    if not (isinstance(grid_step, (int, float)) and 0.25 <= grid_step <= 16):
+        raise ValueError(f"grid_step must be a number in [0.25, 16], got {grid_step!r}")
     fwd, post = _make_map(rest, deformed, interpolant)
-    srcx, srcy = _source_points(fwd, post, height, width, None if post else (width, height))
+    srcx, srcy = _source_points(fwd, post, height, width, None if post else (width, height),
+                                float(grid_step))
     return _remap(img, srcx, srcy, bg)
 
 

@@ -236,6 +236,17 @@ def test_rgba_outside_is_transparent():
     assert np.allclose(out[inside, 3], 1.0, atol=1e-6)
 
 
+def test_grid_step_changes_the_image_by_little():
+    img = checker()
+    fine = deform_image(img, REST, CURVED, grid_step=0.5)
+    coarse = deform_image(img, REST, CURVED)
+    inside = pixel_region(CURVED, 300, 400, margin=3.0)[0]
+    d = np.abs(fine[inside] - coarse[inside])
+    # Sharp checker edges move a level by 0.6 per pixel of shift: the two
+    # inverses differ by well under 0.1 pixel everywhere, 1e-3 on average.
+    assert d.max() <= 0.1 and d.mean() <= 1e-3
+
+
 def test_deform_image_is_deterministic():
     img = checker()
     a = deform_image(img, REST, CURVED)
@@ -332,7 +343,8 @@ def test_locate_matches_matplotlib_and_brute_force_distance():
     flat, offsets = flat_cells(REST)
     cell = np.empty(len(pts), np.int64)
     dist = np.empty(len(pts))
-    K.locate(REST.vertices, flat, offsets, pts[:, 0].copy(), pts[:, 1].copy(), cell, dist)
+    edist = np.empty(len(pts))
+    K.locate(REST.vertices, flat, offsets, pts[:, 0].copy(), pts[:, 1].copy(), cell, dist, edist)
     for c, loop in enumerate(REST.cells):
         inside = Path(REST.vertices[list(loop)]).contains_points(pts)
         assert np.all(cell[inside] == c) and np.all(dist[inside] == 0)
@@ -344,6 +356,7 @@ def test_locate_matches_matplotlib_and_brute_force_distance():
         t = np.clip(((pts - a) @ (b - a)) / ((b - a) @ (b - a)), 0, 1)
         ref = np.minimum(ref, np.linalg.norm(pts - a - t[:, None] * (b - a), axis=1))
     assert np.allclose(dist[out], ref[out], rtol=1e-12, atol=1e-12)
+    assert np.allclose(edist, ref, rtol=1e-12, atol=1e-12)
 
 
 def test_cmv_and_mv_map_kernels_match_coordinates():
@@ -368,8 +381,13 @@ def test_invert_grid_inverts_an_affine_grid_exactly():
     srcx = np.full((150, 150), np.nan)
     srcy = np.full((150, 150), np.nan)
     valid = np.ones((gh, gw), bool)
-    K.invert_grid(m[..., 0].copy(), m[..., 1].copy(), valid, 10.5, 20.5, 1.0, 7, srcx, srcy)
+    deep = np.zeros((gh, gw), bool)
+    deep[:, : gw // 2] = True
+    check = np.full((150, 150), 7, np.uint8)
+    K.invert_grid(m[..., 0].copy(), m[..., 1].copy(), valid, deep, 10.5, 20.5, 1.0, 7, srcx, srcy,
+                  check)
     hit = np.isfinite(srcx)
+    assert set(np.unique(check[hit])) == {0, 1} and np.all(check[~hit] == 7)
     assert hit.sum() > 3000
     r, c = np.nonzero(hit)
     y = np.column_stack([c + 0.5, r + 0.5])
