@@ -60,9 +60,10 @@ def best(fn, repeat):
 
 
 WARM = ("import numpy as np, sys; sys.path.insert(0, {root!r}); "
-        "from benchmarks.bench_deform import network; from gradmesh.deform import deform_image; "
+        "sys.path.insert(0, {bench!r}); from bench_deform import network; "
+        "from gradmesh.deform import deform_image; "
         "r, d = network(64, 48, True); deform_image(np.zeros((48, 64, 3)), r, d); "
-        "deform_image(np.zeros((48, 64, 3)), r, d, 'mv')")
+        "r, d = network(64, 48); deform_image(np.zeros((48, 64, 3)), r, d, 'mv')")
 
 
 def compile_times() -> tuple[float, float]:
@@ -72,7 +73,8 @@ def compile_times() -> tuple[float, float]:
         out = []
         for _ in range(2):
             t0 = time.perf_counter()
-            subprocess.run([sys.executable, "-c", WARM.format(root=ROOT)], env=env, check=True)
+            code = WARM.format(root=ROOT, bench=os.path.dirname(os.path.abspath(__file__)))
+            subprocess.run([sys.executable, "-c", code], env=env, check=True)
             out.append(time.perf_counter() - t0)
     return out[0], out[1]
 
@@ -93,6 +95,17 @@ def main() -> None:
         cold, cached = compile_times()
         print(f"numba compile of the deformation kernels (cold cache, fresh process incl. "
               f"imports): {cold:.1f} s; load from cache: {cached:.2f} s")
+
+    # Baseline in the same run: the coordinates library's own CMV kernel on the
+    # bench_coords job (1M points in a quad; README: 0.037 s on 2 idle threads),
+    # to tell a loaded machine from a slow map.
+    from gradmesh.coords import _cmv_kernels as CK
+
+    quad = np.array([[0.0, 0.0], [1.2, 0.1], [1.0, 1.1], [-0.1, 0.9]])
+    qpts = np.random.default_rng(0).uniform(0, 1, (1_000_000, 2))
+    qout = np.empty((len(qpts), 4, 3))
+    t = best(lambda: CK.cmv_node_weights_kernel(quad, qpts, qout), a.repeat)
+    print(f"{'baseline: library CMV kernel':32s} 1M points in a quad: {t:.3f} s")
 
     w, h = 1000, 750
     ys, xs = np.mgrid[0:h, 0:w] + 0.5

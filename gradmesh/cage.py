@@ -227,13 +227,14 @@ class Cage:
         if np.any(np.all(poly == np.roll(poly, -1, axis=0), axis=1)):
             raise ValueError(f"cell {c} has a zero-length edge")
         outline = self.cell_outline(c)
+        if find_self_intersection(outline) is not None:
+            curved = any(self.edge_handles(a, b) is not None
+                         for a, b in zip(self.cells[c], np.roll(self.cells[c], -1)))
+            raise ValueError(f"cell {c} self-intersects" + (" (with its curved edges)" if curved
+                                                            else ""))
         scale = float(np.ptp(outline, axis=0).max())
         if not abs(signed_area(outline)) > 1e-12 * scale * scale:
             raise ValueError(f"cell {c} has zero area")
-        hit = find_self_intersection(outline)
-        if hit is not None:
-            raise ValueError(f"cell {c} self-intersects" + ("" if not self.handles else
-                             " (with its curved edges)"))
 
     def _check_overlaps(self) -> None:
         """No vertex strictly inside another cell or on its edges unshared, no crossing edges."""
