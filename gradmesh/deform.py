@@ -52,7 +52,7 @@ from .coords._validate import as_points
 from .mesh import GradientMesh
 
 __all__ = ["INTERPOLANTS", "GRID_STEP", "deform_points", "deform_image", "deform_mesh", "intermediate_image",
-           "map_jacobian"]
+           "map_jacobian", "spline_points"]
 
 INTERPOLANTS = ("cmv", "mv")
 # Relative to the cage's size: a vertex Jacobian fit whose edge directions
@@ -198,6 +198,14 @@ class _NetworkMap:
 # --------------------------------------------------------------------------
 # Smooth convex (B-spline) maps
 # --------------------------------------------------------------------------
+
+
+def spline_points(control_points, per_segment: int = 32) -> np.ndarray:
+    """Points ``(k * per_segment, 2)`` of the closed uniform quadratic B-spline."""
+    ctrl = np.asarray(control_points, dtype=np.float64)
+    t = (np.arange(per_segment) / per_segment)[None, :, None]
+    p0, p1, p2 = (np.roll(ctrl, -s, axis=0)[:, None, :] for s in range(3))
+    return (0.5 * (1 - t) ** 2 * p0 + (0.5 + t - t * t) * p1 + 0.5 * t * t * p2).reshape(-1, 2)
 
 
 class _SplineMap:

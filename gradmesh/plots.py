@@ -128,11 +128,11 @@ def plot_deformation_comparison(image, rest, deformed, path, panels) -> None:
     image : (H, W, k) array_like
         The input image, values in [0, 1].
     rest, deformed : gradmesh.cage.Cage
-        Straight-edged networks.
+        Networks (curved edges drawn with their handles) or B-spline cages.
     path : str or os.PathLike
         Output PNG.
-    panels : sequence of (title, (H, W, k) array)
-        The deformed images.
+    panels : sequence of (title, (H, W, k) array[, cage])
+        The deformed images, drawn with ``deformed`` or their own cage.
     """
     plt, fig, axes = _figure(1 + len(panels))
 
@@ -141,14 +141,25 @@ def plot_deformation_comparison(image, rest, deformed, path, panels) -> None:
         ax.imshow(img[..., 0] if img.shape[2] == 1 else img[..., :3],
                   cmap="gray" if img.shape[2] == 1 else None, vmin=0, vmax=1,
                   extent=(0, img.shape[1], img.shape[0], 0), interpolation="nearest")
-        for cell in cage.cells:
-            loop = cage.vertices[list(cell) + [cell[0]]]
-            ax.plot(loop[:, 0], loop[:, 1], "-", color="tab:blue", lw=1.5)
+        if cage.kind == "bspline":
+            from .deform import spline_points
+
+            curve = spline_points(cage.vertices)
+            ax.plot(*np.vstack([curve, curve[:1]]).T, "-", color="tab:blue", lw=1.5)
+            ctrl = np.vstack([cage.vertices, cage.vertices[:1]])
+            ax.plot(ctrl[:, 0], ctrl[:, 1], "--", color="tab:orange", lw=0.8)
+        for c in range(len(cage.cells)):
+            loop = cage.cell_outline(c)
+            ax.plot(*np.vstack([loop, loop[:1]]).T, "-", color="tab:blue", lw=1.5)
+        for (a, b), (h0, h1) in cage.handles.items():
+            for p, h in ((cage.vertices[a], h0), (cage.vertices[b], h1)):
+                ax.plot([p[0], h[0]], [p[1], h[1]], "-", color="tab:orange", lw=0.8)
+                ax.plot(*h, "s", color="tab:orange", ms=3)
         ax.plot(cage.vertices[:, 0], cage.vertices[:, 1], "o", color="gold", mec="k", ms=5)
         ax.set_title(title, fontsize=11)
         ax.set_axis_off()
 
-    show(axes[0], image, rest, "input and cage network")
-    for ax, (title, img) in zip(axes[1:], panels):
-        show(ax, img, deformed, title)
+    show(axes[0], image, rest, "input and cage")
+    for ax, (title, img, *cage) in zip(axes[1:], panels):
+        show(ax, img, cage[0] if cage else deformed, title)
     _save(plt, fig, path)
