@@ -6,8 +6,8 @@ Prints numba compile time of the deformation kernels (cold, empty private
 cache, fresh process) and the time to load them from the cache, separately
 from run times (best of R, after a warm-up call):
 
-* the CMV map of a two-cell network (straight and with curved edges) at all
-  750x1000 pixel centres; the paper: < 0.5 s on 16 cores for its Figure 6;
+* the CMV map of a two-cell network covering the image (straight and with
+  curved edges) at all 750x1000 pixel centres; the paper: < 0.5 s on 16 cores for its Figure 6;
   target <= 0.5 s on 2 threads;
 * the mean value map of the same network, for scale;
 * deforming a 1024x1024 RGB image (forward grid, inversion, cv2.remap);
@@ -33,20 +33,29 @@ CELLS = [[0, 1, 2, 7, 8, 9], [2, 3, 4, 5, 6, 7]]
 
 
 def network(width, height, curved=False):
-    """A two-cell network over most of a width x height image, and a deformation of it."""
+    """A two-cell network of hexagons covering a width x height image (as the cage of the
+    paper's Figure 6 covers its image), and a deformation of it."""
     from gradmesh.cage import Cage
 
     w, h = width, height
-    rest = np.array([(0.1, 0.1), (0.3, 0.1), (0.5, 0.1), (0.7, 0.1), (0.9, 0.1), (0.9, 0.9),
-                     (0.7, 0.9), (0.5, 0.9), (0.3, 0.9), (0.1, 0.9)]) * (w, h)
+    rest = np.array([(0.0, 0.0), (0.25, 0.0), (0.5, 0.0), (0.75, 0.0), (1.0, 0.0), (1.0, 1.0),
+                     (0.75, 1.0), (0.5, 1.0), (0.25, 1.0), (0.0, 1.0)]) * (w, h)
     moved = rest.copy()
-    moved[[2, 7]] += np.array([(0.08, 0.03), (0.05, -0.02)]) * (w, h)
-    moved[[1, 8]] += np.array([(0.0, -0.05), (0.0, 0.04)]) * (w, h)
+    moved[[2, 7]] += np.array([(0.08, 0.0), (-0.05, 0.0)]) * (w, h)
+    moved[[1, 8]] += np.array([(0.03, 0.0), (0.0, 0.0)]) * (w, h)
     handles = {}
     if curved:
         a, b = moved[2], moved[7]
         handles[(2, 7)] = (a + (b - a) / 3 + (0.06 * w, 0), a + 2 * (b - a) / 3 - (0.06 * w, 0))
     return Cage("network", rest, CELLS), Cage("network", moved, CELLS, handles)
+
+
+def cases(width, height):
+    """(rest, deformed, interpolant, label): CMV and MV with straight edges, CMV curved."""
+    for curved in (False, True):
+        rest, moved = network(width, height, curved)
+        for interp in ("cmv",) if curved else ("cmv", "mv"):
+            yield rest, moved, interp, f"{interp.upper()}, {'curved' if curved else 'straight'}"
 
 
 def best(fn, repeat):
@@ -110,26 +119,17 @@ def main() -> None:
     w, h = 1000, 750
     ys, xs = np.mgrid[0:h, 0:w] + 0.5
     pts = np.column_stack([xs.ravel(), ys.ravel()])
-    for curved in (False, True):
-        rest, moved = network(w, h, curved)
-        for interp in ("cmv", "mv"):
-            if interp == "mv" and curved:
-                continue
-            t = best(lambda: deform_points(pts, rest, moved, interp), a.repeat)
-            label = f"{interp.upper()} map, {'curved' if curved else 'straight'} edges"
-            print(f"{label:32s} {w}x{h} pixels: {t:.3f} s ({len(pts) / t / 1e6:.2f} Mpt/s)"
-                  + ("   target <= 0.5 s" if interp == "cmv" else ""))
+    for rest, moved, interp, label in cases(w, h):
+        t = best(lambda: deform_points(pts, rest, moved, interp), a.repeat)
+        print(f"{label + ' map':32s} {w}x{h} pixels: {t:.3f} s ({len(pts) / t / 1e6:.2f} Mpt/s)"
+              + ("   target <= 0.5 s" if interp == "cmv" else ""))
 
     n = 1024
     img = np.random.default_rng(0).random((n, n, 3)).astype(np.float32)
-    for curved in (False, True):
-        rest, moved = network(n, n, curved)
-        for interp in ("cmv", "mv"):
-            if interp == "mv" and curved:
-                continue
-            t = best(lambda: deform_image(img, rest, moved, interp), a.repeat)
-            label = f"deform {n}x{n} RGB, {interp.upper()}, {'curved' if curved else 'straight'}"
-            print(f"{label:32s}: {t:.3f} s" + ("   target <= 1 s" if interp == "cmv" else ""))
+    for rest, moved, interp, label in cases(n, n):
+        t = best(lambda: deform_image(img, rest, moved, interp), a.repeat)
+        print(f"{'deform ' + label:32s} {n}x{n} RGB: {t:.3f} s"
+              + ("   target <= 1 s" if interp == "cmv" else ""))
     # A curved rest cage goes through the straightened cage: two maps per pixel.
     rest, moved = network(n, n, True)
     t = best(lambda: deform_image(img, moved, rest), a.repeat)

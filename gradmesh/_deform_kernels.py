@@ -33,11 +33,11 @@ def _edge_distance(verts, flat, offsets, x, y):
             t = min(1.0, max(0.0, t))
             ex = x - ax - t * dx
             ey = y - ay - t * dy
-            d = np.sqrt(ex * ex + ey * ey)
+            d = ex * ex + ey * ey
             if d < bestd:
                 bestd = d
                 best = c
-    return bestd, best
+    return np.sqrt(bestd), best
 
 
 @njit(cache=True, error_model="numpy", parallel=True)
@@ -89,56 +89,36 @@ def locate(verts, flat, offsets, xs, ys, cell, dist, edist):
 
 
 @njit(cache=True, error_model="numpy", parallel=True)
-def cmv_map(poly, data, xs, ys, out):
-    """``out[p] = sum_i a f_i + b- f-_i + b+ f+_i + c- h-_i + c+ h+_i`` (2 channels).
+def cell_map(mv, poly, data, xs, ys, out):
+    """The map of one cell at the points ``(xs[p], ys[p])`` into ``out (m, 2)``.
 
-    ``poly`` counter-clockwise ``(n, 2)``; ``data (5, n, 2)`` holds f, f-, f+,
-    h-, h+ per vertex in that order; ``xs, ys (m,)``, ``out (m, 2)``.
+    CMV (``mv`` false): ``out[p] = sum_i a f_i + b- f-_i + b+ f+_i + c- h-_i +
+    c+ h+_i`` with ``data (5, n, 2)`` holding f, f-, f+, h-, h+ per vertex in
+    that order.  MV: ``out[p] = sum_i lambda_i f_i`` (only ``data[0]`` is
+    read).  ``poly`` is the counter-clockwise ``(n, 2)`` cell.
     """
     m = xs.shape[0]
     n = poly.shape[0]
     tau, nrm, elen = edge_frames(poly)
+    terms = 1 if mv else 5
     chunk = prange_chunk(m)
     for blk in prange((m + chunk - 1) // chunk):
         lo = blk * chunk
         hi = min(m, lo + chunk)
         k = hi - lo
-        a = np.empty((k, n))
-        bm = np.empty((k, n))
-        bp = np.empty((k, n))
-        cm = np.empty((k, n))
-        cp = np.empty((k, n))
-        cmv_coordinates_block(poly, tau, nrm, elen, xs[lo:hi], ys[lo:hi], a, bm, bp, cm, cp)
+        c = np.empty((terms, k, n))
+        if mv:
+            mean_value_block(poly, xs[lo:hi], ys[lo:hi], c[0])
+        else:
+            cmv_coordinates_block(poly, tau, nrm, elen, xs[lo:hi], ys[lo:hi], c[0], c[1], c[2],
+                                  c[3], c[4])
         for p in range(k):
             sx = 0.0
             sy = 0.0
-            for i in range(n):
-                sx += (a[p, i] * data[0, i, 0] + bm[p, i] * data[1, i, 0] + bp[p, i] * data[2, i, 0]
-                       + cm[p, i] * data[3, i, 0] + cp[p, i] * data[4, i, 0])
-                sy += (a[p, i] * data[0, i, 1] + bm[p, i] * data[1, i, 1] + bp[p, i] * data[2, i, 1]
-                       + cm[p, i] * data[3, i, 1] + cp[p, i] * data[4, i, 1])
-            out[lo + p, 0] = sx
-            out[lo + p, 1] = sy
-
-
-@njit(cache=True, error_model="numpy", parallel=True)
-def mv_map(poly, q, xs, ys, out):
-    """``out[p] = sum_i lambda_i(p) q_i``: mean value map of ``poly`` (CCW) onto ``q (n, 2)``."""
-    m = xs.shape[0]
-    n = poly.shape[0]
-    chunk = prange_chunk(m)
-    for blk in prange((m + chunk - 1) // chunk):
-        lo = blk * chunk
-        hi = min(m, lo + chunk)
-        k = hi - lo
-        w = np.empty((k, n))
-        mean_value_block(poly, xs[lo:hi], ys[lo:hi], w)
-        for p in range(k):
-            sx = 0.0
-            sy = 0.0
-            for i in range(n):
-                sx += w[p, i] * q[i, 0]
-                sy += w[p, i] * q[i, 1]
+            for t in range(terms):
+                for i in range(n):
+                    sx += c[t, p, i] * data[t, i, 0]
+                    sy += c[t, p, i] * data[t, i, 1]
             out[lo + p, 0] = sx
             out[lo + p, 1] = sy
 

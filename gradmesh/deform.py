@@ -98,7 +98,7 @@ class _NetworkMap:
             self.cells = []
             for c in cells:
                 o = c if _ccw(P[c]) else c[::-1]
-                self.cells.append((np.ascontiguousarray(P[o]), np.ascontiguousarray(Q[o])))
+                self.cells.append((np.ascontiguousarray(P[o]), np.ascontiguousarray(Q[o][None])))
             return
         deriv = {}
         for a, b in domain.edges():
@@ -180,10 +180,7 @@ class _NetworkMap:
                 continue
             res = np.empty((idx.size, 2))
             xs, ys = np.ascontiguousarray(pts[idx, 0]), np.ascontiguousarray(pts[idx, 1])
-            if self.interpolant == "mv":
-                K.mv_map(poly, data, xs, ys, res)
-            else:
-                K.cmv_map(poly, data, xs, ys, res)
+            K.cell_map(self.interpolant == "mv", poly, data, xs, ys, res)
             out[idx] = res
         return out
 

@@ -365,12 +365,12 @@ def test_cmv_and_mv_map_kernels_match_coordinates():
     pts = rng.uniform(poly.min(axis=0), poly.max(axis=0), (700, 2))
     data = rng.normal(size=(5, len(poly), 2))
     out = np.empty((len(pts), 2))
-    K.cmv_map(poly, data, pts[:, 0].copy(), pts[:, 1].copy(), out)
+    K.cell_map(False, poly, data, pts[:, 0].copy(), pts[:, 1].copy(), out)
     c = cmv_coordinates(poly, pts)
     ref = (c.a @ data[0] + c.b_minus @ data[1] + c.b_plus @ data[2] + c.c_minus @ data[3]
            + c.c_plus @ data[4])
     assert np.allclose(out, ref, rtol=1e-12, atol=1e-10)
-    K.mv_map(poly, data[0], pts[:, 0].copy(), pts[:, 1].copy(), out)
+    K.cell_map(True, poly, data, pts[:, 0].copy(), pts[:, 1].copy(), out)
     assert np.allclose(out, mean_value_coordinates(poly, pts) @ data[0], rtol=1e-12, atol=1e-10)
 
 
