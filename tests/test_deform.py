@@ -303,7 +303,11 @@ def test_deformed_mesh_renders_like_deformed_render(smooth_mesh):
     mesh2 = deform_mesh(smooth_mesh, MESH_REST, MESH_MOVED)
     after = render(mesh2)
     d = (after - warped)[2:-2, 2:-2]
-    assert np.sqrt(np.mean(d ** 2)) * 255 <= 1.0
+    rms = np.sqrt(np.mean(d ** 2)) * 255
+    assert rms <= 1.0  # the bound
+    # Measured 0.0075; leaving the gradients as they are gives 0.10, J^T for
+    # J^-1 0.17: this catches a wrong gradient transform.
+    assert rms <= 0.05
     # The test can fail: the undeformed render is far from the warped one.
     assert np.sqrt(np.mean(((before - warped)[2:-2, 2:-2]) ** 2)) * 255 > 2.0
     assert np.array_equal(mesh2.colors, smooth_mesh.colors)
