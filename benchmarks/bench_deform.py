@@ -135,7 +135,8 @@ def main() -> None:
     t = best(lambda: deform_image(img, moved, rest), a.repeat)
     print(f"{'deform 1024x1024, curved rest':32s}: {t:.3f} s")
 
-    ctrl = np.array([(0.5, 0.1), (0.85, 0.2), (0.9, 0.6), (0.6, 0.9), (0.2, 0.85), (0.1, 0.4)]) * 256
+    ctrl = np.array([(0.5, 0.1), (0.85, 0.2), (0.9, 0.6), (0.6, 0.9), (0.2, 0.85),
+                     (0.1, 0.4)]) * 256
     bent = ctrl + np.array([(10, 0), (0, 10), (-15, 0), (0, -5), (5, 5), (10, 0)])
     small = img[:256, :256]
     t = best(lambda: deform_image(small, Cage("bspline", ctrl), Cage("bspline", bent)),

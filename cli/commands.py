@@ -194,8 +194,8 @@ def deform(args) -> None:
 
         mesh = GradientMesh.from_json(args.input)
         out = deform_mesh(mesh, rest, deformed, args.interpolant)
-        print(f"{args.input}: {mesh.n_nodes} nodes, {mesh.n_faces} faces, {mesh.width}x{mesh.height}; "
-              f"{what}, interpolant {args.interpolant}")
+        print(f"{args.input}: {mesh.n_nodes} nodes, {mesh.n_faces} faces, "
+              f"{mesh.width}x{mesh.height}; {what}, interpolant {args.interpolant}")
         if _is_mesh(args.output):
             out.to_json(args.output)
         else:

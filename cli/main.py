@@ -88,7 +88,8 @@ def color_spec(text):
     try:
         vals = [float(v) for v in text.split(",")]
     except ValueError:
-        raise argparse.ArgumentTypeError(f"expected numbers separated by commas, got {text!r}") from None
+        raise argparse.ArgumentTypeError(
+            f"expected numbers separated by commas, got {text!r}") from None
     if not 1 <= len(vals) <= 4 or not all(0.0 <= v <= 1.0 for v in vals):
         raise argparse.ArgumentTypeError(f"expected 1 to 4 values in [0, 1], got {text!r}")
     return vals
@@ -150,7 +151,8 @@ def build_parser() -> Parser:
 
     df = sub.add_parser("deform", help="warp an image or a mesh with a cage")
     df.add_argument("input", help="input image, or mesh (.json)")
-    df.add_argument("--cage", required=True, metavar="REST.json", help="rest cage (docs/cage-format.md)")
+    df.add_argument("--cage", required=True, metavar="REST.json",
+                    help="rest cage (docs/cage-format.md)")
     df.add_argument("--to", required=True, metavar="DEFORMED.json",
                     help="deformed cage, same structure as the rest cage")
     df.add_argument("-o", "--output", required=True,
@@ -160,7 +162,8 @@ def build_parser() -> Parser:
     df.add_argument("--background", type=color_spec, default=None, metavar="V[,V...]",
                     help="colour outside the deformed cage, 1 or k values in [0, 1] (default 0; "
                          "images with alpha are transparent there)")
-    df.add_argument("--bits", type=int, choices=(8, 16), default=8, help="PNG bit depth (default 8)")
+    df.add_argument("--bits", type=int, choices=(8, 16), default=8,
+                    help="PNG bit depth (default 8)")
     df.set_defaults(func=commands.deform)
 
     r = sub.add_parser("rasterize", help="render a gradient mesh to an image")

@@ -191,7 +191,8 @@ def invert_grid(mx, my, valid, deep, x0, y0, step, nband, srcx, srcy, check):
             if rhi[i] < r0 - 0.5 or rlo[i] > r1 + 0.5:
                 continue
             for j in range(gw - 1):
-                if not (valid[i, j] and valid[i, j + 1] and valid[i + 1, j] and valid[i + 1, j + 1]):
+                if not (valid[i, j] and valid[i, j + 1] and valid[i + 1, j]
+                        and valid[i + 1, j + 1]):
                     continue
                 ymin = min(min(my[i, j], my[i, j + 1]), min(my[i + 1, j], my[i + 1, j + 1]))
                 ymax = max(max(my[i, j], my[i, j + 1]), max(my[i + 1, j], my[i + 1, j + 1]))

@@ -360,7 +360,8 @@ def check_pair(rest: Cage, deformed: Cage) -> None:
     out: each deformed cell keeps the orientation of its rest cell.
     """
     if rest.kind != deformed.kind:
-        raise ValueError(f"the deformed cage is a {deformed.kind} cage, the rest cage a {rest.kind}")
+        raise ValueError(f"the deformed cage is a {deformed.kind} cage, the rest cage a "
+                         f"{rest.kind}")
     if rest.n_vertices != deformed.n_vertices:
         raise ValueError(f"the deformed cage has {deformed.n_vertices} vertices, the rest cage "
                          f"{rest.n_vertices}")

@@ -51,8 +51,8 @@ from .coords import smooth_convex_interpolate
 from .coords._validate import as_points
 from .mesh import GradientMesh
 
-__all__ = ["INTERPOLANTS", "GRID_STEP", "deform_points", "deform_image", "deform_mesh", "intermediate_image",
-           "map_jacobian", "spline_points"]
+__all__ = ["INTERPOLANTS", "GRID_STEP", "deform_points", "deform_image", "deform_mesh",
+           "intermediate_image", "map_jacobian", "spline_points"]
 
 INTERPOLANTS = ("cmv", "mv")
 # Relative to the cage's size: a vertex Jacobian fit whose edge directions

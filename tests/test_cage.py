@@ -22,7 +22,6 @@ def test_round_trip(tmp_path):
 
 
 @pytest.mark.parametrize("verts, cells, handles, message", [
-    (SQUARES, [[0, 1, 4, 5], [1, 2, 3]], {}, "vertex 4"),  # fine: both use vertex 4 ... see below
     (SQUARES, [[0, 1, 4, 5], [1, 2, 3, 9]], {}, "out of range"),
     (SQUARES, [[0, 1, 4, 5], [1, 2, 3, 3]], {}, "more than once"),
     (SQUARES, [[0, 1, 4, 5], [1, 2]], {}, "needs at least 3"),
@@ -35,16 +34,18 @@ def test_round_trip(tmp_path):
      "inside cell 0"),
     (SQUARES, CELLS, {(0, 2): ((0, 0), (1, 1))}, "not an edge"),
     # The shared edge bulges through the right cell's top edge.
-    (SQUARES, CELLS, {(1, 4): ((2.5, 1.5), (-0.5, 1.5))}, "cell 1 self-intersects (with its curved"),
+    (SQUARES, CELLS, {(1, 4): ((2.5, 1.5), (-0.5, 1.5))},
+     "cell 1 self-intersects (with its curved"),
     ([(0, 0), (1, 0), (np.nan, 1)], [[0, 1, 2]], {}, "not finite"),
 ])
 def test_invalid_networks(verts, cells, handles, message):
-    if message == "vertex 4":
-        # A triangle and a square sharing only vertex 1 is a valid network.
-        Cage("network", verts, cells, handles)
-        return
     with pytest.raises(ValueError, match=message.replace("(", r"\(").replace(")", r"\)")):
         Cage("network", verts, cells, handles)
+
+
+def test_cells_may_share_a_vertex_only():
+    cage = Cage("network", SQUARES[:4] + [(1, 1), (0, 1)], [[0, 1, 4, 5], [1, 2, 3]])
+    assert len(cage.edges()) == 7
 
 
 def test_bspline_cages():

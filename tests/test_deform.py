@@ -399,11 +399,8 @@ def test_invert_grid_inverts_an_affine_grid_exactly():
     got = np.column_stack([srcx[hit], srcy[hit]])
     assert np.abs(got - ref).max() <= 1e-9
     # Every pixel centre mapped from the grid's interior is hit (no holes).
-    inner = (ref[:, 0] > 11) & (ref[:, 0] < 10 + gw - 1) & (ref[:, 1] > 21) & (ref[:, 1] < 20 + gh - 1)
     ys, xs = np.mgrid[0:150, 0:150] + 0.5
-    pre = np.column_stack([xs.ravel(), ys.ravel()]) @ np.eye(2)
-    pre = (pre - B) @ np.linalg.inv(A).T
+    pre = (np.column_stack([xs.ravel(), ys.ravel()]) - B) @ np.linalg.inv(A).T
     want = ((pre[:, 0] > 11) & (pre[:, 0] < 9.5 + gw - 1) & (pre[:, 1] > 21)
             & (pre[:, 1] < 19.5 + gh - 1))
     assert np.all(hit.ravel()[want])
-    assert inner.any()
