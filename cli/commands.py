@@ -14,6 +14,10 @@ def _size(path: str) -> str:
     return f"{b / 1024:.1f} KiB" if b < 1024 ** 2 else f"{b / 1024 ** 2:.2f} MiB"
 
 
+def _mesh_size(nbytes: int, mesh) -> str:
+    return f"{nbytes} bytes, {nbytes / mesh.n_nodes:.1f} bytes/node"
+
+
 def _check_output(path: str, exts: tuple[str, ...], what: str) -> None:
     from .main import UsageError
 
@@ -39,7 +43,9 @@ def vectorize(args) -> None:
     from gradmesh.raster import render
     from gradmesh.simplify import simplify
 
-    _check_output(args.output, (".json",), "mesh output")
+    from gradmesh.mesh import MESH_EXTENSIONS, save_mesh
+
+    _check_output(args.output, MESH_EXTENSIONS, "mesh output")
     if args.render:
         _check_output(args.render, (".png", ".tif", ".tiff", ".exr"), "render output")
     t0 = time.perf_counter()
@@ -57,11 +63,11 @@ def vectorize(args) -> None:
     img = render(mesh)
     p_mesh = psnr(img, image.pixels)
     p_base = psnr(baseline_raster(image.pixels, 3 * mesh.n_nodes), image.pixels)
-    mesh.to_json(args.output)
+    nbytes = save_mesh(mesh, args.output, exact=args.exact)
     print(f"mesh: {mesh.n_nodes} nodes, {mesh.n_faces} faces, {mesh.n_scalars} scalars"
           + (f", simplified at threshold {threshold:g}" if threshold > 0 else ""))
     print(f"PSNR {p_mesh:.2f} dB (same-size raster baseline {p_base:.2f} dB)")
-    print(f"wrote {args.output} ({_size(args.output)})")
+    print(f"wrote {args.output} ({_mesh_size(nbytes, mesh)})")
     if args.render:
         _write_render(args.render, img, args.bits)
         print(f"wrote {args.render} ({_size(args.render)})")
@@ -69,12 +75,12 @@ def vectorize(args) -> None:
 
 
 def rasterize(args) -> None:
-    from gradmesh.mesh import GradientMesh
+    from gradmesh.mesh import load_mesh
     from gradmesh.raster import draw_wireframe, output_size, render
 
     _check_output(args.output, (".png", ".tif", ".tiff", ".exr"), "output")
     t0 = time.perf_counter()
-    mesh = GradientMesh.from_json(args.mesh)
+    mesh = load_mesh(args.mesh)
     h, w = output_size(mesh, args.scale, args.width)
     img = render(mesh, args.scale, args.width)
     if args.wireframe:
@@ -93,14 +99,15 @@ def simplify_sweep(args) -> None:
     from gradmesh._atomic import atomic_write
     from gradmesh.fit import fit_regular, grid_for_nodes
     from gradmesh.io import read_image
-    from gradmesh.mesh import GradientMesh
+    from gradmesh import gmz
+    from gradmesh.mesh import load_mesh
     from gradmesh.metrics import psnr, ssim
     from gradmesh.plots import plot_rate_distortion
     from gradmesh.raster import render
     from gradmesh.simplify import simplify
 
     t0 = time.perf_counter()
-    mesh = GradientMesh.from_json(args.mesh)
+    mesh = load_mesh(args.mesh)
     image = read_image(args.image)
     if image.pixels.shape != (mesh.height, mesh.width, mesh.n_channels):
         from .main import UsageError
@@ -118,12 +125,13 @@ def simplify_sweep(args) -> None:
     rows, renders = [], []
     for s in snaps:
         img = render(s.mesh)
-        text = s.mesh.to_json_text()
+        compact = gmz.encode(s.mesh, exact=args.exact)
+        data = compact if args.format == "gmz" else s.mesh.to_json_text().encode()
         rows.append({"threshold": s.threshold, "nodes": s.mesh.n_nodes, "faces": s.mesh.n_faces,
-                     "scalars": s.mesh.n_scalars, "file_bytes": len(text.encode()),
-                     "psnr": round(psnr(img, image.pixels), 4),
+                     "scalars": s.mesh.n_scalars, "file_bytes": len(data),
+                     "gmz_bytes": len(compact), "psnr": round(psnr(img, image.pixels), 4),
                      "ssim": round(ssim(img, image.pixels), 5), "seconds": round(s.seconds, 3)})
-        renders.append((s, text, img))
+        renders.append((s, data, img))
     # The regular mesh of the same size is the curve to beat.
     h, w = image.pixels.shape[:2]
     regular = []
@@ -131,10 +139,10 @@ def simplify_sweep(args) -> None:
         m = fit_regular(image.pixels, grid=grid_for_nodes(h, w, max(4, r["nodes"])),
                         channels=image.channels)
         regular.append((m.n_scalars, psnr(render(m), image.pixels)))
-    for s, text, img in renders:
+    for s, data, img in renders:
         name = f"t{s.threshold:g}"
-        with atomic_write(os.path.join(args.out_dir, f"mesh_{name}.json"), "w") as f:
-            f.write(text)
+        with atomic_write(os.path.join(args.out_dir, f"mesh_{name}.{args.format}")) as f:
+            f.write(data)
         if args.render:
             _write_render(os.path.join(args.out_dir, f"render_{name}.png"), img, 8)
     buf = _io.StringIO()
@@ -145,9 +153,10 @@ def simplify_sweep(args) -> None:
         f.write(buf.getvalue())
     plot_rate_distortion(rows, os.path.join(args.out_dir, "sweep.png"), baseline=regular)
     print(f"{'threshold':>9s} {'nodes':>7s} {'faces':>7s} {'scalars':>8s} {'bytes':>9s} "
-          f"{'PSNR':>7s} {'SSIM':>7s} {'s':>7s}")
+          f"{'B/node':>6s} {'gmz B':>8s} {'PSNR':>7s} {'SSIM':>7s} {'s':>7s}")
     for r in rows:
         print(f"{r['threshold']:9g} {r['nodes']:7d} {r['faces']:7d} {r['scalars']:8d} "
-              f"{r['file_bytes']:9d} {r['psnr']:7.2f} {r['ssim']:7.4f} {r['seconds']:7.2f}")
+              f"{r['file_bytes']:9d} {r['file_bytes'] / r['nodes']:6.1f} {r['gmz_bytes']:8d} "
+              f"{r['psnr']:7.2f} {r['ssim']:7.4f} {r['seconds']:7.2f}")
     print(f"wrote {len(rows)} meshes, sweep.csv and sweep.png to {args.out_dir} "
           f"({time.perf_counter() - t0:.2f} s)")

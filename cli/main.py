@@ -92,7 +92,8 @@ def build_parser() -> Parser:
 
     v = sub.add_parser("vectorize", help="fit a gradient mesh to an image")
     v.add_argument("image", help="input image (PNG, JPEG, TIFF, EXR, ...)")
-    v.add_argument("-o", "--output", required=True, help="output mesh (.json)")
+    v.add_argument("-o", "--output", required=True, help="output mesh (.json, or .gmz: compact)")
+    v.add_argument("--exact", action="store_true", help=".gmz output: keep float64 values losslessly")
     v.add_argument("--preset", choices=sorted(commands.PRESETS), default="balanced",
                    help="cell size and threshold defaults (default balanced)")
     size = v.add_mutually_exclusive_group()
@@ -109,7 +110,7 @@ def build_parser() -> Parser:
     v.set_defaults(func=commands.vectorize)
 
     s = sub.add_parser("simplify", help="simplify a mesh for a sweep of thresholds")
-    s.add_argument("mesh", help="input mesh (.json), usually from vectorize --threshold 0")
+    s.add_argument("mesh", help="input mesh (.json or .gmz), usually from vectorize --threshold 0")
     s.add_argument("--image", required=True, help="the image the mesh approximates")
     s.add_argument("--thresholds", type=threshold_list, required=True, metavar="T1,T2,...",
                    help="strictly increasing costs, e.g. 1,2,4,8")
@@ -124,10 +125,13 @@ def build_parser() -> Parser:
                    help="pixel sample cap per scored face, 0 = all (default 96)")
     s.add_argument("--no-refit", action="store_true", help="do not refit node data per result")
     s.add_argument("--render", action="store_true", help="also write DIR/render_tT.png per threshold")
+    s.add_argument("--format", choices=("json", "gmz"), default="json",
+                   help="format of DIR/mesh_tT.* (default json)")
+    s.add_argument("--exact", action="store_true", help="gmz: keep float64 values losslessly")
     s.set_defaults(func=commands.simplify_sweep)
 
     r = sub.add_parser("rasterize", help="render a gradient mesh to an image")
-    r.add_argument("mesh", help="input mesh (.json)")
+    r.add_argument("mesh", help="input mesh (.json or .gmz)")
     r.add_argument("-o", "--output", required=True, help="output image (.png, or .exr/.tif)")
     sc = r.add_mutually_exclusive_group()
     sc.add_argument("--scale", type=number(float, 0.0, 64.0, lo_open=True), default=None,

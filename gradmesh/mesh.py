@@ -32,7 +32,8 @@ from scipy.spatial import cKDTree
 
 from ._atomic import atomic_write
 
-__all__ = ["GradientMesh", "INTERPOLANTS", "FORMAT", "VERSION"]
+__all__ = ["GradientMesh", "INTERPOLANTS", "FORMAT", "VERSION", "MESH_EXTENSIONS", "load_mesh",
+           "save_mesh"]
 
 INTERPOLANTS = ("cmv", "mv", "wachspress")
 FORMAT = "gradmesh"
@@ -607,3 +608,58 @@ def _no_duplicate_keys(pairs: list) -> dict:
         keys = [k for k, _ in pairs]
         raise ValueError(f"repeated keys {sorted({k for k in keys if keys.count(k) > 1})}")
     return data
+
+
+# ----------------------------------------------------------------------
+# Files by extension
+
+MESH_EXTENSIONS = (".json", ".gmz")
+
+
+def _mesh_kind(path: str) -> str:
+    ext = os.path.splitext(path)[1].lower()
+    if ext not in MESH_EXTENSIONS:
+        raise ValueError(f"mesh file {path!r} must end in {' or '.join(MESH_EXTENSIONS)}")
+    return ext
+
+
+def load_mesh(path: str | os.PathLike) -> GradientMesh:
+    """Load and validate a mesh from a ``.json`` or ``.gmz`` file (by extension).
+
+    Raises
+    ------
+    ValueError
+        ``"cannot load gradient mesh '<path>': <problem>"`` for any unreadable
+        or invalid file, or an unknown extension.
+    """
+    path = os.fspath(path)
+    if _mesh_kind(path) == ".gmz":
+        from . import gmz
+
+        return gmz.read(path)
+    return GradientMesh.from_json(path)
+
+
+def save_mesh(mesh: GradientMesh, path: str | os.PathLike, exact: bool = False) -> int:
+    """Write a mesh atomically as ``.json`` or ``.gmz`` (by extension).
+
+    Parameters
+    ----------
+    mesh : GradientMesh
+    path : str or os.PathLike
+    exact : bool, optional
+        For ``.gmz``: store float64 values losslessly instead of quantising
+        them.  JSON is always lossless.
+
+    Returns
+    -------
+    int
+        The number of bytes written.
+    """
+    path = os.fspath(path)
+    if _mesh_kind(path) == ".gmz":
+        from . import gmz
+
+        return gmz.write(mesh, path, exact=exact)
+    mesh.to_json(path)
+    return os.path.getsize(path)

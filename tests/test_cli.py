@@ -91,7 +91,7 @@ def test_simplify_sweep_writes_results(tmp_path, capsys, small_image):
     assert names == ["mesh_t0.5.json", "mesh_t2.json", "render_t0.5.png", "render_t2.png",
                      "sweep.csv", "sweep.png"]
     rows = (out / "sweep.csv").read_text().splitlines()
-    assert rows[0] == "threshold,nodes,faces,scalars,file_bytes,psnr,ssim,seconds"
+    assert rows[0] == "threshold,nodes,faces,scalars,file_bytes,gmz_bytes,psnr,ssim,seconds"
     nodes = [int(r.split(",")[1]) for r in rows[1:]]
     assert len(nodes) == 2 and nodes[0] >= nodes[1]
     for name in ("mesh_t0.5.json", "mesh_t2.json"):

@@ -1,0 +1,227 @@
+"""Tests for gradmesh.gmz, the compact binary mesh file, and load_mesh / save_mesh."""
+
+import json
+import struct
+import zlib
+
+import numpy as np
+import pytest
+import zstandard
+
+from gradmesh import gmz
+from gradmesh.mesh import GradientMesh, load_mesh, save_mesh
+from gradmesh.raster import render
+
+import test_mesh
+
+
+def moved_mesh(seed=3):
+    """A 40x30 mesh with random data, 7 interior nodes moved off the lattice
+    and one face split into a pentagon (node 20 on a straight side)."""
+    doc = test_mesh.split_top_edge(GradientMesh.regular(40, 30, 3, 4, ("R", "G", "B")).to_dict(),
+                                   both_faces=True)
+    rng = np.random.default_rng(seed)
+    pos = np.array(doc["positions"])
+    interior = [6, 7, 8, 11, 12, 13]
+    pos[interior] += rng.uniform(-2.5, 2.5, (len(interior), 2))
+    doc["positions"] = pos.tolist()
+    doc["colors"] = rng.uniform(0.05, 0.95, (21, 3)).tolist()
+    doc["gradients"] = rng.normal(scale=0.01, size=(21, 3, 2)).tolist()
+    return GradientMesh.from_dict(doc)
+
+
+def face_radius(mesh):
+    """Per node, the largest bounding-box diagonal of its faces (loop over faces)."""
+    r = np.zeros(mesh.n_nodes)
+    for f in mesh.faces:
+        p = mesh.positions[f]
+        r[f] = np.maximum(r[f], np.hypot(*(p.max(0) - p.min(0))))
+    return r
+
+
+def test_quantised_round_trip_within_the_stated_steps():
+    m = moved_mesh()
+    q = gmz.decode(gmz.encode(m))
+    assert [f.tolist() for f in q.faces] == [f.tolist() for f in m.faces]
+    assert q.channels == m.channels and q.interpolant == m.interpolant
+    assert (q.width, q.height) == (m.width, m.height)
+    moved = np.zeros(m.n_nodes, bool)
+    moved[[6, 7, 8, 11, 12, 13]] = True
+    # Lattice nodes come back bit for bit, moved ones within half a step.
+    assert np.array_equal(q.positions[~moved], m.positions[~moved])
+    assert np.abs(q.positions - m.positions).max() <= gmz.POSITION_STEP / 2
+    assert not np.array_equal(q.positions[moved], m.positions[moved])
+    assert np.abs(q.colors - m.colors).max() <= gmz.COLOR_STEP / 2 * (1 + 1e-9)
+    bound = gmz.COLOR_STEP / (2 * face_radius(m))
+    assert np.all(np.abs(q.gradients - m.gradients) <= bound[:, None, None] * (1 + 1e-9))
+    # The render moves by much less than one 8-bit level.
+    assert np.abs(render(q) - render(m)).max() * 255 <= 0.25
+
+
+def test_exact_round_trip_is_lossless():
+    m = moved_mesh()
+    m.colors[0, 0] = -0.0
+    m.gradients[1, 2, 1] = 1e-300
+    q = gmz.decode(gmz.encode(m, exact=True))
+    for name in ("positions", "colors", "gradients"):
+        assert getattr(q, name).tobytes() == getattr(m, name).tobytes(), name
+    assert [f.tolist() for f in q.faces] == [f.tolist() for f in m.faces]
+
+
+def test_json_gmz_json_through_the_file_api(tmp_path):
+    m = moved_mesh()
+    save_mesh(m, tmp_path / "a.json")
+    n = save_mesh(load_mesh(tmp_path / "a.json"), tmp_path / "b.gmz")
+    assert n == (tmp_path / "b.gmz").stat().st_size
+    save_mesh(load_mesh(tmp_path / "b.gmz"), tmp_path / "c.json")
+    back = load_mesh(tmp_path / "c.json")
+    assert np.abs(back.colors - m.colors).max() <= gmz.COLOR_STEP / 2 * (1 + 1e-9)
+    save_mesh(m, tmp_path / "d.gmz", exact=True)
+    save_mesh(load_mesh(tmp_path / "d.gmz"), tmp_path / "e.json")
+    assert (tmp_path / "e.json").read_bytes() == (tmp_path / "a.json").read_bytes()
+
+
+def test_bytes_are_deterministic_and_small(tmp_path):
+    m = moved_mesh()
+    save_mesh(m, tmp_path / "a.gmz")
+    save_mesh(m.copy(), tmp_path / "b.gmz")
+    assert (tmp_path / "a.gmz").read_bytes() == (tmp_path / "b.gmz").read_bytes()
+    assert len(gmz.encode(m)) < len(gmz.encode(m, exact=True)) < len(m.to_json_text())
+
+
+def test_regular_mesh_positions_on_an_uneven_lattice_are_exact():
+    # 7 columns over 100 px: x = 100 j / 7 is not a dyadic number.
+    m = GradientMesh.regular(100, 30, 3, 7, ("Y",))
+    assert np.array_equal(gmz.decode(gmz.encode(m)).positions, m.positions)
+
+
+def test_rounding_that_would_break_the_mesh_keeps_float_positions(monkeypatch):
+    # Round positions to whole pixels: nodes 1 and 4 at x = 0.4 would land
+    # on nodes 0 and 3 (zero-length edges), so the writer keeps float64.
+    monkeypatch.setattr(gmz, "POSITION_STEP", 1.0)
+    monkeypatch.setattr(gmz, "_lattice_divisions", lambda values, size: size)
+    doc = GradientMesh.regular(4, 2, 1, 2, ("Y",)).to_dict()
+    doc["positions"][1][0] = doc["positions"][4][0] = 0.4
+    m = GradientMesh.from_dict(doc)
+    assert np.array_equal(gmz.decode(gmz.encode(m)).positions, m.positions)
+    doc["positions"][1][0] = doc["positions"][4][0] = 1.4   # rounds to a valid mesh
+    m = GradientMesh.from_dict(doc)
+    assert gmz.decode(gmz.encode(m)).positions[1, 0] == 1.0
+
+
+# ----------------------------------------------------------------------
+# Corrupt files: one clear ValueError, never another exception or a mesh.
+
+def container(raw, version=gmz.VERSION):
+    """A .gmz file around an arbitrary payload, with a correct checksum."""
+    frame = zstandard.ZstdCompressor(level=3).compress(raw)
+    head = struct.pack("<8sHHII", gmz.MAGIC, version, 0, len(raw), len(frame)) + frame
+    return head + struct.pack("<I", zlib.crc32(head))
+
+
+def raw_payload(data):
+    return zstandard.ZstdDecompressor().decompress(data[20:-4])
+
+
+@pytest.fixture(scope="module")
+def good():
+    return gmz.encode(moved_mesh())
+
+
+def test_container_helper_matches_the_writer(good):
+    assert gmz.decode(container(raw_payload(good))).n_nodes == 21
+
+
+def test_every_truncation_is_rejected(good):
+    for n in range(len(good)):
+        with pytest.raises(ValueError, match="truncated"):
+            gmz.decode(good[:n])
+    with pytest.raises(ValueError, match="trailing"):
+        gmz.decode(good + b"\0")
+
+
+@pytest.mark.parametrize("mode", ["quantised", "exact"])
+def test_every_truncated_payload_with_a_valid_checksum_is_rejected(mode):
+    raw = raw_payload(gmz.encode(moved_mesh(), exact=mode == "exact"))
+    for n in range(len(raw)):
+        with pytest.raises(ValueError, match="corrupt payload|face"):
+            gmz.decode(container(raw[:n]))
+    with pytest.raises(ValueError, match="unexpected bytes"):
+        gmz.decode(container(raw + b"\0"))
+
+
+def test_every_bit_flip_is_rejected(good):
+    data = bytearray(good)
+    for i in range(len(data)):
+        for bit in range(8):
+            data[i] ^= 1 << bit
+            with pytest.raises(ValueError, match="checksum|truncated|trailing|magic|version"):
+                gmz.decode(bytes(data))
+            data[i] ^= 1 << bit
+
+
+def test_random_payload_corruption_never_escapes_as_another_error(good):
+    raw = bytearray(raw_payload(good))
+    rng = np.random.default_rng(7)
+    outcomes = set()
+    for _ in range(300):
+        bad = raw.copy()
+        for i in rng.integers(0, len(raw), 3):
+            bad[i] = int(rng.integers(256))
+        try:
+            gmz.decode(container(bytes(bad)))
+            outcomes.add("mesh")
+        except ValueError:
+            outcomes.add("error")
+    assert "error" in outcomes
+
+
+def test_wrong_version_and_magic(good):
+    with pytest.raises(ValueError, match="unsupported .gmz version 2; this reader knows version 1"):
+        gmz.decode(container(raw_payload(good), version=2))
+    with pytest.raises(ValueError, match="magic"):
+        gmz.decode(b"{" + good[1:])
+    with pytest.raises(ValueError, match="corrupted"):
+        gmz.decode(good[:-1] + bytes([good[-1] ^ 1]))
+
+
+def invalid_mesh(doc):
+    """A GradientMesh object holding ``doc`` unvalidated (to encode a bad mesh)."""
+    m = object.__new__(GradientMesh)
+    m.width, m.height, m.channels = doc["width"], doc["height"], tuple(doc["channels"])
+    m.interpolant = doc["interpolant"]
+    m.positions = np.array(doc["positions"], float)
+    m.colors = np.array(doc["colors"], float)
+    m.gradients = np.array(doc["gradients"], float)
+    m.faces = [np.array(f, np.int64) for f in doc["faces"]]
+    return m
+
+
+@pytest.mark.parametrize("corrupt", [
+    test_mesh.drop_interior_face, test_mesh.reverse_face, test_mesh.bow_tie,
+    test_mesh.t_junction, test_mesh.index_out_of_range, test_mesh.node_outside,
+    test_mesh.repeated_node, test_mesh.unused_node, test_mesh.coincident_nodes,
+    test_mesh.nan_color, test_mesh.short_face,
+])
+def test_invalid_meshes_fail_with_the_json_loaders_message(corrupt):
+    doc = GradientMesh.regular(40, 30, 3, 4, ("R", "G", "B")).to_dict()
+    corrupt(doc)
+    with pytest.raises(ValueError) as from_json:
+        GradientMesh.from_dict(json.loads(json.dumps(doc)))
+    with pytest.raises(ValueError) as from_gmz:
+        gmz.decode(gmz.encode(invalid_mesh(doc), exact=True))
+    assert str(from_gmz.value) == str(from_json.value)
+
+
+def test_load_errors_name_the_file(tmp_path):
+    p = tmp_path / "m.gmz"
+    p.write_bytes(b"not a mesh")
+    with pytest.raises(ValueError, match=r"cannot load gradient mesh '.*m.gmz': truncated"):
+        load_mesh(p)
+    with pytest.raises(ValueError, match="cannot load gradient mesh .*missing.gmz"):
+        load_mesh(tmp_path / "missing.gmz")
+    with pytest.raises(ValueError, match=r"must end in .json or .gmz"):
+        load_mesh(tmp_path / "m.txt")
+    with pytest.raises(ValueError, match=r"must end in .json or .gmz"):
+        save_mesh(moved_mesh(), tmp_path / "m.txt")
+    assert sorted(q.name for q in tmp_path.iterdir()) == ["m.gmz"]
