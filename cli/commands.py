@@ -92,6 +92,26 @@ def rasterize(args) -> None:
           f"time {time.perf_counter() - t0:.2f} s")
 
 
+def export(args) -> None:
+    from gradmesh.export import export as write_vector
+    from gradmesh.mesh import load_mesh
+
+    _check_output(args.output, (".pdf", ".svg"), "export output")
+    t0 = time.perf_counter()
+    mesh = load_mesh(args.mesh)
+    if mesh.n_channels not in (1, 3):
+        from .main import UsageError
+
+        raise UsageError(f"{args.mesh}: export needs a gray or RGB mesh, this one has channels "
+                         f"{', '.join(mesh.channels)}")
+    stats = write_vector(mesh, args.output, tolerance=args.tolerance, dpi=args.dpi)
+    print(f"{args.mesh}: {mesh.n_nodes} nodes, {mesh.n_faces} faces, {mesh.width}x{mesh.height}")
+    print(f"{stats['triangles']} triangles within {args.tolerance:g}/255 of the mesh "
+          f"({stats['triangles'] / mesh.n_faces:.1f} per face)")
+    print(f"wrote {args.output} ({stats['bytes']} bytes, {stats['bytes'] / mesh.n_faces:.0f} "
+          f"bytes/face), time {time.perf_counter() - t0:.2f} s")
+
+
 def simplify_sweep(args) -> None:
     import csv
     import io as _io

@@ -140,6 +140,16 @@ def build_parser() -> Parser:
     r.add_argument("--wireframe", action="store_true", help="overlay face edges and nodes")
     r.add_argument("--bits", type=int, choices=(8, 16), default=8, help="PNG bit depth (default 8)")
     r.set_defaults(func=commands.rasterize)
+
+    e = sub.add_parser("export", help="write a mesh as vector PDF or SVG 2 (mesh gradients)")
+    e.add_argument("mesh", help="input mesh (.json or .gmz), gray or RGB")
+    e.add_argument("-o", "--output", required=True,
+                   help="output .pdf (portable) or .svg (Inkscape; browsers do not draw it)")
+    e.add_argument("--tolerance", type=number(float, 0.01, 255.0), default=0.5,
+                   help="largest colour error of the shading, 8-bit units, 0.01..255 (default 0.5)")
+    e.add_argument("--dpi", type=number(float, 1.0, 10000.0), default=72.0,
+                   help="PDF page size: image pixels per inch, 1..10000 (default 72: 1 px = 1 pt)")
+    e.set_defaults(func=commands.export)
     return p
 
 
