@@ -9,7 +9,12 @@ coords
 io
     Reading and writing images (OpenImageIO).
 mesh
-    The gradient mesh data model and its JSON file format.
+    The gradient mesh data model and its JSON file format; ``load_mesh`` and
+    ``save_mesh`` read and write ``.json`` or ``.gmz`` by extension.
+gmz
+    The compact binary mesh file.
+export
+    Vector export: PDF (type 4 shading) and SVG 2 mesh gradients.
 fit
     Least-squares fitting of node colours and gradients to an image.
 raster

@@ -112,11 +112,17 @@ def test_simplify_sweep_writes_results(tmp_path, capsys, small_image):
     (["simplify", "{bad}", "--image", "{img}", "--thresholds", "2,1", "--out-dir", "{d}/s"], "increasing"),
     (["simplify", "{bad}", "--image", "{img}", "--thresholds", "-1", "--out-dir", "{d}/s"], "--thresholds"),
     (["simplify", "{bad}", "--image", "{img}", "--thresholds", "nan", "--out-dir", "{d}/s"], "--thresholds"),
+    (["vectorize", "{img}", "-o", "{d}/m.gmzz"], ".gmz"),
+    (["rasterize", "{d}/bad.gmz", "-o", "{d}/o.png"], "truncated"),
+    (["export", "{bad}", "-o", "{d}/o.png"], ".pdf or .svg"),
+    (["export", "{bad}", "-o", "{d}/o.pdf", "--tolerance", "0"], "--tolerance"),
+    (["export", "{bad}", "-o", "{d}/o.pdf"], "bad.json"),
     (["frobnicate"], "invalid choice"),
 ])
 def test_bad_input_exits_2_with_one_line_and_no_file(tmp_path, capsys, small_image, argv, pattern):
     bad = tmp_path / "bad.json"
     bad.write_text('{"format": "gradmesh", "version": 1}')
+    (tmp_path / "bad.gmz").write_bytes(b"\x89GMZ")
     argv = [a.format(d=tmp_path, img=small_image, bad=bad) for a in argv]
     before = set(os.listdir(tmp_path))
     code, _, err = run(argv, capsys)
@@ -170,3 +176,33 @@ def test_simplify_help_states_the_library_sample_cap(capsys):
     assert exc.value.code == 0
     help_text = " ".join(capsys.readouterr().out.split())
     assert f"0 = all (default {DEFAULT_CAP})" in help_text
+
+
+def test_gmz_through_every_command(tmp_path, capsys, small_image):
+    gm = tmp_path / "m.gmz"
+    code, stdout, err = run(["vectorize", small_image, "-o", str(gm), "--cell", "6",
+                             "--threshold", "0"], capsys)
+    assert code == 0, err
+    assert "bytes/node" in stdout and f"{gm.stat().st_size} bytes" in stdout
+    assert run(["rasterize", str(gm), "-o", str(tmp_path / "r.png")], capsys)[0] == 0
+    out = tmp_path / "sweep"
+    code, stdout, err = run(["simplify", str(gm), "--image", small_image, "--thresholds", "2",
+                             "--out-dir", str(out), "--format", "gmz", "--exact"], capsys)
+    assert code == 0, err
+    rows = (out / "sweep.csv").read_text().splitlines()
+    fields = dict(zip(rows[0].split(","), rows[1].split(",")))
+    assert int(fields["file_bytes"]) == int(fields["gmz_bytes"]) == (out / "mesh_t2.gmz").stat().st_size
+    code, stdout, err = run(["export", str(out / "mesh_t2.gmz"), "-o", str(tmp_path / "m.pdf"),
+                             "--tolerance", "2"], capsys)
+    assert code == 0, err
+    assert "triangles" in stdout and "bytes/face" in stdout
+    assert (tmp_path / "m.pdf").read_bytes().startswith(b"%PDF-")
+
+
+def test_export_rejects_alpha_mesh(tmp_path, capsys):
+    m = GradientMesh.regular(10, 10, 2, 2, ("R", "G", "B", "A"))
+    mp = tmp_path / "m.json"
+    m.to_json(str(mp))
+    code, _, err = run(["export", str(mp), "-o", str(tmp_path / "o.pdf")], capsys)
+    assert_one_line_error(code, err, "gray or RGB")
+    assert sorted(os.listdir(tmp_path)) == ["m.json"]

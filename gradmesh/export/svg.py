@@ -58,7 +58,8 @@ def write_svg(mesh: GradientMesh, path: str | os.PathLike, tolerance: float = 0.
     p, col = tess.points, tess.colors
     centre, mean = p.mean(axis=1, keepdims=True), col.mean(axis=1, keepdims=True)
     side = np.linalg.norm(p - p[:, [1, 2, 0]], axis=2).max(axis=1)
-    area = 0.5 * np.abs(np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]))
+    e1, e2 = p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]
+    area = 0.5 * np.abs(e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0])
     scale = (1 + PATCH_PAD * 3 * side / (2 * area))[:, None, None]
     patch = centre + scale * (p - centre)
     rgb = np.round(np.clip(mean + scale * (col - mean), 0, 1) * 255).astype(np.int64)

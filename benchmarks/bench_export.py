@@ -1,0 +1,188 @@
+"""Compact mesh file and vector export: sizes, fidelity and time.
+
+For every bundled sample the mesh is fitted and simplified with the
+``vectorize`` default preset (taken from ``cli.commands.PRESETS``, so the
+figures follow the preset when it changes), then:
+
+- ``.gmz`` (quantised and ``--exact``) against JSON and gzipped JSON, in bytes
+  per node, with the quantised mesh's render against the float64 mesh's: the
+  change in PSNR against the image and the largest pixel difference;
+- PDF export at the default tolerance: triangles, bytes per face, time, and
+  the render by MuPDF (PyMuPDF) at 1x and 4x against ``gradmesh rasterize``;
+  with ``--poppler`` / ``--inkscape`` also poppler's ``pdftoppm`` (4x) and
+  Inkscape's SVG render (1x);
+- the export time of a 1024x1024 default-preset mesh (``--large``).
+
+Run: ``python benchmarks/bench_export.py [--large] [--poppler] [--inkscape]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import gzip
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+
+import numpy as np
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, ROOT)
+
+from cli.commands import PRESETS  # noqa: E402
+from gradmesh import gmz  # noqa: E402
+from gradmesh.export import write_pdf, write_svg  # noqa: E402
+from gradmesh.fit import fit_regular  # noqa: E402
+from gradmesh.io import read_image  # noqa: E402
+from gradmesh.metrics import psnr  # noqa: E402
+from gradmesh.raster import render  # noqa: E402
+from gradmesh.simplify import simplify  # noqa: E402
+
+SAMPLES = ["astronaut", "camera", "chelsea", "coffee", "smooth"]
+PHOTOS = SAMPLES[:4]
+PRESET = "balanced"   # the vectorize default
+# pdftoppm and Inkscape are run on files of at most this many triangles
+# (an SVG holds about 400 bytes per triangle).
+TOOL_LIMIT = 50_000
+
+
+def default_mesh(pixels, channels):
+    cell, threshold = PRESETS[PRESET]
+    mesh = fit_regular(pixels, cell=cell, channels=channels)
+    return simplify(mesh, pixels, threshold)[0].mesh
+
+
+def ours(mesh, scale):
+    return np.round(np.clip(render(mesh, scale=scale), 0, 1) * 255) / 255
+
+
+def db(a, b):
+    return 10 * np.log10(1.0 / np.mean((np.asarray(a, float) - b) ** 2))
+
+
+def mupdf(path, scale, k):
+    import pymupdf
+
+    with pymupdf.open(path) as doc:
+        pix = doc[0].get_pixmap(matrix=pymupdf.Matrix(scale, scale), alpha=False,
+                                colorspace=pymupdf.csRGB if k == 3 else pymupdf.csGRAY)
+        return np.frombuffer(pix.samples, np.uint8).reshape(pix.height, pix.width, k) / 255
+
+
+def gmz_table(meshes, images):
+    print(f"gmz at preset {PRESET!r} (cell {PRESETS[PRESET][0]:g}, threshold "
+          f"{PRESETS[PRESET][1]:g}); bytes per node")
+    print(f"{'sample':>10s} {'nodes':>6s} {'json':>7s} {'json.gz':>7s} {'exact':>7s} {'gmz':>6s} "
+          f"{'gmz B':>7s} {'PSNR dB':>8s} {'dPSNR dB':>9s} {'max diff':>9s} {'encode s':>8s} "
+          f"{'decode s':>8s}")
+    per_node = []
+    for name in SAMPLES:
+        m, img = meshes[name], images[name]
+        text = m.to_json_text().encode()
+        t0 = time.perf_counter()
+        data = gmz.encode(m)
+        t1 = time.perf_counter()
+        q = gmz.decode(data)
+        t2 = time.perf_counter()
+        exact = gmz.encode(m, exact=True)
+        r0, r1 = np.clip(render(m), 0, 1), np.clip(render(q), 0, 1)
+        d_psnr = psnr(r0, img) - psnr(r1, img)
+        n = m.n_nodes
+        print(f"{name:>10s} {n:6d} {len(text) / n:7.1f} {len(gzip.compress(text, 9)) / n:7.1f} "
+              f"{len(exact) / n:7.1f} {len(data) / n:6.2f} {len(data):7d} {psnr(r1, img):8.2f} "
+              f"{d_psnr:+9.4f} "
+              f"{np.abs(r0 - r1).max() * 255:7.3f}/255 {t1 - t0:8.3f} {t2 - t1:8.3f}")
+        if name in PHOTOS:
+            per_node.append(len(data) / n)
+    print(f"mean over the photographs: {np.mean(per_node):.2f} bytes/node (target <= 24)")
+
+
+def pdf_table(meshes, tmp, poppler, inkscape):
+    print("PDF (type 4 shading) at tolerance 0.5; MuPDF render vs gradmesh rasterize")
+    head = (f"{'sample':>10s} {'faces':>6s} {'triangles':>9s} {'bytes':>9s} {'B/face':>7s} "
+            f"{'export s':>8s} {'MuPDF 1x':>8s} {'MuPDF 4x':>8s}")
+    if poppler:
+        head += f" {'pdftoppm 4x':>11s}"
+    if inkscape:
+        head += f" {'SVG bytes':>10s} {'Inkscape 1x':>11s}"
+    print(head)
+    for name in SAMPLES:
+        m = meshes[name]
+        path = os.path.join(tmp, f"{name}.pdf")
+        t0 = time.perf_counter()
+        st = write_pdf(m, path)
+        sec = time.perf_counter() - t0
+        k = m.n_channels
+        line = (f"{name:>10s} {m.n_faces:6d} {st['triangles']:9d} {st['bytes']:9d} "
+                f"{st['bytes'] / m.n_faces:7.0f} {sec:8.2f} {db(mupdf(path, 1, k), ours(m, 1)):8.2f} "
+                f"{db(mupdf(path, 4, k), ours(m, 4)):8.2f}")
+        if poppler and st["triangles"] > TOOL_LIMIT:
+            line += f" {'(skipped)':>11s}"
+        elif poppler:
+            subprocess.run(["pdftoppm", "-r", "288", "-png", "-singlefile", path,
+                            os.path.join(tmp, "pp")], check=True, capture_output=True)
+            got = read_image(os.path.join(tmp, "pp.png")).pixels[..., :k]
+            line += f" {db(got, ours(m, 4)):11.2f}"
+        if inkscape and st["triangles"] > TOOL_LIMIT:
+            line += f" {'(skipped)':>10s} {'':>11s}"
+        elif inkscape:
+            svg = os.path.join(tmp, f"{name}.svg")
+            sv = write_svg(m, svg)
+            png = os.path.join(tmp, "ink.png")
+            subprocess.run(["inkscape", svg, "--export-type=png", f"--export-filename={png}",
+                            f"--export-width={m.width}", "--export-background=white",
+                            "--export-background-opacity=1"], check=True, capture_output=True)
+            got = read_image(png).pixels[..., :k]
+            line += f" {sv['bytes']:10d} {db(got, ours(m, 1)):11.2f}"
+        print(line)
+
+
+def large(tmp):
+    sys.path.insert(0, os.path.join(ROOT, "benchmarks"))
+    from bench_simplify import large_image
+
+    px = large_image()
+    m = default_mesh(px, ("R", "G", "B"))
+    path = os.path.join(tmp, "large.pdf")
+    for tol in (0.5, 2.0, 8.0):
+        t0 = time.perf_counter()
+        st = write_pdf(m, path, tolerance=tol)
+        sec = time.perf_counter() - t0
+        print(f"1024x1024 {PRESET}: {m.n_nodes} nodes, {m.n_faces} faces, tolerance {tol:g}: "
+              f"{st['triangles']} triangles, {st['bytes'] / 1e6:.1f} MB "
+              f"({st['bytes'] / m.n_faces:.0f} B/face), export {sec:.2f} s (target <= 5 s at 0.5), "
+              f"gmz {len(gmz.encode(m)) / m.n_nodes:.2f} B/node")
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--large", action="store_true", help="also time the 1024x1024 export")
+    ap.add_argument("--poppler", action="store_true", help="also render with pdftoppm")
+    ap.add_argument("--inkscape", action="store_true", help="also export SVG and render it")
+    a = ap.parse_args()
+    for tool, flag in (("pdftoppm", a.poppler), ("inkscape", a.inkscape)):
+        if flag and shutil.which(tool) is None:
+            ap.error(f"{tool} is not installed")
+    t0 = time.perf_counter()
+    meshes, images = {}, {}
+    for name in SAMPLES:
+        img = read_image(os.path.join(ROOT, "samples", f"{name}.png"))
+        images[name] = img.pixels
+        meshes[name] = default_mesh(img.pixels, img.channels)
+    print(f"fit + simplify of the samples: {time.perf_counter() - t0:.1f} s")
+    gmz_table(meshes, images)
+    with tempfile.TemporaryDirectory() as tmp:
+        t0 = time.perf_counter()
+        write_pdf(meshes["smooth"], os.path.join(tmp, "warm.pdf"))
+        print(f"export kernels, first call (numba compile or cache load): "
+              f"{time.perf_counter() - t0:.2f} s")
+        pdf_table(meshes, tmp, a.poppler, a.inkscape)
+        if a.large:
+            large(tmp)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,204 @@
+"""Tests for gradmesh.export: tessellation, PDF (pikepdf, MuPDF, poppler) and SVG (Inkscape)."""
+
+import os
+import shutil
+import subprocess
+
+import numpy as np
+import pytest
+
+from cli.commands import PRESETS
+from gradmesh.coords import cmv_interpolate
+from gradmesh.export import export, tessellate, write_pdf, write_svg
+from gradmesh.fit import fit_regular
+from gradmesh.io import read_image
+from gradmesh.raster import render
+from gradmesh.simplify import simplify
+
+from test_gmz import moved_mesh
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+SAMPLES = ["astronaut", "camera", "chelsea", "coffee", "smooth"]
+
+
+def psnr(a, b):
+    return 10 * np.log10(1.0 / np.mean((np.asarray(a, float) - b) ** 2))
+
+
+def ours(mesh, scale):
+    """``gradmesh rasterize`` at ``scale``: the render clipped and rounded to 8 bits."""
+    return np.round(np.clip(render(mesh, scale=scale), 0, 1) * 255) / 255
+
+
+@pytest.fixture(scope="module")
+def sample_meshes():
+    """Every bundled sample, centre 64x64 crop, fitted and simplified at the default preset."""
+    cell, threshold = PRESETS["balanced"]
+    out = {}
+    for name in SAMPLES:
+        img = read_image(os.path.join(ROOT, "samples", f"{name}.png"))
+        h, w = img.pixels.shape[:2]
+        px = np.ascontiguousarray(img.pixels[h // 2 - 32:h // 2 + 32, w // 2 - 32:w // 2 + 32])
+        mesh = fit_regular(px, cell=cell, channels=img.channels)
+        out[name] = simplify(mesh, px, threshold)[0].mesh
+    return out
+
+
+def test_triangles_match_the_interpolant_within_tolerance():
+    m = moved_mesh()
+    tol = 2.0
+    t = tessellate(m, tol)
+    rng = np.random.default_rng(5)
+    worst = 0.0
+    for f in range(m.n_faces):
+        sel = np.flatnonzero(t.face == f)
+        # Pieces tile the face: their areas add up to its area.
+        p = t.points[sel]
+        e1, e2 = p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]
+        areas = 0.5 * np.abs(e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0])
+        assert np.isclose(areas.sum(), m.face_areas()[f], rtol=1e-9)
+        bary = rng.dirichlet(np.ones(3), size=len(sel))
+        pts = np.einsum("sc,scd->sd", bary, p)
+        lin = np.einsum("sc,sck->sk", bary, t.colors[sel])
+        nodes = m.faces[f]
+        ref = cmv_interpolate(m.positions[nodes], m.colors[nodes], m.gradients[nodes], pts)
+        worst = max(worst, np.abs(lin - np.clip(ref, 0, 1)).max() * 255)
+    assert worst <= tol * 1.05
+    assert worst > tol / 8     # the tolerance is used, not wasted
+    assert np.all(np.diff(t.face) >= 0)
+
+
+def test_bad_tolerance_and_channels():
+    m = moved_mesh()
+    with pytest.raises(ValueError, match="tolerance"):
+        tessellate(m, 0.0)
+    gray_alpha = m.copy()
+    gray_alpha.channels = ("Y", "A")
+    gray_alpha.colors = gray_alpha.colors[:, :2].copy()
+    gray_alpha.gradients = gray_alpha.gradients[:, :2].copy()
+    with pytest.raises(ValueError, match="gray or RGB"):
+        write_pdf(gray_alpha, "unused.pdf")
+    with pytest.raises(ValueError, match=r"\.pdf or \.svg"):
+        export(m, "out.png")
+
+
+def decode_type4(shading, width, height, k):
+    """Triangles ``(S, 3, 2)`` and colours ``(S, 3, k)`` from a type 4 shading stream."""
+    raw = np.frombuffer(shading.read_bytes(), np.uint8)
+    rec = 1 + 6 + 2 * k
+    v = raw.reshape(-1, rec).astype(np.int64)
+    assert np.all(v[:, 0] == 0)                       # edge flag 0 everywhere
+    x = (v[:, 1] << 16) | (v[:, 2] << 8) | v[:, 3]
+    y = (v[:, 4] << 16) | (v[:, 5] << 8) | v[:, 6]
+    c = (v[:, 7::2] << 8) | v[:, 8::2]
+    xy = np.column_stack([x * width, y * height]) / (2 ** 24 - 1)
+    return xy.reshape(-1, 3, 2), (c / 65535).reshape(-1, 3, k)
+
+
+def raster_triangles(tris, cols, height, width):
+    """Reference rasterizer: each pixel centre shaded linearly by the last triangle holding it."""
+    out = np.full((height, width, cols.shape[2]), np.nan)
+    for t, c in zip(tris, cols):
+        lo = np.maximum(np.floor(t.min(0) - 0.5).astype(int), 0)
+        hi = np.minimum(np.ceil(t.max(0) + 0.5).astype(int), [width, height])
+        yy, xx = np.mgrid[lo[1]:hi[1], lo[0]:hi[0]] + 0.5
+        a, b, d = t
+        m = np.array([b - a, d - a]).T
+        if abs(np.linalg.det(m)) < 1e-12:
+            continue
+        uv = np.linalg.solve(m, np.stack([xx.ravel() - a[0], yy.ravel() - a[1]]))
+        bary = np.stack([1 - uv[0] - uv[1], uv[0], uv[1]])
+        inside = np.all(bary >= -1e-9, axis=0)
+        val = (bary[:, inside].T @ c)
+        out[(yy.ravel()[inside] - 0.5).astype(int), (xx.ravel()[inside] - 0.5).astype(int)] = val
+    return out
+
+
+def test_pdf_structure_parses_with_pikepdf(tmp_path):
+    import pikepdf
+
+    m = moved_mesh()
+    path = tmp_path / "m.pdf"
+    stats = write_pdf(m, path, tolerance=1.0, dpi=144)
+    with pikepdf.open(path) as pdf:
+        assert len(pdf.pages) == 1
+        page = pdf.pages[0]
+        assert [float(v) for v in page.MediaBox] == [0, 0, m.width / 2, m.height / 2]
+        shadings = page.Resources.Shading
+        total, tris = 0, []
+        for name in sorted(shadings.keys(), key=lambda s: int(s[3:])):
+            sh = shadings[name]
+            assert sh.ShadingType == 4 and sh.ColorSpace == pikepdf.Name.DeviceRGB
+            assert (sh.BitsPerCoordinate, sh.BitsPerComponent, sh.BitsPerFlag) == (24, 16, 8)
+            assert "/Function" not in sh
+            assert [float(v) for v in sh.Decode] == [0, m.width, 0, m.height, 0, 1, 0, 1, 0, 1]
+            xy, col = decode_type4(sh, m.width, m.height, 3)
+            total += len(xy)
+            tris.append((xy, col))
+        assert total == stats["triangles"]
+        ops = [str(op) for _, op in pikepdf.parse_content_stream(page)]
+        assert ops == ["q", "cm"] + ["sh"] * len(shadings) + ["Q"]
+    xy = np.concatenate([t[0] for t in tris])
+    col = np.concatenate([t[1] for t in tris])
+    # The file's own triangles, shaded at pixel centres by an independent
+    # rasterizer, reproduce the mesh's render.
+    ref = raster_triangles(xy, col, m.height, m.width)
+    assert not np.isnan(ref).any()
+    assert psnr(ref, np.clip(render(m), 0, 1)) >= 50
+
+
+def test_outputs_are_deterministic(tmp_path):
+    m = moved_mesh()
+    for ext in ("pdf", "svg"):
+        a, b = tmp_path / f"a.{ext}", tmp_path / f"b.{ext}"
+        export(m, a, tolerance=2.0)
+        export(m.copy(), b, tolerance=2.0)
+        assert a.read_bytes() == b.read_bytes(), ext
+
+
+def mupdf_render(path, scale, k):
+    import pymupdf
+
+    with pymupdf.open(path) as doc:
+        pix = doc[0].get_pixmap(matrix=pymupdf.Matrix(scale, scale), alpha=False,
+                                colorspace=pymupdf.csRGB if k == 3 else pymupdf.csGRAY)
+        return np.frombuffer(pix.samples, np.uint8).reshape(pix.height, pix.width, k) / 255
+
+
+@pytest.mark.parametrize("name", SAMPLES)
+def test_pdf_rendered_by_mupdf_matches_our_render(sample_meshes, tmp_path, name):
+    m = sample_meshes[name]
+    path = tmp_path / "m.pdf"
+    write_pdf(m, path)
+    at4 = mupdf_render(path, 4, m.n_channels)
+    ref4 = ours(m, 4)
+    assert psnr(at4, ref4) >= 40
+    # No unpainted pixel between pieces (they would be white).
+    assert np.abs(at4 - ref4).max() < 0.25
+    # At 1x MuPDF's triangle filler places colours to about a pixel (see
+    # the README), which bounds what any file can reach on sharp photographs.
+    assert psnr(mupdf_render(path, 1, m.n_channels), ours(m, 1)) >= 30
+
+
+@pytest.mark.skipif(shutil.which("pdftoppm") is None, reason="poppler's pdftoppm not installed")
+def test_pdf_rendered_by_poppler(sample_meshes, tmp_path):
+    m = sample_meshes["smooth"]
+    write_pdf(m, tmp_path / "m.pdf")
+    subprocess.run(["pdftoppm", "-r", "288", "-png", "-singlefile", str(tmp_path / "m.pdf"),
+                    str(tmp_path / "pp")], check=True, capture_output=True)
+    got = read_image(str(tmp_path / "pp.png")).pixels[..., :3]
+    assert psnr(got, ours(m, 4)) >= 40
+
+
+@pytest.mark.skipif(shutil.which("inkscape") is None, reason="inkscape not installed")
+def test_svg_rendered_by_inkscape(sample_meshes, tmp_path):
+    m = sample_meshes["smooth"]
+    write_svg(m, tmp_path / "m.svg")
+    text = (tmp_path / "m.svg").read_text()
+    assert "<meshgradient" in text and "browsers do not draw" in text.lower()
+    subprocess.run(["inkscape", str(tmp_path / "m.svg"), "--export-type=png",
+                    f"--export-filename={tmp_path / 'ink.png'}", f"--export-width={m.width}",
+                    "--export-background=white", "--export-background-opacity=1"],
+                   check=True, capture_output=True, timeout=300)
+    got = read_image(str(tmp_path / "ink.png")).pixels[..., :3]
+    assert psnr(got, ours(m, 1)) >= 35
