@@ -17,6 +17,10 @@ def _size(path: str) -> str:
     return f"{b / 1024:.1f} KiB" if b < 1024 ** 2 else f"{b / 1024 ** 2:.2f} MiB"
 
 
+def _mesh_size(nbytes: int, mesh) -> str:
+    return f"{nbytes} bytes, {nbytes / mesh.n_nodes:.1f} bytes/node"
+
+
 def _check_output(path: str, exts: tuple[str, ...], what: str) -> None:
     from .main import UsageError
 
@@ -56,7 +60,9 @@ def vectorize(args) -> None:
     from gradmesh.raster import render
     from gradmesh.simplify import simplify
 
-    _check_output(args.output, (".json",), "mesh output")
+    from gradmesh.mesh import MESH_EXTENSIONS, save_mesh
+
+    _check_output(args.output, MESH_EXTENSIONS, "mesh output")
     if args.render:
         _check_output(args.render, (".png", ".tif", ".tiff", ".exr"), "render output")
     t0 = time.perf_counter()
@@ -74,11 +80,11 @@ def vectorize(args) -> None:
     img = render(mesh)
     p_mesh = psnr(img, image.pixels)
     p_base = psnr(baseline_raster(image.pixels, 3 * mesh.n_nodes), image.pixels)
-    mesh.to_json(args.output)
+    nbytes = save_mesh(mesh, args.output, exact=args.exact)
     print(f"mesh: {mesh.n_nodes} nodes, {mesh.n_faces} faces, {mesh.n_scalars} scalars"
           + (f", simplified at threshold {threshold:g}" if threshold > 0 else ""))
     print(f"PSNR {p_mesh:.2f} dB (same-size raster baseline {p_base:.2f} dB)")
-    print(f"wrote {args.output} ({_size(args.output)})")
+    print(f"wrote {args.output} ({_mesh_size(nbytes, mesh)})")
     if args.render:
         _write_render(args.render, img, args.bits)
         print(f"wrote {args.render} ({_size(args.render)})")
@@ -86,12 +92,12 @@ def vectorize(args) -> None:
 
 
 def rasterize(args) -> None:
-    from gradmesh.mesh import GradientMesh
+    from gradmesh.mesh import load_mesh
     from gradmesh.raster import draw_wireframe, output_size, render
 
     _check_output(args.output, (".png", ".tif", ".tiff", ".exr"), "output")
     t0 = time.perf_counter()
-    mesh = GradientMesh.from_json(args.mesh)
+    mesh = load_mesh(args.mesh)
     h, w = output_size(mesh, args.scale, args.width)
     img = render(mesh, args.scale, args.width)
     if args.wireframe:
@@ -103,6 +109,26 @@ def rasterize(args) -> None:
           f"time {time.perf_counter() - t0:.2f} s")
 
 
+def export(args) -> None:
+    from gradmesh.export import export as write_vector
+    from gradmesh.mesh import load_mesh
+
+    _check_output(args.output, (".pdf", ".svg"), "export output")
+    t0 = time.perf_counter()
+    mesh = load_mesh(args.mesh)
+    if mesh.n_channels not in (1, 3):
+        from .main import UsageError
+
+        raise UsageError(f"{args.mesh}: export needs a gray or RGB mesh, this one has channels "
+                         f"{', '.join(mesh.channels)}")
+    stats = write_vector(mesh, args.output, tolerance=args.tolerance, dpi=args.dpi)
+    print(f"{args.mesh}: {mesh.n_nodes} nodes, {mesh.n_faces} faces, {mesh.width}x{mesh.height}")
+    print(f"{stats['triangles']} triangles within {args.tolerance:g}/255 of the mesh "
+          f"({stats['triangles'] / mesh.n_faces:.1f} per face)")
+    print(f"wrote {args.output} ({stats['bytes']} bytes, {stats['bytes'] / mesh.n_faces:.0f} "
+          f"bytes/face), time {time.perf_counter() - t0:.2f} s")
+
+
 def simplify_sweep(args) -> None:
     import csv
     import io as _io
@@ -110,14 +136,15 @@ def simplify_sweep(args) -> None:
     from gradmesh._atomic import atomic_write
     from gradmesh.fit import fit_regular, grid_for_nodes
     from gradmesh.io import read_image
-    from gradmesh.mesh import GradientMesh
+    from gradmesh import gmz
+    from gradmesh.mesh import load_mesh
     from gradmesh.metrics import psnr, ssim
     from gradmesh.plots import plot_rate_distortion
     from gradmesh.raster import render
     from gradmesh.simplify import simplify
 
     t0 = time.perf_counter()
-    mesh = GradientMesh.from_json(args.mesh)
+    mesh = load_mesh(args.mesh)
     image = read_image(args.image)
     if image.pixels.shape != (mesh.height, mesh.width, mesh.n_channels):
         from .main import UsageError
@@ -135,12 +162,13 @@ def simplify_sweep(args) -> None:
     rows, renders = [], []
     for s in snaps:
         img = render(s.mesh)
-        text = s.mesh.to_json_text()
+        compact = gmz.encode(s.mesh, exact=args.exact)
+        data = compact if args.format == "gmz" else s.mesh.to_json_text().encode()
         rows.append({"threshold": s.threshold, "nodes": s.mesh.n_nodes, "faces": s.mesh.n_faces,
-                     "scalars": s.mesh.n_scalars, "file_bytes": len(text.encode()),
-                     "psnr": round(psnr(img, image.pixels), 4),
+                     "scalars": s.mesh.n_scalars, "file_bytes": len(data),
+                     "gmz_bytes": len(compact), "psnr": round(psnr(img, image.pixels), 4),
                      "ssim": round(ssim(img, image.pixels), 5), "seconds": round(s.seconds, 3)})
-        renders.append((s, text, img))
+        renders.append((s, data, img))
     # The regular mesh of the same size is the curve to beat.
     h, w = image.pixels.shape[:2]
     regular = []
@@ -153,26 +181,27 @@ def simplify_sweep(args) -> None:
     writer.writeheader()
     writer.writerows(rows)
     with _staged(args.out_dir) as stage:
-        for s, text, img in renders:
+        for s, data, img in renders:
             name = f"t{s.threshold:g}"
-            with atomic_write(os.path.join(stage, f"mesh_{name}.json"), "w") as f:
-                f.write(text)
+            with atomic_write(os.path.join(stage, f"mesh_{name}.{args.format}")) as f:
+                f.write(data)
             if args.render:
                 _write_render(os.path.join(stage, f"render_{name}.png"), img, 8)
         with atomic_write(os.path.join(stage, "sweep.csv"), "w") as f:
             f.write(buf.getvalue())
         plot_rate_distortion(rows, os.path.join(stage, "sweep.png"), baseline=regular)
     print(f"{'threshold':>9s} {'nodes':>7s} {'faces':>7s} {'scalars':>8s} {'bytes':>9s} "
-          f"{'PSNR':>7s} {'SSIM':>7s} {'s':>7s}")
+          f"{'B/node':>6s} {'gmz B':>8s} {'PSNR':>7s} {'SSIM':>7s} {'s':>7s}")
     for r in rows:
         print(f"{r['threshold']:9g} {r['nodes']:7d} {r['faces']:7d} {r['scalars']:8d} "
-              f"{r['file_bytes']:9d} {r['psnr']:7.2f} {r['ssim']:7.4f} {r['seconds']:7.2f}")
+              f"{r['file_bytes']:9d} {r['file_bytes'] / r['nodes']:6.1f} {r['gmz_bytes']:8d} "
+              f"{r['psnr']:7.2f} {r['ssim']:7.4f} {r['seconds']:7.2f}")
     print(f"wrote {len(rows)} meshes, sweep.csv and sweep.png to {args.out_dir} "
           f"({time.perf_counter() - t0:.2f} s)")
 
 
 IMAGE_EXTS = (".png", ".tif", ".tiff", ".exr", ".jpg", ".jpeg")
-MESH_EXTS = (".json",)
+MESH_EXTS = (".json", ".gmz")
 
 # The demo's two-cell network on a 400x300 checkerboard: the shared edge
 # (vertices 1 and 4) moves right and shears, stretching the left cell and
@@ -207,15 +236,15 @@ def deform(args) -> None:
     what = (f"{len(rest.cells)}-cell network" if rest.kind == "network"
             else f"B-spline cage of {rest.n_vertices} control points")
     if _is_mesh(args.input):
-        from gradmesh.mesh import GradientMesh
+        from gradmesh.mesh import load_mesh, save_mesh
         from gradmesh.raster import render
 
-        mesh = GradientMesh.from_json(args.input)
+        mesh = load_mesh(args.input)
         out = deform_mesh(mesh, rest, deformed, args.interpolant)
         print(f"{args.input}: {mesh.n_nodes} nodes, {mesh.n_faces} faces, "
               f"{mesh.width}x{mesh.height}; {what}, interpolant {args.interpolant}")
         if _is_mesh(args.output):
-            out.to_json(args.output)
+            save_mesh(out, args.output)
         else:
             _write_render(args.output, render(out), args.bits)
     else:

@@ -115,7 +115,8 @@ def build_parser() -> Parser:
 
     v = sub.add_parser("vectorize", help="fit a gradient mesh to an image")
     v.add_argument("image", help="input image (PNG, JPEG, TIFF, EXR, ...)")
-    v.add_argument("-o", "--output", required=True, help="output mesh (.json)")
+    v.add_argument("-o", "--output", required=True, help="output mesh (.json, or .gmz: compact)")
+    v.add_argument("--exact", action="store_true", help=".gmz output: keep float64 values losslessly")
     v.add_argument("--preset", choices=sorted(commands.PRESETS), default="balanced",
                    help="cell size and threshold defaults (default balanced)")
     size = v.add_mutually_exclusive_group()
@@ -132,7 +133,7 @@ def build_parser() -> Parser:
     v.set_defaults(func=commands.vectorize)
 
     s = sub.add_parser("simplify", help="simplify a mesh for a sweep of thresholds")
-    s.add_argument("mesh", help="input mesh (.json), usually from vectorize --threshold 0")
+    s.add_argument("mesh", help="input mesh (.json or .gmz), usually from vectorize --threshold 0")
     s.add_argument("--image", required=True, help="the image the mesh approximates")
     s.add_argument("--thresholds", type=threshold_list, required=True, metavar="T1,T2,...",
                    help="strictly increasing costs, e.g. 1,2,4,8")
@@ -147,6 +148,9 @@ def build_parser() -> Parser:
                    help="pixel sample cap per scored face, 0 = all (default 96)")
     s.add_argument("--no-refit", action="store_true", help="do not refit node data per result")
     s.add_argument("--render", action="store_true", help="also write DIR/render_tT.png per threshold")
+    s.add_argument("--format", choices=("json", "gmz"), default="json",
+                   help="format of DIR/mesh_tT.* (default json)")
+    s.add_argument("--exact", action="store_true", help="gmz: keep float64 values losslessly")
     s.set_defaults(func=commands.simplify_sweep)
 
     df = sub.add_parser("deform", help="warp an image or a mesh with a cage")
@@ -167,7 +171,7 @@ def build_parser() -> Parser:
     df.set_defaults(func=commands.deform)
 
     r = sub.add_parser("rasterize", help="render a gradient mesh to an image")
-    r.add_argument("mesh", help="input mesh (.json)")
+    r.add_argument("mesh", help="input mesh (.json or .gmz)")
     r.add_argument("-o", "--output", required=True, help="output image (.png, or .exr/.tif)")
     sc = r.add_mutually_exclusive_group()
     sc.add_argument("--scale", type=number(float, 0.0, 64.0, lo_open=True), default=None,
@@ -176,6 +180,16 @@ def build_parser() -> Parser:
     r.add_argument("--wireframe", action="store_true", help="overlay face edges and nodes")
     r.add_argument("--bits", type=int, choices=(8, 16), default=8, help="PNG bit depth (default 8)")
     r.set_defaults(func=commands.rasterize)
+
+    e = sub.add_parser("export", help="write a mesh as vector PDF or SVG 2 (mesh gradients)")
+    e.add_argument("mesh", help="input mesh (.json or .gmz), gray or RGB")
+    e.add_argument("-o", "--output", required=True,
+                   help="output .pdf (portable) or .svg (Inkscape; browsers do not draw it)")
+    e.add_argument("--tolerance", type=number(float, 0.01, 255.0), default=0.5,
+                   help="largest colour error of the shading, 8-bit units, 0.01..255 (default 0.5)")
+    e.add_argument("--dpi", type=number(float, 1.0, 10000.0), default=72.0,
+                   help="PDF page size: image pixels per inch, 1..10000 (default 72: 1 px = 1 pt)")
+    e.set_defaults(func=commands.export)
     return p
 
 

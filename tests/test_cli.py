@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from cli.main import main
+from gradmesh import gmz
 from gradmesh.fit import fit_mesh, fit_regular
 from gradmesh.io import read_image, write_image
 from gradmesh.mesh import GradientMesh
@@ -148,7 +149,8 @@ def test_simplify_sweep_writes_results(tmp_path, capsys, photo_image, fitted_mes
     assert names == ["mesh_t12.json", "mesh_t6.json", "render_t12.png", "render_t6.png",
                      "sweep.csv", "sweep.png"]
     with open(out / "sweep.csv", newline="") as f:
-        assert f.readline().strip() == "threshold,nodes,faces,scalars,file_bytes,psnr,ssim,seconds"
+        assert f.readline().strip() == ("threshold,nodes,faces,scalars,file_bytes,gmz_bytes,psnr,"
+                                          "ssim,seconds")
         f.seek(0)
         rows = list(csv.DictReader(f))
     assert [float(r["threshold"]) for r in rows] == [6.0, 12.0]
@@ -161,6 +163,7 @@ def test_simplify_sweep_writes_results(tmp_path, capsys, photo_image, fitted_mes
         mesh = GradientMesh.from_json(str(path))
         nodes.append(mesh.n_nodes)
         assert int(r["file_bytes"]) == path.stat().st_size
+        assert int(r["gmz_bytes"]) == len(gmz.encode(mesh))
         assert (int(r["nodes"]), int(r["faces"]), int(r["scalars"])) == (
             mesh.n_nodes, mesh.n_faces, mesh.n_nodes * mesh.n_channels * 3)
         img = render(mesh)
@@ -240,6 +243,11 @@ def test_vectorize_simplifies_as_the_library(tmp_path, capsys, photo_image, refi
     (["simplify", "{bad}", "--image", "{img}", "--thresholds", "2,1", "--out-dir", "{d}/s"], "increasing"),
     (["simplify", "{bad}", "--image", "{img}", "--thresholds", "-1", "--out-dir", "{d}/s"], "--thresholds"),
     (["simplify", "{bad}", "--image", "{img}", "--thresholds", "nan", "--out-dir", "{d}/s"], "--thresholds"),
+    (["vectorize", "{img}", "-o", "{d}/m.gmzz"], ".gmz"),
+    (["rasterize", "{d}/bad.gmz", "-o", "{d}/o.png"], "truncated"),
+    (["export", "{bad}", "-o", "{d}/o.png"], ".pdf or .svg"),
+    (["export", "{bad}", "-o", "{d}/o.pdf", "--tolerance", "0"], "--tolerance"),
+    (["export", "{bad}", "-o", "{d}/o.pdf"], "bad.json"),
     (["frobnicate"], "invalid choice"),
     (["vectorize", "{img}", "-o", "{d}/m.json", "--cell", "8", "--grid", "3x3"], "--grid"),
     (["vectorize", "{img}", "-o", "{d}/m.json", "--render", "{d}/r.jpg"], "r.jpg"),
@@ -267,6 +275,7 @@ def test_bad_input_exits_2_with_one_line_and_no_file(tmp_path, capsys, small_ima
     GradientMesh.regular(10, 1000, 1, 1, ("Y",)).to_json(str(tall))
     a_file = tmp_path / "a_file"
     a_file.write_text("not a directory")
+    (tmp_path / "bad.gmz").write_bytes(b"\x89GMZ")
     argv = [a.format(d=tmp_path, img=small_image, bad=bad, mesh=mesh, tall=tall, file=a_file)
             for a in argv]
     before = set(os.listdir(tmp_path))
@@ -347,3 +356,33 @@ def test_simplify_help_states_the_library_sample_cap(capsys):
     assert exc.value.code == 0
     help_text = " ".join(capsys.readouterr().out.split())
     assert f"0 = all (default {DEFAULT_CAP})" in help_text
+
+
+def test_gmz_through_every_command(tmp_path, capsys, small_image):
+    gm = tmp_path / "m.gmz"
+    code, stdout, err = run(["vectorize", small_image, "-o", str(gm), "--cell", "6",
+                             "--threshold", "0"], capsys)
+    assert code == 0, err
+    assert "bytes/node" in stdout and f"{gm.stat().st_size} bytes" in stdout
+    assert run(["rasterize", str(gm), "-o", str(tmp_path / "r.png")], capsys)[0] == 0
+    out = tmp_path / "sweep"
+    code, stdout, err = run(["simplify", str(gm), "--image", small_image, "--thresholds", "2",
+                             "--out-dir", str(out), "--format", "gmz", "--exact"], capsys)
+    assert code == 0, err
+    rows = (out / "sweep.csv").read_text().splitlines()
+    fields = dict(zip(rows[0].split(","), rows[1].split(",")))
+    assert int(fields["file_bytes"]) == int(fields["gmz_bytes"]) == (out / "mesh_t2.gmz").stat().st_size
+    code, stdout, err = run(["export", str(out / "mesh_t2.gmz"), "-o", str(tmp_path / "m.pdf"),
+                             "--tolerance", "2"], capsys)
+    assert code == 0, err
+    assert "triangles" in stdout and "bytes/face" in stdout
+    assert (tmp_path / "m.pdf").read_bytes().startswith(b"%PDF-")
+
+
+def test_export_rejects_alpha_mesh(tmp_path, capsys):
+    m = GradientMesh.regular(10, 10, 2, 2, ("R", "G", "B", "A"))
+    mp = tmp_path / "m.json"
+    m.to_json(str(mp))
+    code, _, err = run(["export", str(mp), "-o", str(tmp_path / "o.pdf")], capsys)
+    assert_one_line_error(code, err, "gray or RGB")
+    assert sorted(os.listdir(tmp_path)) == ["m.json"]
