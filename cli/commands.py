@@ -25,45 +25,47 @@ def _check_output(path: str, exts: tuple[str, ...], what: str) -> None:
 
 
 def _write_render(path, img, bits):
-    import numpy as np
+    from gradmesh.pipeline import write_render
 
-    from gradmesh.io import write_image
+    write_render(path, img, bits)
 
-    write_image(path, np.clip(img, 0.0, 1.0), bits=bits)
+
+def vectorize_options(args, render: str | None):
+    """The :class:`gradmesh.pipeline.VectorizeOptions` of ``vectorize`` or ``batch`` arguments;
+    ``render`` is the rendered image's extension or None."""
+    from gradmesh.pipeline import VectorizeOptions
+
+    cell, threshold = PRESETS[args.preset]
+    return VectorizeOptions(
+        cell=args.cell if args.cell is not None else cell,
+        threshold=args.threshold if args.threshold is not None else threshold,
+        grid=args.grid, refit=not args.no_refit, render=render, bits=args.bits)
+
+
+def _write_bytes(path: str, data: bytes) -> None:
+    from gradmesh._atomic import atomic_write
+
+    with atomic_write(path) as f:
+        f.write(data)
 
 
 def vectorize(args) -> None:
-    from gradmesh.fit import fit_regular
-    from gradmesh.io import read_image
-    from gradmesh.metrics import baseline_raster, psnr
-    from gradmesh.raster import render
-    from gradmesh.simplify import simplify
+    from gradmesh.pipeline import vectorize_image
 
     _check_output(args.output, (".json",), "mesh output")
     if args.render:
         _check_output(args.render, (".png", ".tif", ".tiff", ".exr"), "render output")
     t0 = time.perf_counter()
-    image = read_image(args.image)
-    h, w, k = image.pixels.shape
-    print(f"{args.image}: {w}x{h}, {k} channel{'s' * (k > 1)} ({', '.join(image.channels)}), "
-          f"{image.bits}-bit")
-    cell = args.cell if args.cell is not None else PRESETS[args.preset][0]
-    threshold = args.threshold if args.threshold is not None else PRESETS[args.preset][1]
-    mesh = fit_regular(image.pixels, cell=cell, grid=args.grid, channels=image.channels)
-    print(f"regular mesh: {mesh.n_nodes} nodes, {mesh.n_faces} faces "
-          f"({time.perf_counter() - t0:.2f} s)")
-    if threshold > 0:
-        mesh = simplify(mesh, image.pixels, threshold, refit=not args.no_refit, progress=True)[0].mesh
-    img = render(mesh)
-    p_mesh = psnr(img, image.pixels)
-    p_base = psnr(baseline_raster(image.pixels, 3 * mesh.n_nodes), image.pixels)
-    mesh.to_json(args.output)
-    print(f"mesh: {mesh.n_nodes} nodes, {mesh.n_faces} faces, {mesh.n_scalars} scalars"
-          + (f", simplified at threshold {threshold:g}" if threshold > 0 else ""))
-    print(f"PSNR {p_mesh:.2f} dB (same-size raster baseline {p_base:.2f} dB)")
+    options = vectorize_options(args, os.path.splitext(args.render)[1].lower() if args.render
+                                else None)
+    r = vectorize_image(args.image, options, log=print, progress=True)
+    _write_bytes(args.output, r.mesh_bytes)
+    print(f"mesh: {r.nodes} nodes, {r.faces} faces, {r.scalars} scalars"
+          + (f", simplified at threshold {options.threshold:g}" if options.threshold > 0 else ""))
+    print(f"PSNR {r.psnr:.2f} dB (same-size raster baseline {r.baseline_psnr:.2f} dB)")
     print(f"wrote {args.output} ({_size(args.output)})")
     if args.render:
-        _write_render(args.render, img, args.bits)
+        _write_bytes(args.render, r.render_bytes)
         print(f"wrote {args.render} ({_size(args.render)})")
     print(f"time {time.perf_counter() - t0:.2f} s")
 
@@ -151,3 +153,47 @@ def simplify_sweep(args) -> None:
               f"{r['file_bytes']:9d} {r['psnr']:7.2f} {r['ssim']:7.4f} {r['seconds']:7.2f}")
     print(f"wrote {len(rows)} meshes, sweep.csv and sweep.png to {args.out_dir} "
           f"({time.perf_counter() - t0:.2f} s)")
+
+
+def batch(args) -> int:
+    from tqdm import tqdm
+
+    from gradmesh.batch import ALLOWED_FAILURES, available_cores, connect, plan, run_batch
+
+    t0 = time.perf_counter()
+    options = vectorize_options(args, ".png" if args.render else None)
+    jobs = plan(args.inputs, args.out_dir, recursive=args.recursive, render=args.render,
+                mesh_suffix=options.mesh_suffix)
+    where = (f" on the cluster at {args.scheduler}" if args.scheduler else
+             f" on a local cluster of {args.workers or available_cores()} single-threaded "
+             f"workers (an image survives {ALLOWED_FAILURES} worker deaths)")
+    bar = None
+    failed = 0
+
+    def start(todo, skipped):
+        nonlocal bar
+        print(f"{len(jobs)} images: {skipped} up to date (skipped), {todo} to vectorize"
+              + (where if todo else ""))
+        bar = tqdm(total=todo, desc="batch", unit="img", delay=1.0, leave=False, disable=None)
+
+    def done(row):
+        nonlocal failed
+        if row["status"] == "failed":
+            failed += 1
+            bar.write(f"failed: {row['input']}: {row['reason']}")
+        bar.set_postfix(failed=failed, refresh=False)
+        bar.update()
+
+    try:
+        rows = run_batch(jobs, options, args.out_dir, force=args.force, on_start=start,
+                         on_row=done, connect=lambda: connect(args.scheduler, args.workers))
+    finally:
+        if bar is not None:
+            bar.close()
+    seconds = time.perf_counter() - t0
+    counts = {s: sum(r["status"] == s for r in rows) for s in ("ok", "skipped", "failed")}
+    ran = counts["ok"] + counts["failed"]
+    print(f"{counts['ok']} ok, {counts['skipped']} skipped, {counts['failed']} failed in "
+          f"{seconds:.2f} s" + (f" ({ran / seconds:.2f} images/s)" if ran else ""))
+    print(f"wrote {os.path.join(args.out_dir, 'batch.csv')}")
+    return 1 if counts["failed"] else 0

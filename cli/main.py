@@ -77,6 +77,24 @@ def threshold_list(text):
     return ts
 
 
+def add_vectorize_options(p) -> None:
+    """The fitting options ``vectorize`` and ``batch`` share (see commands.vectorize_options)."""
+    from .commands import PRESETS
+
+    p.add_argument("--preset", choices=sorted(PRESETS), default="balanced",
+                   help="cell size and threshold defaults (default balanced)")
+    size = p.add_mutually_exclusive_group()
+    size.add_argument("--cell", type=number(float, 2.0, 4096.0), default=None,
+                      help="regular grid cell size in pixels, 2..4096 (preset default)")
+    size.add_argument("--grid", type=grid_spec, default=None, metavar="ROWSxCOLS",
+                      help="regular grid of ROWS x COLS cells")
+    p.add_argument("--bits", type=int, choices=(8, 16), default=8, help="render bit depth (default 8)")
+    p.add_argument("--threshold", type=number(float, 0.0), default=None,
+                   help="simplify up to this cost (8-bit RMS units, >= 0; preset default); 0 keeps "
+                        "the regular mesh")
+    p.add_argument("--no-refit", action="store_true", help="keep fitted node data after simplifying")
+
+
 def build_parser() -> Parser:
     p = Parser(prog="gradmesh", description="Raster image to adaptive gradient mesh and back.")
     p.add_argument("--version", action="version", version=f"gradmesh {gradmesh.__version__}")
@@ -93,20 +111,27 @@ def build_parser() -> Parser:
     v = sub.add_parser("vectorize", help="fit a gradient mesh to an image")
     v.add_argument("image", help="input image (PNG, JPEG, TIFF, EXR, ...)")
     v.add_argument("-o", "--output", required=True, help="output mesh (.json)")
-    v.add_argument("--preset", choices=sorted(commands.PRESETS), default="balanced",
-                   help="cell size and threshold defaults (default balanced)")
-    size = v.add_mutually_exclusive_group()
-    size.add_argument("--cell", type=number(float, 2.0, 4096.0), default=None,
-                      help="regular grid cell size in pixels, 2..4096 (preset default)")
-    size.add_argument("--grid", type=grid_spec, default=None, metavar="ROWSxCOLS",
-                      help="regular grid of ROWS x COLS cells")
+    add_vectorize_options(v)
     v.add_argument("--render", default=None, metavar="OUT.png", help="also render the mesh to OUT.png")
-    v.add_argument("--bits", type=int, choices=(8, 16), default=8, help="render bit depth (default 8)")
-    v.add_argument("--threshold", type=number(float, 0.0), default=None,
-                   help="simplify up to this cost (8-bit RMS units, >= 0; preset default); 0 keeps "
-                        "the regular mesh")
-    v.add_argument("--no-refit", action="store_true", help="keep fitted node data after simplifying")
     v.set_defaults(func=commands.vectorize)
+
+    b = sub.add_parser("batch", help="vectorize many images, locally or on a Dask cluster")
+    b.add_argument("inputs", nargs="+", metavar="INPUT",
+                   help="image files, directories (images found by extension) or glob patterns")
+    b.add_argument("-o", "--out-dir", required=True,
+                   help="output directory (created if missing): meshes mirror the input names")
+    b.add_argument("--recursive", action="store_true",
+                   help="also look in subdirectories (and let ** in a pattern match them)")
+    add_vectorize_options(b)
+    b.add_argument("--render", action="store_true", help="also render each mesh to NAME.render.png")
+    b.add_argument("--force", action="store_true",
+                   help="redo images whose outputs are newer than the input")
+    where = b.add_mutually_exclusive_group()
+    where.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT",
+                       help="run on this existing Dask cluster (default: a local cluster)")
+    where.add_argument("--workers", type=number(int, 1, 1024), default=None,
+                       help="local cluster worker processes, 1..1024 (default one per core)")
+    b.set_defaults(func=commands.batch)
 
     s = sub.add_parser("simplify", help="simplify a mesh for a sweep of thresholds")
     s.add_argument("mesh", help="input mesh (.json), usually from vectorize --threshold 0")
@@ -146,7 +171,7 @@ def main(argv=None) -> int:
         if args.command is None:
             parser.print_help()
             return 0
-        args.func(args)
+        code = args.func(args)
     except (UsageError, ValueError, OSError) as exc:
         msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
         print(f"gradmesh: error: {msg}", file=sys.stderr)
@@ -154,7 +179,7 @@ def main(argv=None) -> int:
     except KeyboardInterrupt:
         print("gradmesh: interrupted", file=sys.stderr)
         return 130
-    return 0
+    return code or 0
 
 
 if __name__ == "__main__":

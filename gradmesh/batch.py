@@ -1,0 +1,400 @@
+"""Batch vectorization of image collections on a Dask cluster.
+
+Each image is one Dask task running :func:`gradmesh.pipeline.vectorize_image`
+on a worker, which reads the image itself: inputs must be on storage every
+worker sees, under the same absolute path.  The task returns the bytes of the
+output files and the client process writes them, each atomically, as the
+results arrive; so only the client needs to see the output directory, and
+neither a worker that dies nor an interrupted batch leaves a partial file.
+
+A worker that dies while running an image (killed, out of memory) makes the
+scheduler run the image again on another worker, up to
+:data:`ALLOWED_FAILURES` times for a cluster made by :func:`local_cluster`
+(an existing cluster uses its scheduler's
+``distributed.scheduler.allowed-failures``, default also 3); after that the
+image is a failed row.  Exceptions in the task (a bad image) are not retried:
+they are caught in the task and reported as failed rows, since the same
+input fails the same way again.
+
+Classes
+-------
+Job
+    One image: where it is read from and where its outputs go.
+
+Functions
+---------
+plan
+    Find the images named by files, directories and glob patterns, and their outputs.
+local_cluster
+    A ``LocalCluster`` of one single-threaded worker process per core.
+connect
+    A client of an existing cluster or of a new local one.
+run_batch
+    Vectorize the jobs that are not up to date, write outputs and ``batch.csv``.
+"""
+
+from __future__ import annotations
+
+import csv
+import glob
+import io
+import os
+from collections.abc import Callable, Iterable, Iterator, Sequence
+from contextlib import AbstractContextManager as ContextManager, contextmanager
+from dataclasses import dataclass
+
+from ._atomic import atomic_write
+from .pipeline import Vectorized, VectorizeOptions, vectorize_image
+
+__all__ = ["ALLOWED_FAILURES", "COLUMNS", "IMAGE_EXTENSIONS", "Job", "available_cores",
+           "connect", "local_cluster", "plan", "run_batch", "up_to_date"]
+
+#: File extensions taken as images when listing a directory (case-insensitive).
+IMAGE_EXTENSIONS = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".exr", ".bmp", ".tga", ".webp",
+                    ".hdr", ".ppm", ".pgm", ".pnm", ".jp2")
+
+#: Worker deaths an image survives on a :func:`local_cluster` (Dask's
+#: ``allowed-failures``): it is run at most ``ALLOWED_FAILURES + 1`` times.
+ALLOWED_FAILURES = 3
+
+#: Columns of ``batch.csv``.
+COLUMNS = ("input", "output", "status", "reason", "width", "height", "nodes", "faces", "bytes",
+           "psnr", "seconds")
+
+CSV_NAME = "batch.csv"
+RENDER_SUFFIX = ".render.png"
+
+
+@dataclass(frozen=True)
+class Job:
+    """One image of a batch.
+
+    Attributes
+    ----------
+    input : str
+        The path as found from the command line (the CSV's ``input``).
+    source : str
+        Its absolute path, which the workers read.
+    output : str
+        The mesh file.
+    render : str or None
+        The rendered image, if renders are asked for.
+    """
+
+    input: str
+    source: str
+    output: str
+    render: str | None
+
+
+def _one_line(exc: BaseException) -> str:
+    text = " ".join(str(exc).split())
+    if isinstance(exc, (ValueError, OSError)) and text:
+        return text
+    return f"{type(exc).__name__}: {text}" if text else type(exc).__name__
+
+
+def _images_in(directory: str, recursive: bool) -> list[str]:
+    """Image files (by extension) in ``directory``, sorted; broken links and other
+    non-directories with an image extension too, so that they fail visibly."""
+    found = []
+    for root, dirs, files in os.walk(directory):
+        dirs.sort()
+        found += [os.path.join(root, f) for f in sorted(files)
+                  if f.lower().endswith(IMAGE_EXTENSIONS)]
+        if not recursive:
+            break
+    return found
+
+
+def _pattern_root(pattern: str) -> str:
+    """The directory part of ``pattern`` before its first wildcard."""
+    parts = []
+    for part in pattern.split(os.sep)[:-1]:
+        if glob.has_magic(part):
+            break
+        parts.append(part)
+    return os.sep.join(parts) or ("." if not pattern.startswith(os.sep) else os.sep)
+
+
+def _find(inputs: Iterable[str], recursive: bool) -> list[tuple[str, str]]:
+    """``(path, name relative to its input)`` for every image named by ``inputs``."""
+    found = []
+    for item in inputs:
+        if os.path.isdir(item):
+            found += [(p, os.path.relpath(p, item)) for p in _images_in(item, recursive)]
+        elif os.path.lexists(item):
+            found.append((item, os.path.basename(item)))
+        elif glob.has_magic(item):
+            root = _pattern_root(item)
+            matches = sorted(glob.glob(item, recursive=recursive))
+            if not matches:
+                raise ValueError(f"no files match {item!r}")
+            for m in matches:
+                if os.path.isdir(m):
+                    found += [(p, os.path.relpath(p, root)) for p in _images_in(m, recursive)]
+                else:
+                    found.append((m, os.path.relpath(m, root)))
+        else:
+            raise ValueError(f"no such file or directory: {item!r}")
+    return found
+
+
+def plan(inputs: Sequence[str], out_dir: str, *, recursive: bool = False,
+         render: bool = False, mesh_suffix: str = VectorizeOptions.mesh_suffix) -> list[Job]:
+    """The jobs of a batch, in input order.
+
+    Parameters
+    ----------
+    inputs : sequence of str
+        Image files (taken whatever their extension), directories (their
+        images by :data:`IMAGE_EXTENSIONS`, subdirectories too if
+        ``recursive``) and glob patterns (``**`` matches subdirectories if
+        ``recursive``).
+    out_dir : str
+        Outputs mirror the input names under it: ``DIR/a/b.png`` given as
+        ``DIR`` gives ``out_dir/a/b.json``; a file gives ``out_dir/NAME.json``;
+        a pattern's matches keep their path below the pattern's fixed part.
+        Files inside ``out_dir`` are never inputs.
+    render : bool
+        Also plan ``NAME.render.png``.
+    mesh_suffix : str
+        Extension of the mesh files.
+
+    Returns
+    -------
+    list of Job
+        Each image once, even if named twice.
+
+    Raises
+    ------
+    ValueError
+        If an input does not exist or a pattern matches nothing, no image is
+        found, or two images would write the same output.
+    """
+    out_abs = os.path.abspath(out_dir)
+    jobs, by_output, seen = [], {}, set()
+    for path, rel in _find(inputs, recursive):
+        source = os.path.abspath(path)
+        if source in seen or os.path.commonpath([source, out_abs]) == out_abs:
+            continue
+        seen.add(source)
+        stem = os.path.join(out_dir, os.path.splitext(rel)[0])
+        job = Job(path, source, stem + mesh_suffix, stem + RENDER_SUFFIX if render else None)
+        if job.output in by_output:
+            raise ValueError(f"{by_output[job.output]!r} and {path!r} would both write "
+                             f"{job.output!r}; rename one or run them separately")
+        by_output[job.output] = path
+        jobs.append(job)
+    if not jobs:
+        raise ValueError(f"no images found in {', '.join(map(repr, inputs))}")
+    return jobs
+
+
+def up_to_date(job: Job) -> bool:
+    """Whether every output of ``job`` exists and is newer than its input."""
+    try:
+        t_in = os.stat(job.source).st_mtime_ns
+        return all(os.stat(p).st_mtime_ns > t_in for p in (job.output, job.render) if p)
+    except OSError:
+        return False
+
+
+def available_cores() -> int:
+    """Cores this process may run on."""
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+
+
+def local_cluster(n_workers: int | None = None, **kwargs):
+    """A ``distributed.LocalCluster`` of single-threaded worker processes on the loopback.
+
+    One worker process per core by default, one thread each, with
+    ``NUMBA_NUM_THREADS=1`` so the workers do not oversubscribe the cores,
+    no dashboard, and ``allowed-failures`` = :data:`ALLOWED_FAILURES`.
+    ``kwargs`` go to ``LocalCluster``.
+    """
+    import logging
+
+    import dask
+    from distributed import LocalCluster
+
+    with dask.config.set({"distributed.scheduler.allowed-failures": ALLOWED_FAILURES}):
+        options = dict(n_workers=n_workers or available_cores(), threads_per_worker=1,
+                       processes=True, host="127.0.0.1", dashboard_address=None,
+                       silence_logs=logging.ERROR, env={"NUMBA_NUM_THREADS": "1"})
+        return LocalCluster(**(options | kwargs))
+
+
+@contextmanager
+def connect(scheduler: str | None = None, n_workers: int | None = None) -> Iterator:
+    """A ``distributed.Client`` of the cluster at ``scheduler`` (``tcp://HOST:PORT``), or
+    of a new :func:`local_cluster` of ``n_workers`` (closed on exit)."""
+    from distributed import Client
+
+    if scheduler:
+        with Client(scheduler, timeout="10s") as client:
+            yield client
+    else:
+        with local_cluster(n_workers) as cluster, Client(cluster) as client:
+            yield client
+
+
+def _numba_threads(client) -> dict[str, int]:
+    """Numba threads per worker address: the host's cores shared among its worker threads."""
+    workers = client.scheduler_info(n_workers=-1)["workers"]
+    cores = client.run(available_cores)
+    per_host: dict[str, int] = {}
+    for w in workers.values():
+        per_host[w["host"]] = per_host.get(w["host"], 0) + w["nthreads"]
+    return {a: max(1, cores.get(a, 1) // per_host[w["host"]]) for a, w in workers.items()}
+
+
+def _task(source: str, options: VectorizeOptions, threads: dict[str, int]) -> Vectorized | str:
+    """Run on a worker: the result, or the one-line reason it failed."""
+    import numba
+    from distributed import get_worker
+
+    n = threads.get(get_worker().address, 1)
+    numba.set_num_threads(max(1, min(n, numba.config.NUMBA_NUM_THREADS)))
+    try:
+        return vectorize_image(source, options)
+    except Exception as exc:  # one bad image is a failed row, not a failed batch
+        return _one_line(exc)
+
+
+def _row(job: Job, status: str, reason: str = "", r: Vectorized | None = None) -> dict:
+    row = dict.fromkeys(COLUMNS, "")
+    row.update(input=job.input, output=job.output, status=status, reason=reason)
+    if r is not None:
+        row.update(width=r.width, height=r.height, nodes=r.nodes, faces=r.faces,
+                   bytes=len(r.mesh_bytes), psnr=round(r.psnr, 4), seconds=round(r.seconds, 3))
+    return row
+
+
+def _skipped_row(job: Job, previous: dict[str, dict]) -> dict:
+    """A skipped image keeps the figures of the run that made its output, if known."""
+    row = _row(job, "skipped")
+    old = previous.get(job.input)
+    if old and old.get("output") == job.output and old.get("status") in ("ok", "skipped"):
+        row.update({k: old.get(k, "") for k in COLUMNS[4:]})
+    else:
+        row["bytes"] = os.path.getsize(job.output)
+    return row
+
+
+def _read_csv(path: str) -> dict[str, dict]:
+    try:
+        with open(path, encoding="utf-8", newline="") as f:
+            return {r["input"]: r for r in csv.DictReader(f)}
+    except (OSError, ValueError, KeyError, csv.Error):
+        return {}  # a missing or foreign file only loses the carried-over figures
+
+
+def _write_csv(path: str, rows: Iterable[dict]) -> None:
+    buf = io.StringIO()
+    writer = csv.DictWriter(buf, fieldnames=COLUMNS, lineterminator="\n")
+    writer.writeheader()
+    writer.writerows(rows)
+    with atomic_write(path, "w") as f:
+        f.write(buf.getvalue())
+
+
+def _write_outputs(job: Job, r: Vectorized) -> None:
+    for path, data in ((job.output, r.mesh_bytes), (job.render, r.render_bytes)):
+        if path:
+            os.makedirs(os.path.dirname(path) or ".", exist_ok=True)
+            with atomic_write(path) as f:
+                f.write(data)
+
+
+def _killed_reason(exc) -> str:
+    return (f"its worker died each of the {exc.allowed_failures + 1} times it ran "
+            f"(Dask allowed-failures = {exc.allowed_failures})")
+
+
+def _finish(job: Job, fut, killed_worker: type) -> dict:
+    """Write a finished job's outputs; its row."""
+    try:
+        r = fut.result()
+    except killed_worker as exc:
+        return _row(job, "failed", _killed_reason(exc))
+    except Exception as exc:  # lost connection, cancelled, ...
+        return _row(job, "failed", _one_line(exc))
+    if not isinstance(r, Vectorized):
+        return _row(job, "failed", r)
+    try:
+        _write_outputs(job, r)
+    except OSError as exc:
+        return _row(job, "failed", f"cannot write output: {_one_line(exc)}")
+    return _row(job, "ok", r=r)
+
+
+def run_batch(jobs: Sequence[Job], options: VectorizeOptions, out_dir: str, *,
+              connect: Callable[[], ContextManager], force: bool = False,
+              on_start: Callable[[int, int], None] | None = None,
+              on_row: Callable[[dict], None] | None = None) -> list[dict]:
+    """Vectorize ``jobs`` on Dask and write their outputs and ``out_dir/batch.csv``.
+
+    Parameters
+    ----------
+    jobs : sequence of Job
+        From :func:`plan`.
+    options : VectorizeOptions
+        ``options.render`` must be ``".png"`` if the jobs have renders.
+    out_dir : str
+        Created if missing; ``batch.csv`` goes there.
+    connect : callable
+        Returns a context manager giving a ``distributed.Client`` (such as
+        :func:`connect`); called only if some job is not up to date.
+    force : bool
+        Redo jobs whose outputs are newer than their inputs.
+    on_start : callable, optional
+        ``on_start(to_do, skipped)`` once the work is known.
+    on_row : callable, optional
+        Called with each vectorized image's row as it completes.
+
+    Returns
+    -------
+    list of dict
+        The rows of ``batch.csv`` (keys :data:`COLUMNS`), in job order:
+        status ``ok``, ``skipped`` or ``failed`` with a one-line reason.
+
+    Notes
+    -----
+    If interrupted (``KeyboardInterrupt``), the outputs written so far are
+    whole, ``batch.csv`` lists the images finished so far, and the exception
+    propagates; a rerun does the rest.
+    """
+    from distributed import as_completed
+    from distributed.scheduler import KilledWorker
+
+    os.makedirs(out_dir, exist_ok=True)
+    csv_path = os.path.join(out_dir, CSV_NAME)
+    previous = _read_csv(csv_path)
+    rows: dict[int, dict] = {}
+    todo = []
+    for i, job in enumerate(jobs):
+        if not force and up_to_date(job):
+            rows[i] = _skipped_row(job, previous)
+        else:
+            todo.append(i)
+    if on_start:
+        on_start(len(todo), len(rows))
+    try:
+        if todo:
+            with connect() as client:
+                threads = _numba_threads(client)
+                # Larger files first: the last images to finish are then small ones.
+                futures = {client.submit(_task, jobs[i].source, options, threads, pure=False,
+                                         priority=os.path.getsize(jobs[i].source)
+                                         if os.path.isfile(jobs[i].source) else 0): i
+                           for i in todo}
+                for fut in as_completed(futures):
+                    i = futures[fut]
+                    rows[i] = _finish(jobs[i], fut, KilledWorker)
+                    fut.release()
+                    if on_row:
+                        on_row(rows[i])
+    finally:
+        _write_csv(csv_path, (rows[i] for i in sorted(rows)))
+    return [rows[i] for i in range(len(jobs))]
