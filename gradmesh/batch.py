@@ -210,8 +210,10 @@ def local_cluster(n_workers: int | None = None, **kwargs):
 
     One worker process per core by default, one thread each, with
     ``NUMBA_NUM_THREADS=1`` so the workers do not oversubscribe the cores,
-    no dashboard, and ``allowed-failures`` = :data:`ALLOWED_FAILURES`.
-    ``kwargs`` go to ``LocalCluster``.
+    the HTTP server (dashboard, if bokeh is installed) on a free loopback port, and
+    ``allowed-failures`` = :data:`ALLOWED_FAILURES`.
+    The workers ignore SIGINT (see :func:`dask_setup`).  ``kwargs`` go to
+    ``LocalCluster``.
     """
     import logging
 
@@ -220,9 +222,22 @@ def local_cluster(n_workers: int | None = None, **kwargs):
 
     with dask.config.set({"distributed.scheduler.allowed-failures": ALLOWED_FAILURES}):
         options = dict(n_workers=n_workers or available_cores(), threads_per_worker=1,
-                       processes=True, host="127.0.0.1", dashboard_address=None,
-                       silence_logs=logging.ERROR, env={"NUMBA_NUM_THREADS": "1"})
+                       processes=True, host="127.0.0.1", dashboard_address="127.0.0.1:0",
+                       silence_logs=logging.ERROR, env={"NUMBA_NUM_THREADS": "1"},
+                       preload=[__name__])
         return LocalCluster(**(options | kwargs))
+
+
+def dask_setup(worker) -> None:
+    """Worker preload hook: ignore SIGINT.
+
+    Ctrl-C in a terminal reaches the whole process group; the client handles
+    it and closes the cluster, where the workers would each print a
+    KeyboardInterrupt traceback.
+    """
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
 @contextmanager
@@ -232,7 +247,7 @@ def connect(scheduler: str | None = None, n_workers: int | None = None) -> Itera
     from distributed import Client
 
     if scheduler:
-        with Client(scheduler, timeout="10s") as client:
+        with Client(scheduler) as client:  # connect timeout: distributed.comm.timeouts.connect
             yield client
     else:
         with local_cluster(n_workers) as cluster, Client(cluster) as client:
