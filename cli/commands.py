@@ -5,6 +5,8 @@ from __future__ import annotations
 import os
 import time
 
+from gradmesh.pipeline import write_render as _write_render
+
 # Preset: (cell size, simplification threshold in 8-bit RMS units).
 PRESETS = {"fast": (16.0, 8.0), "balanced": (8.0, 4.0), "quality": (4.0, 2.0)}
 
@@ -24,12 +26,6 @@ def _check_output(path: str, exts: tuple[str, ...], what: str) -> None:
         raise UsageError(f"output directory {d!r} does not exist")
 
 
-def _write_render(path, img, bits):
-    from gradmesh.pipeline import write_render
-
-    write_render(path, img, bits)
-
-
 def vectorize_options(args, render: str | None):
     """The :class:`gradmesh.pipeline.VectorizeOptions` of ``vectorize`` or ``batch`` arguments;
     ``render`` is the rendered image's extension or None."""
@@ -42,15 +38,8 @@ def vectorize_options(args, render: str | None):
         grid=args.grid, refit=not args.no_refit, render=render, bits=args.bits)
 
 
-def _write_bytes(path: str, data: bytes) -> None:
-    from gradmesh._atomic import atomic_write
-
-    with atomic_write(path) as f:
-        f.write(data)
-
-
 def vectorize(args) -> None:
-    from gradmesh.pipeline import vectorize_image
+    from gradmesh.pipeline import vectorize_image, write_outputs
 
     _check_output(args.output, (".json",), "mesh output")
     if args.render:
@@ -59,13 +48,12 @@ def vectorize(args) -> None:
     options = vectorize_options(args, os.path.splitext(args.render)[1].lower() if args.render
                                 else None)
     r = vectorize_image(args.image, options, log=print, progress=True)
-    _write_bytes(args.output, r.mesh_bytes)
+    write_outputs(r, args.output, args.render)
     print(f"mesh: {r.nodes} nodes, {r.faces} faces, {r.scalars} scalars"
           + (f", simplified at threshold {options.threshold:g}" if options.threshold > 0 else ""))
     print(f"PSNR {r.psnr:.2f} dB (same-size raster baseline {r.baseline_psnr:.2f} dB)")
     print(f"wrote {args.output} ({_size(args.output)})")
     if args.render:
-        _write_bytes(args.render, r.render_bytes)
         print(f"wrote {args.render} ({_size(args.render)})")
     print(f"time {time.perf_counter() - t0:.2f} s")
 
@@ -164,9 +152,10 @@ def batch(args) -> int:
     options = vectorize_options(args, ".png" if args.render else None)
     jobs = plan(args.inputs, args.out_dir, recursive=args.recursive, render=args.render,
                 mesh_suffix=options.mesh_suffix)
+    n = args.workers or available_cores()
     where = (f" on the cluster at {args.scheduler}" if args.scheduler else
-             f" on a local cluster of {args.workers or available_cores()} single-threaded "
-             f"workers (an image survives {ALLOWED_FAILURES} worker deaths)")
+             f" on a local cluster of {n} single-threaded worker{'s' * (n != 1)} (an image "
+             f"survives {ALLOWED_FAILURES} worker deaths)")
     bar = None
     failed = 0
 

@@ -44,7 +44,7 @@ from contextlib import AbstractContextManager as ContextManager, contextmanager
 from dataclasses import dataclass
 
 from ._atomic import atomic_write
-from .pipeline import Vectorized, VectorizeOptions, vectorize_image
+from .pipeline import Vectorized, VectorizeOptions, vectorize_image, write_outputs
 
 __all__ = ["ALLOWED_FAILURES", "COLUMNS", "IMAGE_EXTENSIONS", "Job", "available_cores",
            "connect", "local_cluster", "plan", "run_batch", "up_to_date"]
@@ -173,12 +173,17 @@ def plan(inputs: Sequence[str], out_dir: str, *, recursive: bool = False,
         found, or two images would write the same output.
     """
     out_abs = os.path.abspath(out_dir)
-    jobs, by_output, seen = [], {}, set()
+    jobs, by_output, seen, inside = [], {}, set(), 0
     for path, rel in _find(inputs, recursive):
         source = os.path.abspath(path)
-        if source in seen or os.path.commonpath([source, out_abs]) == out_abs:
+        if os.path.commonpath([source, out_abs]) == out_abs:
+            inside += 1
+            continue
+        if source in seen:
             continue
         seen.add(source)
+        if rel.startswith(os.pardir + os.sep):  # a pattern like a/*/../b.png: keep it in out_dir
+            rel = os.path.basename(rel)
         stem = os.path.join(out_dir, os.path.splitext(rel)[0])
         job = Job(path, source, stem + mesh_suffix, stem + RENDER_SUFFIX if render else None)
         if job.output in by_output:
@@ -187,7 +192,8 @@ def plan(inputs: Sequence[str], out_dir: str, *, recursive: bool = False,
         by_output[job.output] = path
         jobs.append(job)
     if not jobs:
-        raise ValueError(f"no images found in {', '.join(map(repr, inputs))}")
+        raise ValueError(f"no images found in {', '.join(map(repr, inputs))}"
+                         + (f" outside the output directory {out_dir!r}" if inside else ""))
     return jobs
 
 
@@ -314,14 +320,6 @@ def _write_csv(path: str, rows: Iterable[dict]) -> None:
         f.write(buf.getvalue())
 
 
-def _write_outputs(job: Job, r: Vectorized) -> None:
-    for path, data in ((job.output, r.mesh_bytes), (job.render, r.render_bytes)):
-        if path:
-            os.makedirs(os.path.dirname(path) or ".", exist_ok=True)
-            with atomic_write(path) as f:
-                f.write(data)
-
-
 def _killed_reason(exc) -> str:
     return (f"its worker died each of the {exc.allowed_failures + 1} times it ran "
             f"(Dask allowed-failures = {exc.allowed_failures})")
@@ -338,7 +336,8 @@ def _finish(job: Job, fut, killed_worker: type) -> dict:
     if not isinstance(r, Vectorized):
         return _row(job, "failed", r)
     try:
-        _write_outputs(job, r)
+        os.makedirs(os.path.dirname(job.output) or ".", exist_ok=True)
+        write_outputs(r, job.output, job.render)
     except OSError as exc:
         return _row(job, "failed", f"cannot write output: {_one_line(exc)}")
     return _row(job, "ok", r=r)

@@ -18,6 +18,8 @@ Functions
 ---------
 vectorize_image
     Vectorize one image file.
+write_outputs
+    Write the files of a :class:`Vectorized`, each atomically.
 write_render
     Write a rendered image, clipped to [0, 1], atomically.
 """
@@ -31,7 +33,9 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
-__all__ = ["VectorizeOptions", "Vectorized", "vectorize_image", "write_render"]
+from ._atomic import atomic_write
+
+__all__ = ["VectorizeOptions", "Vectorized", "vectorize_image", "write_outputs", "write_render"]
 
 
 @dataclass(frozen=True)
@@ -116,6 +120,17 @@ class Vectorized:
     seconds: float
     mesh_bytes: bytes
     render_bytes: bytes | None
+
+
+def write_outputs(result: Vectorized, mesh_path: str, render_path: str | None = None) -> None:
+    """Write ``result``'s mesh (and rendered image, if ``render_path``), each atomically.
+
+    The directories must exist; ``render_path`` needs ``result.render_bytes``.
+    """
+    for path, data in ((mesh_path, result.mesh_bytes), (render_path, result.render_bytes)):
+        if path:
+            with atomic_write(path) as f:
+                f.write(data)
 
 
 def write_render(path: str, img, bits: int) -> None:

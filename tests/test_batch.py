@@ -328,6 +328,7 @@ def test_plan_mirrors_names_and_finds_images(tmp_path):
     (["batch", "{d}/clash", "-o", "{d}/out", "--workers", "2", "--scheduler", "tcp://x:1"],
      "not allowed with"),
     (["batch", "{d}/clash", "-o", "{d}/out", "--cell", "1"], "--cell"),
+    (["batch", "{d}/clash", "-o", "{d}/clash"], "outside the output directory"),
 ])
 def test_bad_arguments_exit_2_with_one_line(tmp_path, capsys, argv, pattern):
     (tmp_path / "empty").mkdir()
