@@ -19,7 +19,7 @@ import pytest
 from distributed import Client, WorkerPlugin
 
 from cli.main import main
-from gradmesh import batch as batch_mod
+from gradmesh import batch as batch_mod, pipeline
 from gradmesh.io import read_image, write_image
 from gradmesh.mesh import GradientMesh
 
@@ -177,7 +177,7 @@ def test_interrupted_write_leaves_whole_files_and_a_rerun_completes(tmp_path, ca
                                                                    small_dir, monkeypatch):
     src = copy_dir(small_dir, tmp_path / "in")
     out_dir = tmp_path / "out"
-    real, writes = batch_mod.atomic_write, []
+    real, writes = pipeline.atomic_write, []
 
     class HalfThenInterrupt:
         def __init__(self, f):
@@ -195,7 +195,7 @@ def test_interrupted_write_leaves_whole_files_and_a_rerun_completes(tmp_path, ca
             third = len(writes) == 3
         with real(path, mode) as f:
             yield HalfThenInterrupt(f) if third else f
-    monkeypatch.setattr(batch_mod, "atomic_write", third_write_interrupted)
+    monkeypatch.setattr(pipeline, "atomic_write", third_write_interrupted)
     code, _, err = run_batch([src, "-o", str(out_dir), *FAST], cluster, capsys)
     assert code == 130 and "interrupted" in err
     assert len(writes) == 3
@@ -204,7 +204,7 @@ def test_interrupted_write_leaves_whole_files_and_a_rerun_completes(tmp_path, ca
         sorted(os.path.basename(p) for p in writes[:2])
     assert [r["status"] for r in read_rows(out_dir).values()] == ["ok", "ok"]
 
-    monkeypatch.setattr(batch_mod, "atomic_write", real)
+    monkeypatch.setattr(pipeline, "atomic_write", real)
     code, out, err = run_batch([src, "-o", str(out_dir), *FAST], cluster, capsys)
     assert code == 0 and "1 ok, 2 skipped, 0 failed" in out, err
     assert sorted(os.listdir(out_dir)) == ["astronaut.json", "batch.csv", "camera.json",
@@ -232,8 +232,10 @@ def test_ctrl_c_on_the_local_cluster_leaves_whole_files(tmp_path, capsys, cluste
     assert proc.returncode == 130, (out, err)
     assert err.strip().splitlines() == ["gradmesh: interrupted"], err
     assert_only_whole_outputs(out_dir)
-    done = [f for f in os.listdir(out_dir) if f.endswith(".json")]
-    assert 1 <= len(done) < 8
+    names = os.listdir(out_dir)
+    # An image is done when both its files are (Ctrl-C may come between them).
+    done = [f for f in names if f.endswith(".json") and f[:-5] + ".render.png" in names]
+    assert 1 <= sum(f.endswith(".json") for f in names) and len(done) < 8
     code, out, err = run_batch([str(src), "-o", str(out_dir), *FAST, "--render"], cluster, capsys)
     assert code == 0, err
     assert f"{8 - len(done)} ok, {len(done)} skipped, 0 failed" in out
