@@ -1,0 +1,362 @@
+"""Node position optimisation: move mesh nodes onto the image's features.
+
+A gradient mesh is continuous, so a sharp image edge is carried best by
+mesh lines running along it, close on each side.  This module moves nodes
+to lower the squared error between the CMV render and the image,
+alternating with the least-squares refit of colours and gradients
+(:func:`gradmesh.fit.fit_mesh`) on the current geometry.
+
+Method: a derivative-free compass search per node (block coordinate
+descent).  With the node data fixed, moving one node changes only its
+incident faces, and those still tile the same region (the star of the
+node), so the change of the total squared error is the change over those
+faces.  Each node tries four moves of its own step length (along the axes
+in even sweeps, along the diagonals in odd ones; border nodes slide along
+their border, the four corners stay), scored exactly over every pixel
+centre by the simplifier's face-scoring kernel; the best move that lowers
+the error is taken, otherwise the step halves.  Nodes are coloured so that
+no two nodes of a colour share a face: one colour's trial faces are scored
+in one kernel call, and since their stars are disjoint the outcome does not
+depend on the order or the thread count.
+
+Constraints: a trial face must stay simple with positive area, its moved
+edges at least ``gap`` pixels from every other edge of the face.  Then the
+incident faces tile the node's unchanged star (their winding numbers sum to
+the star's), so the mesh keeps tiling the image with no T-junction.
+
+Each round picks the nodes to move: by decreasing star error per unit of
+scoring work (a face's work is its pixels times its corners), as many as fit
+in a work budget of a few renders per trial sweep.  So the search goes
+where the error is dense and the faces small, along the image's edges, and
+a node among the huge many-cornered faces of smooth regions is not
+rescored at the cost of those faces.  A node whose step has shrunk below
+``MIN_STEP`` drops out.
+
+A round = ``sweeps`` sweeps over the chosen nodes, then the refit; the round is
+kept only if the full squared error after the refit is lower than before it
+(the refit minimizes the error plus a tiny Tikhonov term, so this is
+checked, not assumed), otherwise the optimisation stops with the previous
+mesh.  The error therefore never rises from round to round.
+"""
+
+from __future__ import annotations
+
+import math
+import numbers
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import _optimize_kernels as K
+from . import _simplify_kernels as SK
+from ._raster_kernels import CMV
+from ._threads import balanced_order
+from .fit import DEFAULT_REG, DEFAULT_SMOOTH_SIGMA, fit_mesh
+from .mesh import GradientMesh
+
+__all__ = ["optimize_positions", "Round", "DEFAULT_ROUNDS", "DEFAULT_SWEEPS", "DEFAULT_STEP",
+           "DEFAULT_BUDGET"]
+
+DEFAULT_ROUNDS = 4
+DEFAULT_SWEEPS = 2
+# First step of a node, as a fraction of the square root of its smallest
+# incident face's area (a quarter cell on a regular mesh).
+DEFAULT_STEP = 0.25
+# Scoring work of a round's trial sweep, in renders of the image (see
+# _Optimizer.select): where the error is per unit of work (nodes among small,
+# badly fitted faces) the search goes first.
+DEFAULT_BUDGET = 2.0
+# Nodes whose step has shrunk below this (pixels) stop moving.
+MIN_STEP = 1.0 / 32
+# Least distance (pixels) a moved edge keeps from the other edges of its face.
+GAP = 0.05
+# A move must lower its star's squared error by more than this fraction
+# (rounding noise must not move nodes of an exactly reproduced image).
+_REL_TOL = 1e-9
+
+_AXES = np.array([[1.0, 0.0], [-1.0, 0.0], [0.0, 1.0], [0.0, -1.0]])
+_DIAGONALS = np.array([[1.0, 1.0], [-1.0, -1.0], [1.0, -1.0], [-1.0, 1.0]]) / math.sqrt(2.0)
+
+
+@dataclass
+class Round:
+    """What one accepted round did (passed to the ``callback``)."""
+
+    index: int            # 1-based
+    mesh: GradientMesh    # positions moved and node data refitted
+    error: float          # RMS over pixels and channels, 8-bit units, after the refit
+    moves: int            # node moves taken in this round
+    seconds: float        # time of this round
+
+
+def _face_errors(offsets, loops, positions, colors, gradients, image, counts):
+    """Squared error (8-bit units^2) of each face loop, over all its pixel centres.
+
+    The one call of the simplifier's scoring kernel: RMS with no pixel cap,
+    turned back into a sum with the faces' pixel counts.
+    """
+    rms = np.empty(offsets.shape[0] - 1)
+    work = np.diff(offsets) * (counts + 1.0)
+    SK.face_costs(offsets, loops, balanced_order(work), positions, colors, gradients, image, CMV,
+                  SK.RMS, 0, rms)
+    return rms * rms * counts * image.shape[2]
+
+
+class _Optimizer:
+    def __init__(self, mesh: GradientMesh, image: np.ndarray, step: float, gap: float):
+        self.mesh = mesh
+        self.image = image
+        self.gap = gap
+        self.height, self.width, self.k = image.shape
+        self.flat, self.offsets = mesh.flat_faces()
+        self.lengths = np.diff(self.offsets)
+        n = mesh.n_nodes
+        face_of = np.repeat(np.arange(mesh.n_faces), self.lengths)
+        # Node -> incident (face, corner index) pairs, faces ascending.
+        by_node = np.argsort(self.flat, kind="stable")
+        self.node_ptr = np.concatenate([[0], np.cumsum(np.bincount(self.flat, minlength=n))])
+        self.node_face = face_of[by_node]
+        self.node_corner = (by_node - self.offsets[face_of[by_node]]).astype(np.int64)
+        x, y = mesh.positions.T
+        on_x = (x == 0) | (x == mesh.width)   # slides along y
+        on_y = (y == 0) | (y == mesh.height)  # slides along x
+        self.movable = ~(on_x & on_y)
+        self.slide = np.where(on_x, 1, np.where(on_y, 0, -1))  # fixed coordinate's axis, -1 free
+        self.color = K.face_conflict_colors(self.offsets, self.flat, self.node_ptr,
+                                            self.node_face, self.movable)
+        self.classes = [np.flatnonzero(self.color == c) for c in range(self.color.max() + 1)]
+        area = np.abs(mesh.face_areas())
+        smallest = np.minimum.reduceat(area[self.node_face], self.node_ptr[:-1])
+        self.step = step * np.sqrt(smallest)
+        self.first_step = self.step.copy()
+        # Scoring work of a face ~ its pixels times its corners; a node's
+        # trial costs its star's work.
+        self.face_work = area * self.lengths
+        self.node_work = np.add.reduceat(self.face_work[self.node_face], self.node_ptr[:-1])
+        self.render_work = float(self.face_work.sum())
+        self.active = self.movable.copy()
+
+    def select(self, face_err: np.ndarray, budget: float) -> None:
+        """Mark the nodes a round moves: best error per unit of work, within ``budget``.
+
+        ``budget`` is the scoring work of one trial sweep in units of one
+        render of the image; nodes are taken by decreasing star error per
+        unit of star work (ties by index) while the total fits.
+        """
+        cand = np.flatnonzero(self.movable & (self.step >= MIN_STEP))
+        star_err = np.add.reduceat(face_err[self.node_face], self.node_ptr[:-1])[cand]
+        ratio = star_err / np.maximum(self.node_work[cand], 1e-300)
+        order = cand[np.lexsort((cand, -ratio))]
+        fits = np.cumsum(self.node_work[order]) <= budget * self.render_work
+        self.active = np.zeros(len(self.movable), bool)
+        self.active[order[fits]] = True
+
+    def errors(self, mesh: GradientMesh) -> np.ndarray:
+        """Squared error of every face of ``mesh`` (same topology)."""
+        pos = np.ascontiguousarray(mesh.positions)
+        counts = np.empty(mesh.n_faces)
+        K.pixel_counts(self.offsets, self.flat, pos, self.height, self.width, counts)
+        return _face_errors(self.offsets, self.flat, pos, np.ascontiguousarray(mesh.colors),
+                            np.ascontiguousarray(mesh.gradients), self.image, counts)
+
+    def directions(self, nodes: np.ndarray, sweep: int):
+        """Trial node and offset pairs for ``nodes``: 4 moves if free, 2 along the border."""
+        pattern = _AXES if sweep % 2 == 0 else _DIAGONALS
+        free = nodes[self.slide[nodes] < 0]
+        border = nodes[self.slide[nodes] >= 0]
+        # A border node moves along the axis it does not sit on.
+        along = np.where(self.slide[border] == 1, 1, 0)
+        bdir = np.zeros((2 * len(border), 2))
+        bdir[0::2, :][np.arange(len(border)), along] = 1.0
+        bdir[1::2, :][np.arange(len(border)), along] = -1.0
+        tn = np.concatenate([np.repeat(free, 4), np.repeat(border, 2)])
+        td = np.concatenate([np.tile(pattern, (len(free), 1)), bdir])
+        order = np.argsort(tn, kind="stable")
+        return tn[order], td[order]
+
+    def sweep(self, pos, colors, gradients, face_err, sweep: int) -> int:
+        """One pass over all colour classes; moves ``pos`` in place, returns the moves taken."""
+        moves = 0
+        n = len(pos)
+        for nodes in self.classes:
+            nodes = nodes[self.active[nodes] & (self.step[nodes] >= MIN_STEP)]
+            if not nodes.size:
+                continue
+            tn, td = self.directions(nodes, sweep)
+            tpos = pos[tn] + self.step[tn, None] * td
+            # Trial faces: every incident face of each trial's node, with the
+            # node replaced by the trial's own copy (index n + t).
+            deg = self.node_ptr[tn + 1] - self.node_ptr[tn]
+            trial_of = np.repeat(np.arange(len(tn)), deg)
+            q = np.repeat(self.node_ptr[tn] - np.concatenate([[0], np.cumsum(deg)[:-1]]), deg)
+            q += np.arange(len(trial_of))
+            faces = self.node_face[q]
+            corner = self.node_corner[q]
+            lens = self.lengths[faces]
+            toff = np.concatenate([[0], np.cumsum(lens)])
+            idx = np.repeat(self.offsets[faces] - toff[:-1], lens) + np.arange(toff[-1])
+            loops = self.flat[idx]
+            loops[toff[:-1] + corner] = n + trial_of
+            epos = np.concatenate([pos, tpos])
+            ok = np.empty(len(faces), np.bool_)
+            counts = np.empty(len(faces))
+            K.trial_faces(toff, loops, corner, epos, self.gap, self.height, self.width, ok, counts)
+            first = np.concatenate([[0], np.cumsum(deg)[:-1]])
+            trial_ok = np.logical_and.reduceat(ok, first)
+            keep = trial_ok[trial_of]
+            # Score only the faces of admissible trials.
+            kf = np.flatnonzero(keep)
+            klens = lens[kf]
+            koff = np.concatenate([[0], np.cumsum(klens)])
+            kidx = np.repeat(toff[kf] - koff[:-1], klens) + np.arange(koff[-1])
+            err = np.full(len(faces), np.inf)
+            if kf.size:
+                err[kf] = _face_errors(koff, loops[kidx], epos,
+                                       np.concatenate([colors, colors[tn]]),
+                                       np.concatenate([gradients, gradients[tn]]),
+                                       self.image, counts[kf])
+            trial_err = np.add.reduceat(err, first)
+            base = np.add.reduceat(face_err[faces], first)
+            # Best trial per node: trials of a node are contiguous; ties go to the first.
+            rank = np.lexsort((np.arange(len(tn)), trial_err, tn))
+            head = np.r_[True, tn[rank[1:]] != tn[rank[:-1]]]
+            best = rank[head]
+            take = trial_err[best] < base[best] * (1.0 - _REL_TOL)
+            moved = best[take]
+            pos[tn[moved]] = tpos[moved]
+            accepted = np.zeros(len(tn), bool)
+            accepted[moved] = True
+            rows = accepted[trial_of]
+            face_err[faces[rows]] = err[rows]
+            self.step[tn[best[~take]]] *= 0.5
+            moves += moved.size
+        return moves
+
+
+def _check_count(value, name: str, lo: int) -> int:
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < lo:
+        raise ValueError(f"{name} must be an integer >= {lo}, got {value!r}")
+    return int(value)
+
+
+def _check_positive(value, name: str) -> float:
+    if (isinstance(value, bool) or not isinstance(value, numbers.Real)
+            or not math.isfinite(value) or value <= 0):
+        raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
+    return float(value)
+
+
+def optimize_positions(mesh: GradientMesh, image, rounds: int = DEFAULT_ROUNDS, *,
+                       sweeps: int = DEFAULT_SWEEPS, step: float = DEFAULT_STEP,
+                       gap: float = GAP, budget: float = DEFAULT_BUDGET, reg: float = DEFAULT_REG,
+                       smooth_sigma: float = DEFAULT_SMOOTH_SIGMA,
+                       callback: Callable[[Round], None] | None = None,
+                       progress: bool = False) -> GradientMesh:
+    """Move a mesh's nodes to lower its error against an image, refitting node data.
+
+    Parameters
+    ----------
+    mesh : GradientMesh
+        A valid ``"cmv"`` mesh over the image (usually fitted or refitted).
+    image : ndarray, float, shape (mesh.height, mesh.width, mesh.n_channels)
+        The image, finite values.
+    rounds : int, optional
+        Rounds of node moves, each followed by a refit (>= 0; 0 returns a copy).
+    sweeps : int, optional
+        Passes over all nodes per round (>= 1).
+    step : float, optional
+        First trial step of each node, as a fraction (> 0) of the square root of
+        its smallest incident face's area.
+    gap : float, optional
+        Least distance in pixels (> 0) between a moved edge and the other
+        edges of its face.
+    budget : float, optional
+        Work (> 0) of one trial sweep, in renders of the image: each round
+        moves the nodes with the most star error per unit of scoring work
+        that fit in it.  ``inf`` moves every node.
+    reg, smooth_sigma : float, optional
+        Passed to :func:`gradmesh.fit.fit_mesh` for the refits.
+    callback : callable, optional
+        Called with a :class:`Round` after every accepted round.
+    progress : bool, optional
+        Show a progress bar over the rounds.
+
+    Returns
+    -------
+    GradientMesh
+        Same topology; interior nodes moved, border nodes moved along their
+        border, corners in place, colours and gradients refitted (unless no
+        round was accepted: then a copy of ``mesh``).  Its error is at most
+        the input mesh's.
+
+    Raises
+    ------
+    ValueError
+        For an invalid or non-CMV mesh, an image of the wrong shape or with
+        non-finite values, or bad options.
+    """
+    if not isinstance(mesh, GradientMesh):
+        raise ValueError(f"mesh must be a GradientMesh, got {type(mesh).__name__}")
+    mesh.validate()
+    if mesh.interpolant != "cmv":
+        raise ValueError(f"optimize_positions works on the 'cmv' interpolant; the mesh uses "
+                         f"{mesh.interpolant!r}")
+    rounds = _check_count(rounds, "rounds", 0)
+    sweeps = _check_count(sweeps, "sweeps", 1)
+    step = _check_positive(step, "step")
+    gap = _check_positive(gap, "gap")
+    if not (isinstance(budget, numbers.Real) and not isinstance(budget, bool) and budget > 0):
+        raise ValueError(f"budget must be a number > 0, got {budget!r}")
+    img = np.asarray(image)
+    if img.dtype.kind != "f" or img.shape != (mesh.height, mesh.width, mesh.n_channels):
+        raise ValueError(f"image must be a float array of shape "
+                         f"{(mesh.height, mesh.width, mesh.n_channels)}, got {img.dtype} "
+                         f"{img.shape}")
+    if not np.isfinite(img).all():
+        raise ValueError("image contains NaN or Inf")
+    img = np.ascontiguousarray(img, dtype=np.float64)
+    best = mesh.copy()
+    if rounds == 0:
+        return best
+    opt = _Optimizer(best, img, step, gap)
+    face_err = opt.errors(best)
+    error = float(face_err.sum())
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=rounds, desc="optimize", unit="round", delay=1.0, leave=False,
+                   disable=None)
+    try:
+        for r in range(rounds):
+            t0 = time.perf_counter()
+            pos = best.positions.copy()
+            colors = np.ascontiguousarray(best.colors)
+            gradients = np.ascontiguousarray(best.gradients)
+            work_err = face_err.copy()
+            moves = 0
+            opt.select(face_err, budget)
+            for s in range(sweeps):
+                moves += opt.sweep(pos, colors, gradients, work_err, r * sweeps + s)
+            if moves == 0:
+                break
+            trial = best.copy()
+            trial.positions = pos
+            trial = fit_mesh(trial, img, reg=reg, smooth_sigma=smooth_sigma)  # validates
+            trial_err = opt.errors(trial)
+            if not trial_err.sum() < error:
+                break
+            best, face_err, error = trial, trial_err, float(trial_err.sum())
+            # Nodes that stopped get another, smaller chance on the new data.
+            opt.step = np.maximum(opt.step, np.minimum(opt.first_step, 4 * MIN_STEP))
+            if bar is not None:
+                bar.update(1)
+            if callback is not None:
+                callback(Round(r + 1, best, math.sqrt(error / img.size), moves,
+                               time.perf_counter() - t0))
+    finally:
+        if bar is not None:
+            bar.close()
+    return best

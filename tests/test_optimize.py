@@ -1,0 +1,268 @@
+"""Node position optimisation: edges found, error monotone, meshes valid, deterministic."""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+import pytest
+
+from gradmesh import _optimize_kernels as K
+from gradmesh.fit import fit_regular
+from gradmesh.mesh import GradientMesh
+from gradmesh.metrics import rms255
+from gradmesh.optimize import optimize_positions
+from gradmesh.raster import render
+from gradmesh.simplify import simplify
+
+SIZE = 64
+
+
+def _soft_step(distance, width):
+    """A logistic step across a signed distance field, levels 0.2 -> 0.8."""
+    return (0.2 + 0.6 / (1.0 + np.exp(-distance / width)))[:, :, None]
+
+
+def _pixel_grid():
+    yy, xx = np.mgrid[0:SIZE, 0:SIZE] + 0.5
+    return xx, yy
+
+
+def _segment_distance(points, a, b):
+    """Distance from each point to the nearest of the segments a[i] -> b[i] (numpy reference)."""
+    d = b - a
+    t = np.clip(((points[:, None] - a[None]) * d[None]).sum(-1) / (d * d).sum(-1)[None], 0, 1)
+    nearest = a[None] + t[..., None] * d[None]
+    return np.linalg.norm(points[:, None] - nearest, axis=-1).min(axis=1)
+
+
+def _mesh_segments(mesh):
+    e = mesh.edges()
+    return mesh.positions[e[:, 0]], mesh.positions[e[:, 1]]
+
+
+def _run(image, rounds, **kw):
+    mesh = fit_regular(image, cell=8)
+    history = []
+    out = optimize_positions(mesh, image, rounds=rounds, callback=history.append, **kw)
+    return mesh, out, history
+
+
+def test_edge_at_20_degrees_gets_mesh_lines_within_a_pixel():
+    xx, yy = _pixel_grid()
+    angle = np.deg2rad(20.0)
+    normal = np.array([-np.sin(angle), np.cos(angle)])
+    along = np.array([np.cos(angle), np.sin(angle)])
+    centre = np.array([32.0, 32.0]) + 0.37 * normal  # off every lattice line
+    image = _soft_step((xx - centre[0]) * normal[0] + (yy - centre[1]) * normal[1], 0.1)
+    mesh, out, _ = _run(image, 10)
+    before, after = rms255(render(mesh), image), rms255(render(out), image)
+    assert after <= 0.5 * before
+    edge = centre + np.linspace(-30, 30, 241)[:, None] * along
+    assert _segment_distance(edge, *_mesh_segments(mesh)).max() > 2.0  # the lattice misses it
+    assert _segment_distance(edge, *_mesh_segments(out)).max() <= 1.0
+
+
+def test_vertical_edge_off_the_lattice_is_bracketed_by_close_mesh_lines():
+    """x = 37.3, between lattice lines 32 and 40.
+
+    A narrow step only constrains the lines up to the pixel centres around
+    it (any line between 36.5 and 37.5 fits the same samples), so the test
+    asks for the band of mesh lines around the edge: on every row it must
+    contain the edge and be at most half a cell (4 px) wide, where the
+    lattice's is 8 px.
+    """
+    xx, _ = _pixel_grid()
+    x_edge = 37.3
+    image = _soft_step(xx - x_edge, 0.2)
+    mesh, out, _ = _run(image, 10)
+    assert rms255(render(out), image) <= 0.5 * rms255(render(mesh), image)
+    a, b = _mesh_segments(out)
+    ys = np.linspace(0.5, SIZE - 0.5, 64)
+    for y in ys:
+        # Crossings of the horizontal line at y with the (non-horizontal) mesh edges.
+        span = (np.minimum(a[:, 1], b[:, 1]) <= y) & (y <= np.maximum(a[:, 1], b[:, 1])) & (
+            a[:, 1] != b[:, 1])
+        pa, pb = a[span], b[span]
+        x = pa[:, 0] + (y - pa[:, 1]) * (pb[:, 0] - pa[:, 0]) / (pb[:, 1] - pa[:, 1])
+        left, right = x[x <= x_edge].max(), x[x >= x_edge].min()
+        assert right - left <= 4.0, (y, left, right)
+
+
+def test_error_never_rises_and_every_round_validates():
+    xx, yy = _pixel_grid()
+    rng = np.random.default_rng(7)
+    # A disc edge plus a ramp and a little noise: a real search, many rounds.
+    image = _soft_step(np.hypot(xx - 27.4, yy - 35.1) - 17.3, 0.6)
+    image = image + 0.1 * (xx / SIZE)[:, :, None] + 0.01 * rng.standard_normal(image.shape)
+    mesh, out, history = _run(image, 6)
+    errors = [rms255(render(mesh), image)] + [h.error for h in history]
+    assert len(history) >= 3
+    assert all(b < a for a, b in zip(errors, errors[1:]))
+    corner = np.isin(mesh.positions[:, 0], (0, SIZE)) & np.isin(mesh.positions[:, 1], (0, SIZE))
+    on_x = np.isin(mesh.positions[:, 0], (0, SIZE))
+    on_y = np.isin(mesh.positions[:, 1], (0, SIZE))
+    for h in history:
+        # The error the optimiser accounts face by face is the render's.
+        assert h.error == pytest.approx(rms255(render(h.mesh), image), rel=1e-9)
+        GradientMesh.from_dict(h.mesh.to_dict())  # the loader's validation
+        p = h.mesh.positions
+        assert np.array_equal(p[corner], mesh.positions[corner])
+        assert np.array_equal(p[on_x, 0], mesh.positions[on_x, 0])  # border nodes slide along
+        assert np.array_equal(p[on_y, 1], mesh.positions[on_y, 1])
+    assert out is history[-1].mesh
+    assert np.abs(out.positions - mesh.positions).max() > 1.0
+
+
+def test_simplified_mesh_with_many_cornered_faces():
+    xx, yy = _pixel_grid()
+    image = _soft_step(np.hypot(xx - 30.2, yy - 33.7) - 14.6, 0.5)
+    image = np.concatenate([image, image[:, ::-1] * 0.5 + 0.1 * (yy / SIZE)[:, :, None]], axis=2)
+    coarse = simplify(fit_regular(image, cell=4), image, 2.0)[0].mesh
+    assert max(len(f) for f in coarse.faces) > 6
+    history = []
+    out = optimize_positions(coarse, image, rounds=3, callback=history.append)
+    assert history
+    for h in history:
+        GradientMesh.from_dict(h.mesh.to_dict())
+    assert rms255(render(out), image) < rms255(render(coarse), image)
+    assert [len(f) for f in out.faces] == [len(f) for f in coarse.faces]
+
+
+def test_deterministic_whatever_the_thread_count():
+    xx, yy = _pixel_grid()
+    image = _soft_step(np.hypot(xx - 27.4, yy - 35.1) - 17.3, 0.6)
+    mesh = fit_regular(image, cell=8)
+    first = optimize_positions(mesh, image, rounds=3).to_json_text()
+    assert optimize_positions(mesh, image, rounds=3).to_json_text() == first
+    threads = numba.get_num_threads()
+    try:
+        numba.set_num_threads(1)
+        single = optimize_positions(mesh, image, rounds=3).to_json_text()
+    finally:
+        numba.set_num_threads(threads)
+    assert single == first
+    assert first != mesh.to_json_text()
+
+
+def test_quadratic_image_stays_exact():
+    xx, yy = _pixel_grid()
+    u, v = xx / SIZE, yy / SIZE
+    image = np.stack([0.3 + 0.4 * u * u - 0.2 * u * v + 0.1 * v, 0.5 - 0.3 * v * v + 0.2 * u],
+                     axis=2)
+    mesh = fit_regular(image, cell=8, reg=0.0)
+    before = rms255(render(mesh), image)
+    assert before < 1e-6
+    out = optimize_positions(mesh, image, rounds=3, reg=0.0)
+    assert rms255(render(out), image) <= max(before, 1e-9)
+    GradientMesh.from_dict(out.to_dict())
+
+
+def test_rounds_zero_and_bad_arguments():
+    image = np.full((16, 16, 1), 0.5)
+    mesh = fit_regular(image, cell=8)
+    same = optimize_positions(mesh, image, rounds=0)
+    assert same is not mesh and same.to_json_text() == mesh.to_json_text()
+    for kw, word in [(dict(rounds=-1), "rounds"), (dict(rounds=1.5), "rounds"),
+                     (dict(sweeps=0), "sweeps"), (dict(step=0.0), "step"),
+                     (dict(gap=float("nan")), "gap"), (dict(budget=0), "budget")]:
+        with pytest.raises(ValueError, match=word):
+            optimize_positions(mesh, image, **kw)
+    with pytest.raises(ValueError, match="shape"):
+        optimize_positions(mesh, image[:8], rounds=1)
+    with pytest.raises(ValueError, match="NaN"):
+        optimize_positions(mesh, np.full((16, 16, 1), np.nan), rounds=1)
+    with pytest.raises(ValueError, match="GradientMesh"):
+        optimize_positions("mesh.json", image)
+
+
+# ----------------------------------------------------------------------
+# Kernels against plain references
+
+def _simple_reference(poly):
+    """Positive shoelace area and no two non-adjacent edges touching (exact predicates)."""
+    n = len(poly)
+    area = sum(poly[i, 0] * poly[(i + 1) % n, 1] - poly[(i + 1) % n, 0] * poly[i, 1]
+               for i in range(n))
+    if area <= 0:
+        return False
+
+    def orient(p, q, r):
+        return np.sign((q[0] - p[0]) * (r[1] - p[1]) - (q[1] - p[1]) * (r[0] - p[0]))
+
+    def on(p, q, r):
+        return min(p[0], q[0]) <= r[0] <= max(p[0], q[0]) and min(p[1], q[1]) <= r[1] <= max(
+            p[1], q[1])
+
+    def touch(a, b, c, d):
+        o1, o2, o3, o4 = orient(a, b, c), orient(a, b, d), orient(c, d, a), orient(c, d, b)
+        if o1 * o2 < 0 and o3 * o4 < 0:
+            return True
+        return ((o1 == 0 and on(a, b, c)) or (o2 == 0 and on(a, b, d))
+                or (o3 == 0 and on(c, d, a)) or (o4 == 0 and on(c, d, b)))
+
+    for i in range(n):
+        for j in range(i + 1, n):
+            if j == i + 1 or (i == 0 and j == n - 1):
+                # Adjacent edges only fold back if collinear and opposite.
+                a, b, c = (poly[i], poly[j], poly[(j + 1) % n]) if j == i + 1 else (
+                    poly[j], poly[0], poly[1])
+                if orient(a, b, c) == 0 and np.dot(b - a, c - b) < 0:
+                    return False
+                continue
+            if touch(poly[i], poly[(i + 1) % n], poly[j], poly[(j + 1) % n]):
+                return False
+    return True
+
+
+def test_moved_face_ok_matches_a_brute_force_simplicity_check():
+    rng = np.random.default_rng(3)
+    hexagon = np.array([[0, 0], [2, -0.3], [3.5, 1], [3, 3], [1, 3.5], [-0.5, 1.5]])
+    agree = {True: 0, False: 0}
+    for _ in range(3000):
+        poly = hexagon.copy()
+        c = int(rng.integers(6))
+        poly[c] = rng.uniform(-2, 5, 2)
+        expect = _simple_reference(poly)
+        # With a tiny gap the kernel is the exact test; a large gap only refuses more.
+        assert K.moved_face_ok(poly, c, 1e-12) == expect
+        if not expect:
+            assert not K.moved_face_ok(poly, c, 0.3)
+        agree[expect] += 1
+    assert min(agree.values()) > 300  # both outcomes well exercised
+    # Exactly touching another edge, and a fold onto the neighbouring edge.
+    touching = hexagon.copy()
+    touching[0] = [3.25, 2.0]   # on the edge (3.5, 1) -> (3, 3)
+    assert not K.moved_face_ok(touching, 0, 1e-12)
+    fold = np.array([[0.0, 0], [4, 0], [4, 4], [0, 4]])
+    fold[1] = [-1.0, 0.0]
+    assert not K.moved_face_ok(fold, 1, 1e-12)
+
+
+def test_pixel_counts_match_the_face_map():
+    from gradmesh.raster import pixel_faces
+
+    xx, yy = _pixel_grid()
+    image = _soft_step(np.hypot(xx - 27.4, yy - 35.1) - 17.3, 0.6)
+    mesh = optimize_positions(fit_regular(image, cell=8), image, rounds=2)
+    flat, offsets = mesh.flat_faces()
+    counts = np.empty(mesh.n_faces)
+    K.pixel_counts(offsets, flat, mesh.positions, SIZE, SIZE, counts)
+    expect = np.bincount(pixel_faces(mesh, SIZE, SIZE).ravel(), minlength=mesh.n_faces)
+    assert np.array_equal(counts, expect)
+
+
+def test_colouring_separates_nodes_of_a_face():
+    xx, yy = _pixel_grid()
+    image = _soft_step(np.hypot(xx - 30.2, yy - 33.7) - 14.6, 0.5)
+    mesh = simplify(fit_regular(image, cell=4), image, 2.0)[0].mesh
+    flat, offsets = mesh.flat_faces()
+    face_of = np.repeat(np.arange(mesh.n_faces), np.diff(offsets))
+    order = np.argsort(flat, kind="stable")
+    ptr = np.concatenate([[0], np.cumsum(np.bincount(flat, minlength=mesh.n_nodes))])
+    movable = np.ones(mesh.n_nodes, bool)
+    movable[0] = False
+    color = K.face_conflict_colors(offsets, flat, ptr, face_of[order], movable)
+    assert color[0] == -1 and (color[1:] >= 0).all()
+    for f in mesh.faces:
+        c = color[f][color[f] >= 0]
+        assert len(set(c.tolist())) == len(c)
