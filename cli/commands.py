@@ -32,6 +32,23 @@ def _write_render(path, img, bits):
     write_image(path, np.clip(img, 0.0, 1.0), bits=bits)
 
 
+def _optimize(mesh, pixels, rounds):
+    """Node position optimisation, printing what it did."""
+    from gradmesh.metrics import rms255
+    from gradmesh.optimize import optimize_positions
+    from gradmesh.raster import render
+
+    t = time.perf_counter()
+    before = rms255(render(mesh), pixels)
+    done = []
+    out = optimize_positions(mesh, pixels, rounds=rounds, callback=done.append, progress=True)
+    after = done[-1].error if done else before
+    print(f"optimised node positions: {len(done)} of {rounds} rounds kept, "
+          f"{sum(r.moves for r in done)} moves, RMS error {before:.3f} -> {after:.3f} "
+          f"({time.perf_counter() - t:.2f} s)")
+    return out
+
+
 def vectorize(args) -> None:
     from gradmesh.fit import fit_regular
     from gradmesh.io import read_image
@@ -54,6 +71,8 @@ def vectorize(args) -> None:
           f"({time.perf_counter() - t0:.2f} s)")
     if threshold > 0:
         mesh = simplify(mesh, image.pixels, threshold, refit=not args.no_refit, progress=True)[0].mesh
+    if args.optimize:
+        mesh = _optimize(mesh, image.pixels, args.optimize)
     img = render(mesh)
     p_mesh = psnr(img, image.pixels)
     p_base = psnr(baseline_raster(image.pixels, 3 * mesh.n_nodes), image.pixels)
@@ -95,6 +114,7 @@ def simplify_sweep(args) -> None:
     from gradmesh.io import read_image
     from gradmesh.mesh import GradientMesh
     from gradmesh.metrics import psnr, ssim
+    from gradmesh.optimize import optimize_positions
     from gradmesh.plots import plot_rate_distortion
     from gradmesh.raster import render
     from gradmesh.simplify import simplify
@@ -115,14 +135,25 @@ def simplify_sweep(args) -> None:
                      **({} if args.cap is None else {"cap": args.cap}))
     # Everything is computed before anything is written, so an interrupt
     # leaves no partial set of results.
-    rows, renders = [], []
+    rows, renders, unoptimized = [], [], []
     for s in snaps:
         img = render(s.mesh)
+        row = {}
+        if args.optimize:
+            # The written mesh is the optimised one; the curve keeps the other.
+            t = time.perf_counter()
+            row = {"psnr_unoptimized": round(psnr(img, image.pixels), 4),
+                   "ssim_unoptimized": round(ssim(img, image.pixels), 5)}
+            unoptimized.append((s.mesh.n_scalars, row["psnr_unoptimized"]))
+            s.mesh = optimize_positions(s.mesh, image.pixels, rounds=args.optimize, progress=True)
+            s.seconds += time.perf_counter() - t
+            img = render(s.mesh)
         text = s.mesh.to_json_text()
         rows.append({"threshold": s.threshold, "nodes": s.mesh.n_nodes, "faces": s.mesh.n_faces,
                      "scalars": s.mesh.n_scalars, "file_bytes": len(text.encode()),
                      "psnr": round(psnr(img, image.pixels), 4),
-                     "ssim": round(ssim(img, image.pixels), 5), "seconds": round(s.seconds, 3)})
+                     "ssim": round(ssim(img, image.pixels), 5), **row,
+                     "seconds": round(s.seconds, 3)})
         renders.append((s, text, img))
     # The regular mesh of the same size is the curve to beat.
     h, w = image.pixels.shape[:2]
@@ -143,11 +174,14 @@ def simplify_sweep(args) -> None:
     writer.writerows(rows)
     with atomic_write(os.path.join(args.out_dir, "sweep.csv"), "w") as f:
         f.write(buf.getvalue())
-    plot_rate_distortion(rows, os.path.join(args.out_dir, "sweep.png"), baseline=regular)
+    plot_rate_distortion(rows, os.path.join(args.out_dir, "sweep.png"), baseline=regular,
+                         unoptimized=unoptimized or None)
+    extra = f" {'unopt.':>7s}" if args.optimize else ""
     print(f"{'threshold':>9s} {'nodes':>7s} {'faces':>7s} {'scalars':>8s} {'bytes':>9s} "
-          f"{'PSNR':>7s} {'SSIM':>7s} {'s':>7s}")
+          f"{'PSNR':>7s}{extra} {'SSIM':>7s} {'s':>7s}")
     for r in rows:
+        extra = f" {r['psnr_unoptimized']:7.2f}" if args.optimize else ""
         print(f"{r['threshold']:9g} {r['nodes']:7d} {r['faces']:7d} {r['scalars']:8d} "
-              f"{r['file_bytes']:9d} {r['psnr']:7.2f} {r['ssim']:7.4f} {r['seconds']:7.2f}")
+              f"{r['file_bytes']:9d} {r['psnr']:7.2f}{extra} {r['ssim']:7.4f} {r['seconds']:7.2f}")
     print(f"wrote {len(rows)} meshes, sweep.csv and sweep.png to {args.out_dir} "
           f"({time.perf_counter() - t0:.2f} s)")

@@ -106,6 +106,8 @@ def build_parser() -> Parser:
                    help="simplify up to this cost (8-bit RMS units, >= 0; preset default); 0 keeps "
                         "the regular mesh")
     v.add_argument("--no-refit", action="store_true", help="keep fitted node data after simplifying")
+    v.add_argument("--optimize", type=number(int, 0, 1000), default=0, metavar="N",
+                   help="then N rounds of node position optimisation, 0..1000 (default 0)")
     v.set_defaults(func=commands.vectorize)
 
     s = sub.add_parser("simplify", help="simplify a mesh for a sweep of thresholds")
@@ -124,6 +126,8 @@ def build_parser() -> Parser:
                    help="pixel sample cap per scored face, 0 = all (default 96)")
     s.add_argument("--no-refit", action="store_true", help="do not refit node data per result")
     s.add_argument("--render", action="store_true", help="also write DIR/render_tT.png per threshold")
+    s.add_argument("--optimize", type=number(int, 0, 1000), default=0, metavar="N",
+                   help="N rounds of node position optimisation per result, 0..1000 (default 0)")
     s.set_defaults(func=commands.simplify_sweep)
 
     r = sub.add_parser("rasterize", help="render a gradient mesh to an image")

@@ -88,7 +88,7 @@ def plot_cmv_coordinates(polygon, vertex: int, path, resolution: int = 300) -> d
     return {"min": float(vals.min()), "max": float(vals.max()), "points": int(inside.sum())}
 
 
-def plot_rate_distortion(rows, path, baseline=None) -> None:
+def plot_rate_distortion(rows, path, baseline=None, unoptimized=None) -> None:
     """Plot PSNR against scalar count for a threshold sweep.
 
     Parameters
@@ -99,11 +99,17 @@ def plot_rate_distortion(rows, path, baseline=None) -> None:
         Output PNG.
     baseline : sequence of (scalars, psnr), optional
         A reference curve (e.g. regular meshes) drawn for comparison.
+    unoptimized : sequence of (scalars, psnr), optional
+        The same meshes before node position optimisation (``rows`` are then
+        the optimised ones), drawn beside them.
     """
     plt, fig, (ax,) = _figure(1, size=5.0)
     xs = [r["scalars"] for r in rows]
     ys = [r["psnr"] for r in rows]
-    ax.plot(xs, ys, "o-", label="adaptive mesh")
+    ax.plot(xs, ys, "o-", label="adaptive mesh, optimised" if unoptimized else "adaptive mesh")
+    if unoptimized:
+        ux, uy = zip(*unoptimized)
+        ax.plot(ux, uy, "^:", label="adaptive mesh, not optimised")
     for r in rows:
         ax.annotate(f"t={r['threshold']:g}", (r["scalars"], r["psnr"]), fontsize=8,
                     textcoords="offset points", xytext=(4, 4))

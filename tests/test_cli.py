@@ -98,7 +98,55 @@ def test_simplify_sweep_writes_results(tmp_path, capsys, small_image):
         assert json.loads((out / name).read_text())["format"] == "gradmesh"
 
 
+@pytest.fixture(scope="module")
+def edge_image(tmp_path_factory):
+    """A 48x40 soft disc edge (where moving nodes pays)."""
+    path = tmp_path_factory.mktemp("edge") / "edge.png"
+    yy, xx = np.mgrid[0:40, 0:48] + 0.5
+    disc = 0.2 + 0.6 / (1 + np.exp(-(np.hypot(xx - 21.3, yy - 18.6) - 11.7) / 0.5))
+    write_image(str(path), np.repeat(disc[:, :, None], 3, axis=2), bits=16)
+    return str(path)
+
+
+def test_vectorize_optimize_lowers_the_error(tmp_path, capsys, edge_image):
+    psnrs = []
+    for rounds in ("0", "3"):
+        out = tmp_path / f"m{rounds}.json"
+        code, stdout, err = run(["vectorize", edge_image, "-o", str(out), "--cell", "8",
+                                 "--threshold", "0", "--optimize", rounds], capsys)
+        assert code == 0, err
+        assert ("optimised node positions" in stdout) == (rounds != "0")
+        psnrs.append(float(stdout.split("PSNR ")[1].split()[0]))
+    assert psnrs[1] > psnrs[0] + 1.0
+    a, b = (GradientMesh.from_json(str(tmp_path / f"m{r}.json")) for r in "03")
+    assert a.n_nodes == b.n_nodes and not np.array_equal(a.positions, b.positions)
+
+
+def test_simplify_optimize_keeps_both_curves(tmp_path, capsys, edge_image):
+    mesh_path = tmp_path / "m.json"
+    assert run(["vectorize", edge_image, "-o", str(mesh_path), "--cell", "4", "--threshold", "0"],
+               capsys)[0] == 0
+    out = tmp_path / "sweep"
+    code, stdout, err = run(["simplify", str(mesh_path), "--image", edge_image, "--thresholds",
+                             "1,4", "--out-dir", str(out), "--optimize", "2"], capsys)
+    assert code == 0, err
+    assert "unopt." in stdout
+    header, *rows = (out / "sweep.csv").read_text().splitlines()
+    cols = header.split(",")
+    assert cols[-5:] == ["psnr", "ssim", "psnr_unoptimized", "ssim_unoptimized", "seconds"]
+    for r in rows:
+        v = dict(zip(cols, r.split(",")))
+        assert float(v["psnr"]) > float(v["psnr_unoptimized"])
+    for t in ("1", "4"):
+        GradientMesh.from_json(str(out / f"mesh_t{t}.json"))
+    assert (out / "sweep.png").stat().st_size > 0
+
+
 @pytest.mark.parametrize("argv,pattern", [
+    (["vectorize", "{img}", "-o", "{d}/m.json", "--optimize", "-1"], "--optimize"),
+    (["vectorize", "{img}", "-o", "{d}/m.json", "--optimize", "1.5"], "--optimize"),
+    (["simplify", "{bad}", "--image", "{img}", "--thresholds", "1", "--out-dir", "{d}/s",
+      "--optimize", "x"], "--optimize"),
     (["vectorize", "missing.png", "-o", "{d}/m.json"], "missing.png"),
     (["vectorize", "{img}", "-o", "{d}/m.txt"], ".json"),
     (["vectorize", "{img}", "-o", "{d}/m.json", "--cell", "0"], "--cell"),
