@@ -68,6 +68,9 @@ DEFAULT_STEP = 0.25
 # _Optimizer.select): where the error is per unit of work (nodes among small,
 # badly fitted faces) the search goes first.
 DEFAULT_BUDGET = 2.0
+# ... but at least this many pixel corners (a 1024 x 1024 quad mesh renders
+# 2^22), so on images up to about 512 x 512 every node moves.
+_MIN_WORK = float(2 ** 22)
 # Nodes whose step has shrunk below this (pixels) stop moving.
 MIN_STEP = 1.0 / 32
 # Least distance (pixels) a moved edge keeps from the other edges of its face.
@@ -142,14 +145,17 @@ class _Optimizer:
         """Mark the nodes a round moves: best error per unit of work, within ``budget``.
 
         ``budget`` is the scoring work of one trial sweep in units of one
-        render of the image; nodes are taken by decreasing star error per
-        unit of star work (ties by index) while the total fits.
+        render of the image (but at least ``_MIN_WORK`` pixel corners, which
+        lets every node of a small image move); nodes are taken by
+        decreasing star error per unit of star work (ties by index) while
+        the total fits.
         """
         cand = np.flatnonzero(self.movable & (self.step >= MIN_STEP))
         star_err = np.add.reduceat(face_err[self.node_face], self.node_ptr[:-1])[cand]
         ratio = star_err / np.maximum(self.node_work[cand], 1e-300)
         order = cand[np.lexsort((cand, -ratio))]
-        fits = np.cumsum(self.node_work[order]) <= budget * self.render_work
+        limit = max(budget * self.render_work, _MIN_WORK)
+        fits = np.cumsum(self.node_work[order]) <= limit
         self.active = np.zeros(len(self.movable), bool)
         self.active[order[fits]] = True
 
@@ -273,9 +279,10 @@ def optimize_positions(mesh: GradientMesh, image, rounds: int = DEFAULT_ROUNDS, 
         Least distance in pixels (> 0) between a moved edge and the other
         edges of its face.
     budget : float, optional
-        Work (> 0) of one trial sweep, in renders of the image: each round
-        moves the nodes with the most star error per unit of scoring work
-        that fit in it.  ``inf`` moves every node.
+        Work (> 0) of one trial sweep, in renders of the image (at least
+        that of rendering a 1024 x 1024 quad mesh): each round moves the
+        nodes with the most star error per unit of scoring work that fit in
+        it.  ``inf`` moves every node.
     reg, smooth_sigma : float, optional
         Passed to :func:`gradmesh.fit.fit_mesh` for the refits.
     callback : callable, optional
