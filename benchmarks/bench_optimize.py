@@ -124,7 +124,8 @@ def main():
     from gradmesh.optimize import optimize_positions
 
     t = time.perf_counter()
-    tiny = np.random.default_rng(0).random((32, 32, 1))
+    # float32, as read_image gives: the kernels compile per image dtype.
+    tiny = np.random.default_rng(0).random((32, 32, 1)).astype(np.float32)
     optimize_positions(fit_regular(tiny, cell=8), tiny, rounds=1)
     print(f"numba compile or cache load of the optimiser's kernels: {time.perf_counter() - t:.2f} s")
     samples(a.rounds)

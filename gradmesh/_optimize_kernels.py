@@ -43,6 +43,14 @@ def _segment_gap(p, a, b, c, d):
 
 
 @njit(cache=True, error_model="numpy")
+def _corner_ok(poly, a, b, c, gap):
+    """At corner b of edges a-b and b-c: each far end at least ``gap`` from the other edge."""
+    return (_point_segment(poly[c, 0], poly[c, 1], poly[a, 0], poly[a, 1], poly[b, 0], poly[b, 1])
+            >= gap and _point_segment(poly[a, 0], poly[a, 1], poly[b, 0], poly[b, 1], poly[c, 0],
+                                      poly[c, 1]) >= gap)
+
+
+@njit(cache=True, error_model="numpy")
 def moved_face_ok(poly, c, gap):
     """Whether a face stays simple, with margin ``gap``, after its corner ``c`` moved.
 
@@ -66,16 +74,10 @@ def moved_face_ok(poly, c, gap):
             if i == e:
                 continue
             if i1 == e:                   # edge i ends where e starts
-                if (_point_segment(poly[e1, 0], poly[e1, 1], poly[i, 0], poly[i, 1],
-                                   poly[e, 0], poly[e, 1]) < gap
-                        or _point_segment(poly[i, 0], poly[i, 1], poly[e, 0], poly[e, 1],
-                                          poly[e1, 0], poly[e1, 1]) < gap):
+                if not _corner_ok(poly, i, e, e1, gap):
                     return False
             elif i == e1:                 # edge i starts where e ends
-                if (_point_segment(poly[i1, 0], poly[i1, 1], poly[e, 0], poly[e, 1],
-                                   poly[e1, 0], poly[e1, 1]) < gap
-                        or _point_segment(poly[e, 0], poly[e, 1], poly[i, 0], poly[i, 1],
-                                          poly[i1, 0], poly[i1, 1]) < gap):
+                if not _corner_ok(poly, e, e1, i1, gap):
                     return False
             elif _segment_gap(poly, e, e1, i, i1) < gap:
                 return False

@@ -220,17 +220,7 @@ def fit_mesh(mesh: GradientMesh, pixels, reg: float = DEFAULT_REG,
         not finite floats, bad ``reg`` or ``smooth_sigma``, or a singular
         system (only possible with ``reg = 0``).
     """
-    if not isinstance(mesh, GradientMesh):
-        raise ValueError(f"mesh must be a GradientMesh, got {type(mesh).__name__}")
-    mesh.validate()
-    if mesh.interpolant != "cmv":
-        raise ValueError(f"fit_mesh fits the 'cmv' interpolant; the mesh uses "
-                         f"{mesh.interpolant!r}")
-    img = _as_image(pixels)
-    expected = (mesh.height, mesh.width, mesh.n_channels)
-    if img.shape != expected:
-        raise ValueError(f"pixels must have shape {expected} (the mesh's height, width and "
-                         f"channels), got {img.shape}")
+    img = _cmv_mesh_image(mesh, pixels, "fit_mesh")
     reg, smooth_sigma = _check_weights(reg, smooth_sigma)
     return _fit(mesh.copy(), img, reg, smooth_sigma, progress, _face_equations)
 
@@ -252,6 +242,22 @@ def _as_image(pixels) -> np.ndarray:
     if arr.dtype != np.float32:
         arr = arr.astype(np.float64, copy=False)
     return np.ascontiguousarray(arr)
+
+
+def _cmv_mesh_image(mesh: GradientMesh, pixels, caller: str) -> np.ndarray:
+    """Check a valid CMV mesh and its image (as :func:`_as_image`); return the image."""
+    if not isinstance(mesh, GradientMesh):
+        raise ValueError(f"mesh must be a GradientMesh, got {type(mesh).__name__}")
+    mesh.validate()
+    if mesh.interpolant != "cmv":
+        raise ValueError(f"{caller} works on the 'cmv' interpolant; the mesh uses "
+                         f"{mesh.interpolant!r}")
+    img = _as_image(pixels)
+    expected = (mesh.height, mesh.width, mesh.n_channels)
+    if img.shape != expected:
+        raise ValueError(f"pixels must have shape {expected} (the mesh's height, width and "
+                         f"channels), got {img.shape}")
+    return img
 
 
 def _channel_names(channels, k: int) -> tuple[str, ...]:

@@ -53,7 +53,7 @@ from . import _optimize_kernels as K
 from . import _simplify_kernels as SK
 from ._raster_kernels import CMV
 from ._threads import balanced_order
-from .fit import DEFAULT_REG, DEFAULT_SMOOTH_SIGMA, fit_mesh
+from .fit import DEFAULT_REG, DEFAULT_SMOOTH_SIGMA, _cmv_mesh_image, fit_mesh
 from .mesh import GradientMesh
 
 __all__ = ["optimize_positions", "Round", "DEFAULT_ROUNDS", "DEFAULT_SWEEPS", "DEFAULT_STEP",
@@ -67,7 +67,7 @@ DEFAULT_STEP = 0.25
 # Scoring work of a round's trial sweep, in renders of the image (see
 # _Optimizer.select): where the error is per unit of work (nodes among small,
 # badly fitted faces) the search goes first.
-DEFAULT_BUDGET = 2.0
+DEFAULT_BUDGET = 1.0
 # ... but at least this many pixel corners (a 1024 x 1024 quad mesh renders
 # 2^22), so on images up to about 512 x 512 every node moves.
 _MIN_WORK = float(2 ** 22)
@@ -267,7 +267,7 @@ def optimize_positions(mesh: GradientMesh, image, rounds: int = DEFAULT_ROUNDS, 
     mesh : GradientMesh
         A valid ``"cmv"`` mesh over the image (usually fitted or refitted).
     image : ndarray, float, shape (mesh.height, mesh.width, mesh.n_channels)
-        The image, finite values.
+        The image, finite values (float32 is scored as is, others as float64).
     rounds : int, optional
         Rounds of node moves, each followed by a refit (>= 0; 0 returns a copy).
     sweeps : int, optional
@@ -304,26 +304,13 @@ def optimize_positions(mesh: GradientMesh, image, rounds: int = DEFAULT_ROUNDS, 
         For an invalid or non-CMV mesh, an image of the wrong shape or with
         non-finite values, or bad options.
     """
-    if not isinstance(mesh, GradientMesh):
-        raise ValueError(f"mesh must be a GradientMesh, got {type(mesh).__name__}")
-    mesh.validate()
-    if mesh.interpolant != "cmv":
-        raise ValueError(f"optimize_positions works on the 'cmv' interpolant; the mesh uses "
-                         f"{mesh.interpolant!r}")
+    img = _cmv_mesh_image(mesh, image, "optimize_positions")
     rounds = _check_count(rounds, "rounds", 0)
     sweeps = _check_count(sweeps, "sweeps", 1)
     step = _check_positive(step, "step")
     gap = _check_positive(gap, "gap")
     if not (isinstance(budget, numbers.Real) and not isinstance(budget, bool) and budget > 0):
         raise ValueError(f"budget must be a number > 0, got {budget!r}")
-    img = np.asarray(image)
-    if img.dtype.kind != "f" or img.shape != (mesh.height, mesh.width, mesh.n_channels):
-        raise ValueError(f"image must be a float array of shape "
-                         f"{(mesh.height, mesh.width, mesh.n_channels)}, got {img.dtype} "
-                         f"{img.shape}")
-    if not np.isfinite(img).all():
-        raise ValueError("image contains NaN or Inf")
-    img = np.ascontiguousarray(img, dtype=np.float64)
     best = mesh.copy()
     if rounds == 0:
         return best
