@@ -169,7 +169,7 @@ def test_rounds_zero_and_bad_arguments():
             optimize_positions(mesh, image, **kw)
     with pytest.raises(ValueError, match="shape"):
         optimize_positions(mesh, image[:8], rounds=1)
-    with pytest.raises(ValueError, match="NaN"):
+    with pytest.raises(ValueError, match="non-finite"):
         optimize_positions(mesh, np.full((16, 16, 1), np.nan), rounds=1)
     with pytest.raises(ValueError, match="GradientMesh"):
         optimize_positions("mesh.json", image)
