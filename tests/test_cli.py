@@ -79,14 +79,20 @@ def test_outputs_are_deterministic(tmp_path, capsys, small_image):
     assert paths[0].read_bytes() == paths[1].read_bytes()
 
 
-def test_simplify_sweep_writes_results(tmp_path, capsys, small_image):
+def sweep(tmp_path, capsys, image, cell, thresholds, *extra):
+    """Fit a regular mesh with ``vectorize``, then run ``simplify`` on it into tmp_path/sweep."""
     mesh_path = tmp_path / "m.json"
-    assert run(["vectorize", small_image, "-o", str(mesh_path), "--cell", "6", "--threshold", "0"],
+    assert run(["vectorize", image, "-o", str(mesh_path), "--cell", cell, "--threshold", "0"],
                capsys)[0] == 0
     out = tmp_path / "sweep"
-    code, stdout, err = run(["simplify", str(mesh_path), "--image", small_image, "--thresholds",
-                             "0.5,2", "--out-dir", str(out), "--render"], capsys)
+    code, stdout, err = run(["simplify", str(mesh_path), "--image", image, "--thresholds",
+                             thresholds, "--out-dir", str(out), *extra], capsys)
     assert code == 0, err
+    return out, stdout
+
+
+def test_simplify_sweep_writes_results(tmp_path, capsys, small_image):
+    out, _ = sweep(tmp_path, capsys, small_image, "6", "0.5,2", "--render")
     names = sorted(os.listdir(out))
     assert names == ["mesh_t0.5.json", "mesh_t2.json", "render_t0.5.png", "render_t2.png",
                      "sweep.csv", "sweep.png"]
@@ -123,13 +129,7 @@ def test_vectorize_optimize_lowers_the_error(tmp_path, capsys, edge_image):
 
 
 def test_simplify_optimize_keeps_both_curves(tmp_path, capsys, edge_image):
-    mesh_path = tmp_path / "m.json"
-    assert run(["vectorize", edge_image, "-o", str(mesh_path), "--cell", "4", "--threshold", "0"],
-               capsys)[0] == 0
-    out = tmp_path / "sweep"
-    code, stdout, err = run(["simplify", str(mesh_path), "--image", edge_image, "--thresholds",
-                             "1,4", "--out-dir", str(out), "--optimize", "2"], capsys)
-    assert code == 0, err
+    out, stdout = sweep(tmp_path, capsys, edge_image, "4", "1,4", "--optimize", "2")
     assert "unopt." in stdout
     header, *rows = (out / "sweep.csv").read_text().splitlines()
     cols = header.split(",")
