@@ -50,7 +50,7 @@ TOOL_LIMIT = 50_000
 
 
 def default_mesh(pixels, channels):
-    cell, threshold = PRESETS[PRESET]
+    cell, threshold = PRESETS[PRESET][:2]
     mesh = fit_regular(pixels, cell=cell, channels=channels)
     return simplify(mesh, pixels, threshold)[0].mesh
 

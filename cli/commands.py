@@ -10,8 +10,11 @@ import time
 
 from gradmesh.pipeline import write_render as _write_render
 
-# Preset: (cell size, simplification threshold in 8-bit RMS units).
-PRESETS = {"fast": (16.0, 8.0), "balanced": (8.0, 4.0), "quality": (4.0, 2.0)}
+# Preset: (start cell size, simplification threshold in 8-bit RMS units,
+# rounds of node position optimisation); chosen from the table of
+# benchmarks/bench_presets.py in the README: a finer start simplified harder
+# gives more PSNR per node than a coarse start simplified gently.
+PRESETS = {"fast": (8.0, 8.0, 0), "balanced": (4.0, 16.0, 2), "quality": (3.0, 8.0, 4)}
 
 
 def _size(path: str) -> str:
@@ -53,10 +56,11 @@ def vectorize_options(args, render: str | None, mesh_format: str | None = None):
     (``json`` or ``gmz``; default ``args.format``)."""
     from gradmesh.pipeline import VectorizeOptions
 
-    cell, threshold = PRESETS[args.preset]
+    cell, threshold, optimize = PRESETS[args.preset]
     return VectorizeOptions(
         cell=args.cell if args.cell is not None else cell,
         threshold=args.threshold if args.threshold is not None else threshold,
+        optimize=args.optimize if args.optimize is not None else optimize,
         grid=args.grid, refit=not args.no_refit, render=render, bits=args.bits,
         mesh_format=mesh_format or getattr(args, "format", "json"),
         exact=getattr(args, "exact", False))
@@ -132,6 +136,7 @@ def simplify_sweep(args) -> None:
     from gradmesh import gmz
     from gradmesh.mesh import load_mesh
     from gradmesh.metrics import psnr, ssim
+    from gradmesh.optimize import optimize_positions
     from gradmesh.plots import plot_rate_distortion
     from gradmesh.raster import render
     from gradmesh.simplify import simplify
@@ -152,15 +157,26 @@ def simplify_sweep(args) -> None:
                      **({} if args.cap is None else {"cap": args.cap}))
     # Everything is computed before anything is written, and written to a
     # scratch directory first, so an interrupt leaves no partial set of results.
-    rows, renders = [], []
+    rows, renders, unoptimized = [], [], []
     for s in snaps:
         img = render(s.mesh)
+        row = {}
+        if args.optimize:
+            # The written mesh is the optimised one; the curve keeps the other.
+            t = time.perf_counter()
+            row = {"psnr_unoptimized": round(psnr(img, image.pixels), 4),
+                   "ssim_unoptimized": round(ssim(img, image.pixels), 5)}
+            unoptimized.append((s.mesh.n_scalars, row["psnr_unoptimized"]))
+            s.mesh = optimize_positions(s.mesh, image.pixels, rounds=args.optimize, progress=True)
+            s.seconds += time.perf_counter() - t
+            img = render(s.mesh)
         compact = gmz.encode(s.mesh, exact=args.exact)
         data = compact if args.format == "gmz" else s.mesh.to_json_text().encode()
         rows.append({"threshold": s.threshold, "nodes": s.mesh.n_nodes, "faces": s.mesh.n_faces,
                      "scalars": s.mesh.n_scalars, "file_bytes": len(data),
                      "gmz_bytes": len(compact), "psnr": round(psnr(img, image.pixels), 4),
-                     "ssim": round(ssim(img, image.pixels), 5), "seconds": round(s.seconds, 3)})
+                     "ssim": round(ssim(img, image.pixels), 5), **row,
+                     "seconds": round(s.seconds, 3)})
         renders.append((s, data, img))
     # The regular mesh of the same size is the curve to beat.
     h, w = image.pixels.shape[:2]
@@ -182,13 +198,16 @@ def simplify_sweep(args) -> None:
                 _write_render(os.path.join(stage, f"render_{name}.png"), img, 8)
         with atomic_write(os.path.join(stage, "sweep.csv"), "w") as f:
             f.write(buf.getvalue())
-        plot_rate_distortion(rows, os.path.join(stage, "sweep.png"), baseline=regular)
+        plot_rate_distortion(rows, os.path.join(stage, "sweep.png"), baseline=regular,
+                             unoptimized=unoptimized or None)
+    extra = f" {'unopt.':>7s}" if args.optimize else ""
     print(f"{'threshold':>9s} {'nodes':>7s} {'faces':>7s} {'scalars':>8s} {'bytes':>9s} "
-          f"{'B/node':>6s} {'gmz B':>8s} {'PSNR':>7s} {'SSIM':>7s} {'s':>7s}")
+          f"{'B/node':>6s} {'gmz B':>8s} {'PSNR':>7s}{extra} {'SSIM':>7s} {'s':>7s}")
     for r in rows:
+        extra = f" {r['psnr_unoptimized']:7.2f}" if args.optimize else ""
         print(f"{r['threshold']:9g} {r['nodes']:7d} {r['faces']:7d} {r['scalars']:8d} "
               f"{r['file_bytes']:9d} {r['file_bytes'] / r['nodes']:6.1f} {r['gmz_bytes']:8d} "
-              f"{r['psnr']:7.2f} {r['ssim']:7.4f} {r['seconds']:7.2f}")
+              f"{r['psnr']:7.2f}{extra} {r['ssim']:7.4f} {r['seconds']:7.2f}")
     print(f"wrote {len(rows)} meshes, sweep.csv and sweep.png to {args.out_dir} "
           f"({time.perf_counter() - t0:.2f} s)")
 

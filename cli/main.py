@@ -112,6 +112,8 @@ def add_vectorize_options(p) -> None:
                         "the regular mesh")
     p.add_argument("--no-refit", action="store_true", help="keep fitted node data after simplifying")
     p.add_argument("--exact", action="store_true", help=".gmz output: keep float64 values losslessly")
+    p.add_argument("--optimize", type=number(int, 0, 1000), default=None, metavar="N",
+                   help="then N rounds of node position optimisation, 0..1000 (preset default)")
 
 
 def build_parser() -> Parser:
@@ -178,6 +180,8 @@ def build_parser() -> Parser:
     s.add_argument("--format", choices=("json", "gmz"), default="json",
                    help="format of DIR/mesh_tT.* (default json)")
     s.add_argument("--exact", action="store_true", help="gmz: keep float64 values losslessly")
+    s.add_argument("--optimize", type=number(int, 0, 1000), default=0, metavar="N",
+                   help="N rounds of node position optimisation per result, 0..1000 (default 0)")
     s.set_defaults(func=commands.simplify_sweep)
 
     df = sub.add_parser("deform", help="warp an image or a mesh with a cage")

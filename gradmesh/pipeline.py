@@ -62,6 +62,9 @@ class VectorizeOptions:
         The mesh file's format (see ``docs/mesh-format.md``).
     exact : bool
         For ``gmz``: keep float64 values losslessly.
+    optimize : int
+        Rounds of node position optimisation after simplifying (0 = none;
+        see :func:`gradmesh.optimize.optimize_positions`).
     """
 
     cell: float
@@ -72,6 +75,7 @@ class VectorizeOptions:
     bits: int = 8
     mesh_format: str = "json"
     exact: bool = False
+    optimize: int = 0
 
     @property
     def mesh_suffix(self) -> str:
@@ -89,6 +93,8 @@ class VectorizeOptions:
             raise ValueError(f"render must be .png, .tif, .tiff or .exr, got {self.render!r}")
         if self.bits not in (8, 16):
             raise ValueError(f"bits must be 8 or 16, got {self.bits}")
+        if not (isinstance(self.optimize, int) and 0 <= self.optimize <= 1000):
+            raise ValueError(f"optimize must be a number of rounds in 0..1000, got {self.optimize}")
         if self.mesh_format not in ("json", "gmz"):
             raise ValueError(f"mesh format must be json or gmz, got {self.mesh_format!r}")
 
@@ -205,6 +211,19 @@ def vectorize_image(path: str | os.PathLike, options: VectorizeOptions, *,
     if options.threshold > 0:
         mesh = simplify(mesh, image.pixels, options.threshold, refit=options.refit,
                         progress=progress)[0].mesh
+    if options.optimize:
+        from .metrics import rms255
+        from .optimize import optimize_positions
+
+        t = time.perf_counter()
+        before = rms255(render(mesh), image.pixels)
+        done = []
+        mesh = optimize_positions(mesh, image.pixels, rounds=options.optimize,
+                                  callback=done.append, progress=progress)
+        after = done[-1].error if done else before
+        log(f"optimised node positions: {len(done)} of {options.optimize} rounds kept, "
+            f"{sum(r.moves for r in done)} moves, RMS error {before:.3f} -> {after:.3f} "
+            f"({time.perf_counter() - t:.2f} s)")
     img = render(mesh)
     if options.mesh_format == "gmz":
         from . import gmz

@@ -33,7 +33,7 @@ def ours(mesh, scale):
 @pytest.fixture(scope="module")
 def sample_meshes():
     """Every bundled sample, centre 64x64 crop, fitted and simplified at the default preset."""
-    cell, threshold = PRESETS["balanced"]
+    cell, threshold = PRESETS["balanced"][:2]
     out = {}
     for name in SAMPLES:
         img = read_image(os.path.join(ROOT, "samples", f"{name}.png"))
