@@ -69,10 +69,12 @@ _KEY_QUANTUM = 2.0 ** -32
 # held at once (templates are processed in chunks), but at least 64 K rows.
 _TEMPLATE_MEMORY = 1.0
 _MIN_TEMPLATE_ROWS = 1 << 16
-# Conjugate gradients: relative residual per channel, and the iterations
-# after which the direct solver takes over.
+# Conjugate gradients: relative residual per channel, the iterations after
+# which the direct solver takes over, and the node count from which CG is
+# used at all (below it SuperLU is faster: measured 2x on 16641 nodes).
 _CG_RTOL = 1e-11
 _CG_MAXITER = 2000
+_CG_MIN_NODES = 50_000
 
 Progress = Callable[[str, float], None]
 
@@ -441,9 +443,10 @@ def _solve(gram, rhs: np.ndarray, x0: np.ndarray, reg: float) -> np.ndarray:
     prior, to a relative residual of ``_CG_RTOL`` per channel.  The matrix
     is a mass-matrix-like Gram plus a diagonal, so its condition does not
     grow with the mesh size and CG needs 40-120 iterations at any size (a
-    direct factorization's fill grows faster than linearly).  With
-    ``reg = 0``, or should CG not converge in ``_CG_MAXITER`` iterations,
-    SuperLU solves it directly (and detects a singular system).
+    direct factorization's fill grows faster than linearly).  Below
+    ``_CG_MIN_NODES`` nodes, with ``reg = 0``, or should CG not converge in
+    ``_CG_MAXITER`` iterations, SuperLU solves it directly (and detects a
+    singular system).
     """
     indptr, indices, blocks = gram
     n = len(indptr) - 1
@@ -467,7 +470,7 @@ def _solve(gram, rhs: np.ndarray, x0: np.ndarray, reg: float) -> np.ndarray:
     # Without regularization the system may be singular (cells of a pixel or
     # two), which only the direct solver detects.
     y = None
-    if reg > 0:
+    if reg > 0 and n >= _CG_MIN_NODES:
         y = _cg(indptr, indices, a, b, (x0 / scale[:, None]).reshape(n, 3, k),
                 np.linalg.inv(a[dslot]))
     if y is None:

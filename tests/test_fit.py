@@ -456,3 +456,20 @@ def test_grid_for_nodes_rejects_too_few():
 
     with pytest.raises(ValueError, match="at least 4"):
         grid_for_nodes(10, 10, 3)
+
+
+@pytest.mark.parametrize("cell", [8, 3])
+def test_conjugate_gradients_equal_the_direct_solve(monkeypatch, cell):
+    # The iterative path (used from _CG_MIN_NODES nodes) against SuperLU on the same system.
+    rng = np.random.default_rng(21)
+    yy, xx = np.mgrid[0:60, 0:72] + 0.5
+    img = np.stack([np.sin(xx / 7) * np.cos(yy / 5), xx / 72, yy / 60], -1) + rng.normal(
+        scale=0.05, size=(60, 72, 3))
+    monkeypatch.setattr(F, "_CG_MIN_NODES", 0)
+    iterative = fit_regular(img, cell=cell)
+    monkeypatch.setattr(F, "_CG_MIN_NODES", 1 << 60)
+    direct = fit_regular(img, cell=cell)
+    a = np.concatenate([iterative.colors.ravel(), iterative.gradients.ravel()])
+    b = np.concatenate([direct.colors.ravel(), direct.gradients.ravel()])
+    assert np.linalg.norm(a - b) <= 1e-8 * np.linalg.norm(b)
+    assert not np.array_equal(a, b)  # two different solvers really ran
