@@ -11,10 +11,11 @@ import time
 from gradmesh.pipeline import write_render as _write_render
 
 # Preset: (start cell size, simplification threshold in 8-bit RMS units,
-# rounds of node position optimisation); chosen from the table of
-# benchmarks/bench_presets.py in the README: a finer start simplified harder
-# gives more PSNR per node than a coarse start simplified gently.
-PRESETS = {"fast": (8.0, 8.0, 0), "balanced": (4.0, 16.0, 2), "quality": (3.0, 8.0, 4)}
+# rounds of node position optimisation); chosen from the measurements in the
+# README: node optimisation gains 1.5-3.5 dB at the same node count, and a
+# finer start simplified harder gains up to 4 dB per node where the
+# simplifier's time allows it (small images).
+PRESETS = {"fast": (16.0, 8.0, 0), "balanced": (8.0, 4.0, 2), "quality": (4.0, 16.0, 4)}
 
 
 def _size(path: str) -> str:

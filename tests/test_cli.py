@@ -233,7 +233,8 @@ def test_vectorize_simplifies_as_the_library(tmp_path, capsys, photo_image, refi
 
     out = tmp_path / "m.json"
     code, stdout, err = run(["vectorize", photo_image, "-o", str(out), "--cell", "6",
-                             "--threshold", "8"] + ([] if refit else ["--no-refit"]), capsys)
+                             "--threshold", "8", "--optimize", "0"]
+                            + ([] if refit else ["--no-refit"]), capsys)
     assert code == 0, err
     pixels = read_image(photo_image).pixels
     expected = simplify(fit_regular(pixels, cell=6), pixels, 8, refit=refit)[0].mesh
