@@ -26,14 +26,84 @@ def _mesh_size(nbytes: int, nodes: int) -> str:
     return f"{nbytes} bytes, {nbytes / nodes:.1f} bytes/node"
 
 
-def _check_output(path: str, exts: tuple[str, ...], what: str) -> None:
+def _usage(message: str):
     from .main import UsageError
 
+    return UsageError(message)
+
+
+def _check_output(path: str, exts: tuple[str, ...], what: str) -> None:
+    """Refuse, before any work, an output path that cannot be written as a file."""
     if not path.lower().endswith(exts):
-        raise UsageError(f"{what} {path!r} must end in {' or '.join(exts)}")
+        raise _usage(f"{what} {path[:100]!r} must end in {' or '.join(exts)}")
     d = os.path.dirname(os.path.abspath(path))
     if not os.path.isdir(d):
-        raise UsageError(f"output directory {d!r} does not exist")
+        raise _usage(f"output directory {d[:100]!r} does not exist")
+    if os.path.isdir(path):
+        raise _usage(f"{what} {path[:100]!r} is a directory")
+    if os.path.exists(path) and not os.path.isfile(path):
+        raise _usage(f"{what} {path[:100]!r} exists and is not a regular file")
+    if not os.access(d, os.W_OK | os.X_OK):
+        raise _usage(f"output directory {d[:100]!r} is not writable")
+
+
+def _check_out_dir(path: str) -> None:
+    """An output directory that exists, or can be created, and is writable."""
+    if os.path.exists(path) and not os.path.isdir(path):
+        raise _usage(f"--out-dir {path[:100]!r} exists and is not a directory")
+    parent = os.path.abspath(path)
+    while not os.path.exists(parent):
+        parent = os.path.dirname(parent)
+    if not os.path.isdir(parent) or not os.access(parent, os.W_OK | os.X_OK):
+        raise _usage(f"--out-dir {path[:100]!r}: {parent[:100]!r} is not a writable directory")
+
+
+_IMAGE_EXTS = (".png", ".tif", ".tiff", ".exr")
+
+
+def _check_render_output(path: str, bits: int) -> None:
+    from gradmesh.io import check_output_type
+
+    _check_output(path, _IMAGE_EXTS, "render output")
+    try:
+        check_output_type(path, bits)
+    except ValueError as exc:
+        raise _usage(str(exc)) from None
+
+
+def _default_bits(path: str, source_bits: int) -> int:
+    """The source's depth as far as the format allows: EXR float, PNG at most 16."""
+    ext = os.path.splitext(path)[1].lower()
+    if ext == ".exr":
+        return 32
+    return min(source_bits, 16) if ext == ".png" else source_bits
+
+
+def _compile_note(*modules: str) -> None:
+    import sys
+
+    import gradmesh
+    from gradmesh._numba_cache import cold
+
+    if cold(os.path.dirname(gradmesh.__file__), modules):
+        print("gradmesh: compiling kernels once, about 30 s (cached for later runs)",
+              file=sys.stderr, flush=True)
+
+
+def _depth(image) -> str:
+    return "float" if image.bits == 32 else f"{image.bits}-bit"
+
+
+def _clip_note(img, bits) -> str:
+    import numpy as np
+
+    return _clip_text(float(np.mean((img < 0) | (img > 1))), bits)
+
+
+def _clip_text(fraction: float, bits: int) -> str:
+    if bits == 32 or fraction == 0:
+        return ""
+    return f"; {100 * fraction:.2g}% of samples outside [0, 1] clipped (use .exr or .tif for float)"
 
 
 @contextlib.contextmanager
@@ -62,6 +132,7 @@ def vectorize_options(args, render: str | None, mesh_format: str | None = None):
         threshold=args.threshold if args.threshold is not None else threshold,
         optimize=args.optimize if args.optimize is not None else optimize,
         grid=args.grid, refit=not args.no_refit, render=render, bits=args.bits,
+        max_memory=getattr(args, "max_memory", None),
         mesh_format=mesh_format or getattr(args, "format", "json"),
         exact=getattr(args, "exact", False))
 
@@ -73,7 +144,10 @@ def vectorize(args) -> None:
 
     _check_output(args.output, MESH_EXTENSIONS, "mesh output")
     if args.render:
-        _check_output(args.render, (".png", ".tif", ".tiff", ".exr"), "render output")
+        _check_output(args.render, _IMAGE_EXTS, "render output")
+        if args.bits is not None:
+            _check_render_output(args.render, args.bits)
+    _compile_note("_fit_kernels", "_raster_kernels", "_simplify_kernels", "coords/_cmv_kernels")
     t0 = time.perf_counter()
     options = vectorize_options(args, os.path.splitext(args.render)[1].lower() if args.render
                                 else None, os.path.splitext(args.output)[1].lower()[1:])
@@ -90,20 +164,24 @@ def vectorize(args) -> None:
 
 def rasterize(args) -> None:
     from gradmesh.mesh import load_mesh
-    from gradmesh.raster import draw_wireframe, output_size, render
+    from gradmesh.raster import DEFAULT_MAX_MEMORY, render_to_file
 
-    _check_output(args.output, (".png", ".tif", ".tiff", ".exr"), "output")
+    check_output(args.output, _IMAGE_EXTS, "output")
+    bits = args.bits if args.bits is not None else (8 if args.output.lower().endswith(".png")
+                                                    else 32)
+    _check_render_output(args.output, bits)
     t0 = time.perf_counter()
     mesh = load_mesh(args.mesh)
-    h, w = output_size(mesh, args.scale, args.width)
-    img = render(mesh, args.scale, args.width)
-    if args.wireframe:
-        img = draw_wireframe(img, mesh)
-    _write_render(args.output, img, args.bits)
     print(f"{args.mesh}: {mesh.n_nodes} nodes, {mesh.n_faces} faces, {mesh.width}x{mesh.height}, "
           f"interpolant {mesh.interpolant}")
-    print(f"wrote {args.output}: {w}x{h}, {args.bits}-bit ({_size(args.output)}), "
-          f"time {time.perf_counter() - t0:.2f} s")
+    _compile_note("_raster_kernels", "coords/_cmv_kernels")
+    budget = args.max_memory if args.max_memory is not None else DEFAULT_MAX_MEMORY
+    stats = render_to_file(mesh, args.output, args.scale, args.width, bits=bits,
+                           wireframe=args.wireframe, max_memory=budget, progress=True)
+    print(f"wrote {args.output}: {stats['width']}x{stats['height']}, "
+          f"{'float' if bits == 32 else f'{bits}-bit'} ({_size(args.output)}), "
+          f"{stats['strips']} strip{'s' * (stats['strips'] > 1)}, "
+          f"time {time.perf_counter() - t0:.2f} s{_clip_text(stats['clipped'], bits)}")
 
 
 def export(args) -> None:
@@ -126,6 +204,19 @@ def export(args) -> None:
           f"bytes/face), time {time.perf_counter() - t0:.2f} s")
 
 
+def _ssim(a, b, scale: float):
+    """SSIM rounded for the table, or "n/a" where the image is smaller than its 7 x 7 window."""
+    from gradmesh.metrics import SSIM_MIN_SIDE, ssim
+
+    if min(a.shape[:2]) < SSIM_MIN_SIDE:
+        return "n/a"
+    return round(ssim(a, b, data_range=scale), 5)
+
+
+def _ssim_text(value) -> str:
+    return f"{value:>7s}" if isinstance(value, str) else f"{value:7.4f}"
+
+
 def simplify_sweep(args) -> None:
     import csv
     import io as _io
@@ -135,12 +226,14 @@ def simplify_sweep(args) -> None:
     from gradmesh.io import read_image
     from gradmesh import gmz
     from gradmesh.mesh import load_mesh
-    from gradmesh.metrics import psnr, ssim
+    from gradmesh._memory import check, fit_bytes
+    from gradmesh.metrics import psnr
     from gradmesh.optimize import optimize_positions
+    from gradmesh.pipeline import default_bits, describe, simplify_refit, value_scale
     from gradmesh.plots import plot_rate_distortion
     from gradmesh.raster import render
-    from gradmesh.simplify import simplify
 
+    _check_out_dir(args.out_dir)
     t0 = time.perf_counter()
     mesh = load_mesh(args.mesh)
     image = read_image(args.image)
@@ -150,11 +243,17 @@ def simplify_sweep(args) -> None:
         raise UsageError(f"image {args.image!r} is {image.pixels.shape[1]}x{image.pixels.shape[0]} "
                          f"with {image.pixels.shape[2]} channels, the mesh is "
                          f"{mesh.width}x{mesh.height} with {mesh.n_channels}")
-    os.makedirs(args.out_dir, exist_ok=True)
-    print(f"{args.mesh}: {mesh.n_nodes} nodes, {mesh.n_faces} faces; image {args.image}")
-    snaps = simplify(mesh, image.pixels, args.thresholds, refit=not args.no_refit, progress=True,
-                     metric=args.metric, schedule=args.schedule,
-                     **({} if args.cap is None else {"cap": args.cap}))
+    scale = value_scale(image)
+    print(f"{args.mesh}: {mesh.n_nodes} nodes, {mesh.n_faces} faces; image "
+          + describe(image, scale))
+    check(fit_bytes(mesh.height, mesh.width, mesh.n_channels, mesh.n_nodes), args.max_memory,
+          f"fitting {mesh.n_nodes} nodes to a {mesh.width}x{mesh.height} image")
+    _compile_note("_fit_kernels", "_raster_kernels", "_simplify_kernels", "coords/_cmv_kernels")
+    snaps = simplify_refit(mesh, image, [t * scale for t in args.thresholds],
+                           not args.no_refit, metric=args.metric, schedule=args.schedule,
+                           **({} if args.cap is None else {"cap": args.cap}))
+    for t, s in zip(args.thresholds, snaps):
+        s.threshold = t  # reported in the image's units
     # Everything is computed before anything is written, and written to a
     # scratch directory first, so an interrupt leaves no partial set of results.
     rows, renders, unoptimized = [], [], []
@@ -164,8 +263,8 @@ def simplify_sweep(args) -> None:
         if args.optimize:
             # The written mesh is the optimised one; the curve keeps the other.
             t = time.perf_counter()
-            row = {"psnr_unoptimized": round(psnr(img, image.pixels), 4),
-                   "ssim_unoptimized": round(ssim(img, image.pixels), 5)}
+            row = {"psnr_unoptimized": round(psnr(img, image.pixels, peak=scale), 4),
+                   "ssim_unoptimized": _ssim(img, image.pixels, scale)}
             unoptimized.append((s.mesh.n_scalars, row["psnr_unoptimized"]))
             s.mesh = optimize_positions(s.mesh, image.pixels, rounds=args.optimize, progress=True)
             s.seconds += time.perf_counter() - t
@@ -174,8 +273,8 @@ def simplify_sweep(args) -> None:
         data = compact if args.format == "gmz" else s.mesh.to_json_text().encode()
         rows.append({"threshold": s.threshold, "nodes": s.mesh.n_nodes, "faces": s.mesh.n_faces,
                      "scalars": s.mesh.n_scalars, "file_bytes": len(data),
-                     "gmz_bytes": len(compact), "psnr": round(psnr(img, image.pixels), 4),
-                     "ssim": round(ssim(img, image.pixels), 5), **row,
+                     "gmz_bytes": len(compact), "psnr": round(psnr(img, image.pixels, peak=scale), 4),
+                     "ssim": _ssim(img, image.pixels, scale), **row,
                      "seconds": round(s.seconds, 3)})
         renders.append((s, data, img))
     # The regular mesh of the same size is the curve to beat.
@@ -184,7 +283,9 @@ def simplify_sweep(args) -> None:
     for r in rows:
         m = fit_regular(image.pixels, grid=grid_for_nodes(h, w, max(4, r["nodes"])),
                         channels=image.channels)
-        regular.append((m.n_scalars, psnr(render(m), image.pixels)))
+        regular.append((m.n_scalars, psnr(render(m), image.pixels, peak=scale)))
+    os.makedirs(args.out_dir, exist_ok=True)
+    bits = default_bits(".png", image.bits)
     buf = _io.StringIO()
     writer = csv.DictWriter(buf, fieldnames=list(rows[0]), lineterminator="\n")
     writer.writeheader()
@@ -195,7 +296,7 @@ def simplify_sweep(args) -> None:
             with atomic_write(os.path.join(stage, f"mesh_{name}.{args.format}")) as f:
                 f.write(data)
             if args.render:
-                _write_render(os.path.join(stage, f"render_{name}.png"), img, 8)
+                _write_render(os.path.join(stage, f"render_{name}.png"), img, bits)
         with atomic_write(os.path.join(stage, "sweep.csv"), "w") as f:
             f.write(buf.getvalue())
         plot_rate_distortion(rows, os.path.join(stage, "sweep.png"), baseline=regular,
@@ -207,7 +308,7 @@ def simplify_sweep(args) -> None:
         extra = f" {r['psnr_unoptimized']:7.2f}" if args.optimize else ""
         print(f"{r['threshold']:9g} {r['nodes']:7d} {r['faces']:7d} {r['scalars']:8d} "
               f"{r['file_bytes']:9d} {r['file_bytes'] / r['nodes']:6.1f} {r['gmz_bytes']:8d} "
-              f"{r['psnr']:7.2f}{extra} {r['ssim']:7.4f} {r['seconds']:7.2f}")
+              f"{r['psnr']:7.2f}{extra} {_ssim_text(r['ssim'])} {r['seconds']:7.2f}")
     print(f"wrote {len(rows)} meshes, sweep.csv and sweep.png to {args.out_dir} "
           f"({time.perf_counter() - t0:.2f} s)")
 

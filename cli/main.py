@@ -30,14 +30,29 @@ def number(kind, lo=None, hi=None, lo_open=False):
             value = kind(text)
         except ValueError:
             raise argparse.ArgumentTypeError(f"expected {kind.__name__}, got {text!r}") from None
-        if value != value:
-            raise argparse.ArgumentTypeError("NaN is not allowed")
+        if value != value or value in (float("inf"), float("-inf")):
+            raise argparse.ArgumentTypeError(f"must be a finite number, got {text[:100]!r}")
         if lo is not None and (value < lo or (lo_open and value == lo)):
             raise argparse.ArgumentTypeError(f"must be {'>' if lo_open else '>='} {lo}, got {text}")
         if hi is not None and value > hi:
             raise argparse.ArgumentTypeError(f"must be <= {hi}, got {text}")
         return value
     return parse
+
+
+def memory_size(text):
+    """argparse type for a memory budget: ``512M``, ``1.5G``, ``800K``; a bare number is MiB."""
+    units = {"k": 2 ** 10, "m": 2 ** 20, "g": 2 ** 30, "t": 2 ** 40}
+    t = text.strip().lower().removesuffix("ib").removesuffix("b")
+    unit = units.get(t[-1:], None)
+    try:
+        value = float(t[:-1] if unit else t) * (unit or 2 ** 20)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a size such as 512M or 2G, got "
+                                         f"{text[:100]!r}") from None
+    if not (value == value and 2 ** 20 <= value <= 2 ** 50):
+        raise argparse.ArgumentTypeError(f"must be between 1M and 1024T, got {text[:100]!r}")
+    return int(value)
 
 
 def cmd_demo(args) -> None:
@@ -48,8 +63,11 @@ def cmd_demo(args) -> None:
         return
     from gradmesh.plots import plot_cmv_coordinates
 
-    t0 = time.perf_counter()
+    from .commands import _check_output
+
     args.output = args.output or "cmv_demo.png"
+    _check_output(args.output, (".png",), "demo output")
+    t0 = time.perf_counter()
     if not 0 <= args.vertex < len(DEMO_POLYGON):
         raise UsageError(f"--vertex must be in [0, {len(DEMO_POLYGON) - 1}], got {args.vertex}")
     stats = plot_cmv_coordinates(DEMO_POLYGON, args.vertex, args.output, resolution=args.resolution)
@@ -106,10 +124,12 @@ def add_vectorize_options(p) -> None:
                       help="regular grid cell size in pixels, 2..4096 (preset default)")
     size.add_argument("--grid", type=grid_spec, default=None, metavar="ROWSxCOLS",
                       help="regular grid of ROWS x COLS cells")
-    p.add_argument("--bits", type=int, choices=(8, 16), default=8, help="render bit depth (default 8)")
+    p.add_argument("--bits", type=int, choices=(8, 16, 32), default=None,
+                   help="render bit depth, 32 = float (default: the input's, as far as the "
+                        "format allows)")
     p.add_argument("--threshold", type=number(float, 0.0), default=None,
-                   help="simplify up to this cost (8-bit RMS units, >= 0; preset default); 0 keeps "
-                        "the regular mesh")
+                   help="simplify up to this cost (RMS in 1/255 of the image's range, >= 0; "
+                        "preset default); 0 keeps the regular mesh")
     p.add_argument("--no-refit", action="store_true", help="keep fitted node data after simplifying")
     p.add_argument("--exact", action="store_true", help=".gmz output: keep float64 values losslessly")
     p.add_argument("--optimize", type=number(int, 0, 1000), default=None, metavar="N",
@@ -119,6 +139,8 @@ def add_vectorize_options(p) -> None:
 def build_parser() -> Parser:
     p = Parser(prog="gradmesh", description="Raster image to adaptive gradient mesh and back.")
     p.add_argument("--version", action="version", version=f"gradmesh {gradmesh.__version__}")
+    p.add_argument("--debug", action="store_true",
+                   help="show the Python traceback of an unexpected error")
     sub = p.add_subparsers(dest="command", metavar="COMMAND", parser_class=Parser)
     d = sub.add_parser("demo", help="plot CMV coordinate functions over a non-convex polygon, or "
                                     "(demo deform) the MV vs CMV cage-network comparison")
@@ -139,6 +161,9 @@ def build_parser() -> Parser:
     v.add_argument("-o", "--output", required=True, help="output mesh (.json, or .gmz: compact)")
     add_vectorize_options(v)
     v.add_argument("--render", default=None, metavar="OUT.png", help="also render the mesh to OUT.png")
+    v.add_argument("--max-memory", type=memory_size, default=None, metavar="SIZE",
+                   help="refuse up front a fit estimated to need more memory, e.g. 2G "
+                        "(default: the machine's available memory)")
     v.set_defaults(func=commands.vectorize)
 
     b = sub.add_parser("batch", help="vectorize many images, locally or on a Dask cluster")
@@ -168,7 +193,8 @@ def build_parser() -> Parser:
                    help="strictly increasing costs, e.g. 1,2,4,8")
     s.add_argument("--out-dir", required=True, help="output directory (created if missing)")
     s.add_argument("--metric", choices=("rms", "max", "p95"), default="rms",
-                   help="cost of a face: RMS (default), max or 95th percentile error, 8-bit units")
+                   help="cost of a face: RMS (default), max or 95th percentile error, in 1/255 "
+                        "of the image's range")
     s.add_argument("--schedule", choices=("interleaved", "sequential"), default="interleaved",
                    help="one queue for removal and straightening (default) or removal first")
     # The default is gradmesh.simplify.DEFAULT_CAP (not imported here: it
@@ -182,6 +208,9 @@ def build_parser() -> Parser:
     s.add_argument("--exact", action="store_true", help="gmz: keep float64 values losslessly")
     s.add_argument("--optimize", type=number(int, 0, 1000), default=0, metavar="N",
                    help="N rounds of node position optimisation per result, 0..1000 (default 0)")
+    s.add_argument("--max-memory", type=memory_size, default=None, metavar="SIZE",
+                   help="refuse up front a sweep estimated to need more memory, e.g. 2G "
+                        "(default: the machine's available memory)")
     s.set_defaults(func=commands.simplify_sweep)
 
     df = sub.add_parser("deform", help="warp an image or a mesh with a cage")
@@ -209,7 +238,11 @@ def build_parser() -> Parser:
                     help="output pixels per mesh pixel, (0, 64] (default 1)")
     sc.add_argument("--width", type=number(int, 1, 65536), default=None, help="output width in pixels")
     r.add_argument("--wireframe", action="store_true", help="overlay face edges and nodes")
-    r.add_argument("--bits", type=int, choices=(8, 16), default=8, help="PNG bit depth (default 8)")
+    r.add_argument("--bits", type=int, choices=(8, 16, 32), default=None,
+                   help="bit depth, 32 = float (default: 32 for .exr and .tif, 8 for .png)")
+    r.add_argument("--max-memory", type=memory_size, default=None, metavar="SIZE",
+                   help="working memory budget, e.g. 512M or 2G (default 1G); bigger outputs "
+                        "are made in strips, and a render that cannot fit is refused")
     r.set_defaults(func=commands.rasterize)
 
     e = sub.add_parser("export", help="write a mesh as vector PDF or SVG 2 (mesh gradients)")
@@ -226,20 +259,53 @@ def build_parser() -> Parser:
 
 def main(argv=None) -> int:
     parser = build_parser()
+    argv = sys.argv[1:] if argv is None else list(argv)
+    debug = "--debug" in argv
     try:
         args = parser.parse_args(argv)
         if args.command is None:
-            parser.print_help()
-            return 0
+            print(parser.format_usage().strip(), file=sys.stderr)
+            return _fail(2, "no command given (gradmesh --help lists them)")
         code = args.func(args)
     except (UsageError, ValueError, OSError) as exc:
-        msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-        print(f"gradmesh: error: {msg}", file=sys.stderr)
-        return 2
+        if debug:
+            raise
+        return _fail(2, one_line(exc))
+    except MemoryError:
+        if debug:
+            raise
+        return _fail(2, "out of memory; try a smaller output or --max-memory")
+    except RecursionError:
+        if debug:
+            raise
+        return _fail(2, "input nested too deeply")
     except KeyboardInterrupt:
         print("gradmesh: interrupted", file=sys.stderr)
         return 130
+    except Exception as exc:  # noqa: BLE001 -- the last line of defence: never a traceback
+        if debug:
+            raise
+        print(f"gradmesh: internal error: {type(exc).__name__}: {one_line(exc)} "
+              "(rerun with --debug for the traceback)", file=sys.stderr)
+        return 1
     return code or 0
+
+
+# Longest error message printed, in characters (quoted input is already
+# cut to about 100 where it is quoted; this catches anything else).
+MESSAGE_LIMIT = 400
+
+
+def one_line(exc: BaseException) -> str:
+    """The first line of an exception's message, at most MESSAGE_LIMIT characters."""
+    text = str(exc)
+    msg = text.splitlines()[0] if text.strip() else type(exc).__name__
+    return msg if len(msg) <= MESSAGE_LIMIT else msg[:MESSAGE_LIMIT] + "..."
+
+
+def _fail(code: int, message: str) -> int:
+    print(f"gradmesh: error: {message}", file=sys.stderr)
+    return code
 
 
 if __name__ == "__main__":

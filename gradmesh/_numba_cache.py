@@ -41,3 +41,15 @@ def refresh(package_dir: str) -> None:
         except OSError:
             # A read-only install: numba then caches elsewhere or not at all.
             pass
+
+
+def cold(package_dir: str, modules) -> bool:
+    """Whether any of the kernel ``modules`` (paths relative to the package,
+    without ``.py``, e.g. ``"_raster_kernels"``) has nothing compiled in its
+    cache yet, so its first use will compile for a while."""
+    for mod in modules:
+        head, name = os.path.split(mod)
+        cache = os.path.join(package_dir, head, "__pycache__")
+        if not glob.glob(os.path.join(cache, f"{name}.*.nbi")):
+            return True
+    return False

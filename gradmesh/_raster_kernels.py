@@ -11,7 +11,7 @@ import numpy as np
 from numba import njit, prange
 
 from .coords._cmv_kernels import cmv_node_weights_block, edge_frames
-from ._scan import polygon_spans, span_capacity
+from ._scan import face_rows, polygon_spans_rows
 from .coords._polygon_kernels import (mean_value_point, wachspress_corners,
                                       wachspress_point)
 
@@ -109,23 +109,29 @@ def _flush(kind, poly, tau, nrm, elen, wcor, nodes, colors, gradients, px, py, p
 
 @njit(cache=True, error_model="numpy", parallel=True)
 def render_kernel(corners, offsets, nodes, tau, nrm, elen, wcor, colors, gradients, sx, sy, kind,
-                  height, width, out):
-    """Interpolate the pixels of ``out (height * width, k)`` face by face.
+                  row0, row1, width, out):
+    """Interpolate the pixels of rows ``[row0, row1)`` into ``out ((row1 - row0) * width, k)``.
 
     ``colors (N, k)``, ``gradients (N, k, 2)``.  Each face's pixels come from
     the same scanline rule as the face map, so faces write disjoint pixels
-    and run in parallel; the face's arrays are sliced once per face, and its
+    and run in parallel; faces outside the strip are skipped before any
+    allocation, the others' arrays are sliced once per face, and their
     pixels go to the batched kernel CHUNK at a time.  Pixels of no face are
-    left as they are.
+    left as they are.  A strip's pixels are bit-identical to the same rows
+    of a whole-image render.
     """
     for f in prange(offsets.shape[0] - 1):
         lo, hi = offsets[f], offsets[f + 1]
         n = hi - lo
         poly = corners[lo:hi]
-        ftau, fnrm, felen, fwcor, fnodes = tau[lo:hi], nrm[lo:hi], elen[lo:hi], wcor[lo:hi], nodes[lo:hi]
         ys = poly[:, 1].copy()
-        spans = np.empty((span_capacity(ys, n, sy), 3), np.int64)
-        ns = polygon_spans(poly[:, 0].copy(), ys, sx, sy, height, width, spans)
+        r0, r1 = face_rows(ys, sy, row0, row1)
+        if r1 <= r0:
+            continue
+        ftau, fnrm, felen = tau[lo:hi], nrm[lo:hi], elen[lo:hi]
+        fwcor, fnodes = wcor[lo:hi], nodes[lo:hi]
+        spans = np.empty(((r1 - r0) * (n // 2 + 1), 3), np.int64)
+        ns = polygon_spans_rows(poly[:, 0].copy(), ys, sx, sy, row0, row1, width, spans)
         scratch = make_scratch(n)
         px = np.empty(CHUNK)
         py = np.empty(CHUNK)
@@ -139,7 +145,7 @@ def render_kernel(corners, offsets, nodes, tau, nrm, elen, wcor, colors, gradien
             for col in range(spans[q, 1], spans[q, 2]):
                 px[m] = (col + 0.5) / sx
                 py[m] = y
-                pix[m] = r * width + col
+                pix[m] = (r - row0) * width + col
                 m += 1
                 if m == CHUNK:
                     _flush(kind, poly, ftau, fnrm, felen, fwcor, fnodes, colors, gradients, px, py,

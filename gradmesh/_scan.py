@@ -45,11 +45,25 @@ def polygon_spans(xs, ys, sx, sy, height, width, out):
     int
         Number of spans written.
     """
+    return polygon_spans_rows(xs, ys, sx, sy, 0, height, width, out)
+
+
+@njit(cache=True, error_model="numpy")
+def face_rows(ys, sy, row0, row1):
+    """Output rows ``[r0, r1)`` of a polygon's pixel centres, clipped to ``[row0, row1)``."""
+    r0 = max(row0, int(np.ceil(ys.min() * sy - 0.5)))
+    r1 = min(row1, int(np.ceil(ys.max() * sy - 0.5)))
+    return r0, r1
+
+
+@njit(cache=True, error_model="numpy")
+def polygon_spans_rows(xs, ys, sx, sy, row0, row1, width, out):
+    """:func:`polygon_spans` for the output rows ``[row0, row1)`` only (a strip).
+
+    Capacity of ``out``: ``(r1 - r0) * (n // 2 + 1)`` with ``face_rows``.
+    """
     n = xs.shape[0]
-    ymin = ys.min() * sy
-    ymax = ys.max() * sy
-    r0 = max(0, int(np.ceil(ymin - 0.5)))
-    r1 = min(height, int(np.ceil(ymax - 0.5)))
+    r0, r1 = face_rows(ys, sy, row0, row1)
     xc = np.empty(n)
     k = 0
     for r in range(r0, r1):

@@ -26,7 +26,9 @@ write_image
 
 from __future__ import annotations
 
+import contextlib
 import os
+from collections.abc import Iterator
 from dataclasses import dataclass
 
 import numpy as np
@@ -34,7 +36,7 @@ import OpenImageIO as oiio
 
 from ._atomic import atomic_path
 
-__all__ = ["Image", "read_image", "write_image", "CHANNEL_NAMES"]
+__all__ = ["Image", "read_image", "write_image", "open_image", "ImageWriter", "CHANNEL_NAMES"]
 
 #: Channel names for each supported channel count ``k``.
 CHANNEL_NAMES: dict[int, tuple[str, ...]] = {
@@ -205,22 +207,107 @@ def _output_type(path: str, bits: int) -> tuple[str, np.dtype, float | None]:
             32: ("float", np.float32, None)}[bits]
 
 
-def _write_oiio(tmp: str, data: np.ndarray, spec: oiio.ImageSpec, path: str) -> None:
-    """Write ``data`` to the file ``tmp``, naming ``path`` in errors.
+def check_output_type(path: str | os.PathLike, bits: int) -> None:
+    """Raise the ValueError :func:`write_image` would for ``path``'s extension and ``bits``."""
+    _output_type(os.fspath(path), bits)
 
-    The format is chosen from ``tmp``'s extension, which is ``path``'s.
+
+def _encode(arr: np.ndarray, dtype, maxval: float | None, path: str) -> np.ndarray:
+    """Float pixels as the file's samples: clipped and rounded integers, or float32."""
+    if maxval is None:
+        with np.errstate(over="ignore"):  # reported just below, with the file name
+            data = arr.astype(dtype)
+        if not np.isfinite(data).all():
+            raise ValueError(f"cannot write image {path!r}: values overflow float32")
+        return data
+    return np.round(np.clip(arr, 0.0, 1.0) * maxval).astype(dtype)
+
+
+class ImageWriter:
+    """An image file being written strip by strip, top to bottom (see :func:`open_image`).
+
+    Attributes
+    ----------
+    height, width, k : int
+    rows_written : int
     """
-    out = oiio.ImageOutput.create(tmp)
-    if out is None:
-        raise ValueError(f"cannot write image {path!r}: {_one_line(oiio.geterror())}")
-    ok = False
-    try:
-        ok = out.open(tmp, spec) and out.write_image(data)
-    finally:
-        # close() flushes; its failure is as bad as a failed write.
-        ok = out.close() and ok
-    if not ok:
-        raise ValueError(f"cannot write image {path!r}: {_one_line(out.geterror())}")
+
+    def __init__(self, out, path: str, height: int, width: int, k: int, dtype, maxval):
+        self._out, self._path, self._dtype, self._maxval = out, path, dtype, maxval
+        self.height, self.width, self.k = height, width, k
+        self.rows_written = 0
+
+    def write(self, pixels) -> None:
+        """Write the next rows: ``pixels (rows, width, k)`` float, as for :func:`write_image`."""
+        arr = _as_pixels(pixels)
+        rows = arr.shape[0]
+        if arr.shape[1:] != (self.width, self.k) or self.rows_written + rows > self.height:
+            raise ValueError(f"cannot write image {self._path!r}: rows of shape {arr.shape} do "
+                             f"not fit a {self.width}x{self.height} image with {self.k} channels "
+                             f"after {self.rows_written} rows")
+        data = np.ascontiguousarray(_encode(arr, self._dtype, self._maxval, self._path))
+        y = self.rows_written
+        if not self._out.write_scanlines(y, y + rows, 0, data):
+            raise ValueError(f"cannot write image {self._path!r}: "
+                             f"{_one_line(self._out.geterror())}")
+        self.rows_written += rows
+
+
+@contextlib.contextmanager
+def open_image(path: str | os.PathLike, height: int, width: int, k: int,
+               bits: int = 8) -> Iterator[ImageWriter]:
+    """Write an image progressively, strip by strip, atomically.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        Destination, as for :func:`write_image`.
+    height, width, k : int
+        Image size and channel count (1..4, named as in :data:`CHANNEL_NAMES`).
+    bits : {8, 16, 32}, optional
+        As for :func:`write_image`.
+
+    Yields
+    ------
+    ImageWriter
+        Call ``write(rows)`` until all ``height`` rows are written.  Only the
+        current strip is in memory, so the file may be far larger than RAM.
+
+    Raises
+    ------
+    ValueError
+        As :func:`write_image`, and if the block ends before every row is
+        written; then, as on any exception, no file is left behind.
+    """
+    path = os.fspath(path)
+    file_type, dtype, maxval = _output_type(path, bits)
+    if k not in CHANNEL_NAMES or height < 1 or width < 1:
+        raise ValueError(f"cannot write image {path!r}: bad size {width}x{height}x{k}")
+    spec = oiio.ImageSpec(width, height, k, file_type)
+    spec.channelnames = CHANNEL_NAMES[k]
+    spec.alpha_channel = k - 1 if CHANNEL_NAMES[k][-1] == "A" else -1
+    spec.attribute(_UNASSOCIATED, 1)
+    spec.attribute("DateTime", "")
+    with atomic_path(path) as tmp:
+        out = oiio.ImageOutput.create(tmp)
+        if out is None:
+            raise ValueError(f"cannot write image {path!r}: {_one_line(oiio.geterror())}")
+        if not out.open(tmp, spec):
+            raise ValueError(f"cannot write image {path!r}: {_one_line(out.geterror())}")
+        closed = False
+        try:
+            writer = ImageWriter(out, path, height, width, k, dtype, maxval)
+            yield writer
+            if writer.rows_written != height:
+                raise ValueError(f"cannot write image {path!r}: {writer.rows_written} of "
+                                 f"{height} rows written")
+            closed = True
+            # close() flushes; its failure is as bad as a failed write.
+            if not out.close():
+                raise ValueError(f"cannot write image {path!r}: {_one_line(out.geterror())}")
+        finally:
+            if not closed:
+                out.close()
 
 
 def write_image(path: str | os.PathLike, pixels, bits: int = 8) -> None:
@@ -256,22 +343,6 @@ def write_image(path: str | os.PathLike, pixels, bits: int = 8) -> None:
     attribute that the TIFF and EXR writers otherwise fill with the current
     time is explicitly left empty, and no other varying metadata is written.
     """
-    path = os.fspath(path)
     arr = _as_pixels(pixels)
-    file_type, dtype, maxval = _output_type(path, bits)
-    if maxval is None:
-        with np.errstate(over="ignore"):  # reported just below, with the file name
-            data = arr.astype(dtype)
-        if not np.isfinite(data).all():
-            raise ValueError(f"cannot write image {path!r}: values overflow float32")
-    else:
-        data = np.round(np.clip(arr, 0.0, 1.0) * maxval).astype(dtype)
-
-    height, width, k = data.shape
-    spec = oiio.ImageSpec(width, height, k, file_type)
-    spec.channelnames = CHANNEL_NAMES[k]
-    spec.alpha_channel = k - 1 if CHANNEL_NAMES[k][-1] == "A" else -1
-    spec.attribute(_UNASSOCIATED, 1)
-    spec.attribute("DateTime", "")
-    with atomic_path(path) as tmp:
-        _write_oiio(tmp, np.ascontiguousarray(data), spec, path)
+    with open_image(path, arr.shape[0], arr.shape[1], arr.shape[2], bits) as out:
+        out.write(arr)

@@ -32,6 +32,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from ._atomic import atomic_write
+from ._text import quote
 
 __all__ = ["GradientMesh", "INTERPOLANTS", "FORMAT", "VERSION", "MESH_EXTENSIONS", "load_mesh",
            "save_mesh"]
@@ -50,6 +51,16 @@ AREA_RTOL = 1e-9
 TJUNCTION_RTOL = 1e-9
 # JSON true/false (and numpy's bool) are not numbers in the file format.
 _BOOL_TYPES = frozenset({bool, np.bool_})
+# Largest colour, and largest colour change of a gradient across the image,
+# that a file may hold: renders add such terms with weights of order one
+# (colours) or the face size (gradients), and must stay far from float32's
+# 3.4e38, where EXR output and the fitter's squares overflow.
+MAX_MAGNITUDE = 1e30
+# Largest image side: 2**31 - 1 pixels, the limit of PNG, TIFF and EXR.
+MAX_SIDE = 2 ** 31 - 1
+# Deepest JSON nesting a mesh file may have (it needs 4: gradients); deeper
+# documents are refused before parsing, which would recurse once per level.
+MAX_DEPTH = 32
 
 
 def _as_float_array(value, name: str) -> np.ndarray:
@@ -111,13 +122,14 @@ def _as_face(value, i: int) -> np.ndarray:
     arr = np.array(value)
     if (arr.ndim != 1 or (arr.size and arr.dtype.kind not in "iu")
             or (not isinstance(value, np.ndarray) and not _BOOL_TYPES.isdisjoint(map(type, value)))):
-        raise ValueError(f"face {i}: expected a list of integer node indices, got {value!r}")
+        raise ValueError(f"face {i}: expected a list of integer node indices, got "
+                         f"{quote(value)}")
     return arr.astype(np.int64)
 
 
 def _as_int(value, name: str) -> int:
     if isinstance(value, bool) or not isinstance(value, numbers.Integral):
-        raise ValueError(f"{name} must be an integer, got {value!r}")
+        raise ValueError(f"{name} must be an integer, got {quote(value)}")
     return int(value)
 
 
@@ -206,7 +218,7 @@ class GradientMesh:
                  channels: Sequence[str], colors=None, gradients=None,
                  interpolant: str = "cmv"):
         if isinstance(channels, str):
-            raise ValueError(f"channels must be a sequence of names, got {channels!r}")
+            raise ValueError(f"channels must be a sequence of names, got {quote(channels)}")
         if isinstance(faces, (str, bytes)) or not isinstance(faces, (Sequence, np.ndarray)):
             raise ValueError("faces must be a list of node index lists, got "
                              f"{type(faces).__name__}")
@@ -340,6 +352,7 @@ class GradientMesh:
         """
         self._validate_header()
         self._validate_arrays()
+        self._validate_magnitudes()
         flat, offsets = self._validate_face_lists()
         areas = self._validate_face_shapes(flat, offsets)
         self._validate_edges(flat, offsets)
@@ -352,13 +365,14 @@ class GradientMesh:
         for name in ("width", "height"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < 1:
-                raise ValueError(f"{name} must be a positive integer, got {value!r}")
+                raise ValueError(f"{name} must be a positive integer, got {quote(value)}")
         if (not self.channels or not all(isinstance(c, str) and c for c in self.channels)
                 or len(set(self.channels)) != len(self.channels)):
-            raise ValueError(f"channels must be distinct non-empty names, got {self.channels!r}")
+            raise ValueError("channels must be distinct non-empty names, got "
+                             f"{quote(self.channels)}")
         if self.interpolant not in INTERPOLANTS:
             raise ValueError(f"interpolant must be one of {INTERPOLANTS}, got "
-                             f"{self.interpolant!r}")
+                             f"{quote(self.interpolant)}")
 
     def _validate_arrays(self) -> None:
         k = self.n_channels
@@ -380,6 +394,23 @@ class GradientMesh:
         if bad is not None:
             raise ValueError(f"node {bad} at {tuple(self.positions[bad].tolist())} lies outside "
                              f"the image [0, {self.width}] x [0, {self.height}]")
+
+    def _validate_magnitudes(self) -> None:
+        """Sizes and values a render can handle without overflow (see :data:`MAX_MAGNITUDE`)."""
+        for name in ("width", "height"):
+            if getattr(self, name) > MAX_SIDE:
+                raise ValueError(f"{name} {getattr(self, name)} is larger than {MAX_SIDE}")
+        span = float(max(self.width, self.height))
+        # Limits divided by the span, not values multiplied: 1e308 * W overflows.
+        for name, arr, limit, what in (
+                ("colors", self.colors, MAX_MAGNITUDE, f"{MAX_MAGNITUDE:g}"),
+                ("gradients", self.gradients, MAX_MAGNITUDE / span,
+                 f"{MAX_MAGNITUDE:g} / max(width, height) = {MAX_MAGNITUDE / span:.3g}")):
+            big = np.abs(arr).reshape(len(arr), -1).max(axis=1, initial=0.0)
+            bad = _first(big > limit)
+            if bad is not None:
+                raise ValueError(f"{name}: node {bad} has a value of magnitude "
+                                 f"{float(big[bad]):.3g}, over {what}: rendering would overflow")
 
     def _validate_face_lists(self) -> tuple[np.ndarray, np.ndarray]:
         """Index-level checks; return the flat face array and offsets."""
@@ -571,12 +602,12 @@ class GradientMesh:
             raise ValueError(f"missing keys {missing}")
         unknown = sorted(set(data) - set(_KEYS))
         if unknown:
-            raise ValueError(f"unknown keys {unknown}")
+            raise ValueError(f"unknown keys {quote(unknown)}")
         if data["format"] != FORMAT:
-            raise ValueError(f"format is {data['format']!r}, expected {FORMAT!r}")
+            raise ValueError(f"format is {quote(data['format'])}, expected {FORMAT!r}")
         version = data["version"]
         if type(version) is not int or version != VERSION:
-            raise ValueError(f"unsupported version {version!r}; this reader knows version "
+            raise ValueError(f"unsupported version {quote(version)}; this reader knows version "
                              f"{VERSION}")
         # Lists, as JSON gives them; in particular not null, which the
         # constructor would take as "all zeros" for colors and gradients.
@@ -622,13 +653,33 @@ class GradientMesh:
         path = os.fspath(path)
         try:
             with open(path, encoding="utf-8") as f:
-                data = json.load(f, object_pairs_hook=_no_duplicate_keys)
+                text = f.read()
+            _check_depth(text)
+            data = json.loads(text, object_pairs_hook=_no_duplicate_keys)
             return cls.from_dict(data)
         except json.JSONDecodeError as exc:
             reason = f"not valid JSON: {exc}"
+        except RecursionError:  # a safety net: _check_depth should have refused the file
+            reason = "JSON nested too deeply"
         except (OSError, UnicodeDecodeError, ValueError) as exc:
             reason = str(exc)
         raise ValueError(f"cannot load gradient mesh {path!r}: {reason}") from None
+
+
+def _check_depth(text: str) -> None:
+    """Refuse JSON nested deeper than :data:`MAX_DEPTH` without parsing it.
+
+    Strings are blanked first (brackets in them do not count), then the
+    depth is the running count of opening minus closing brackets.
+    """
+    import re
+
+    bare = re.sub(r'"(?:[^"\\]|\\.)*"', '""', text).encode("utf-8", "replace")
+    codes = np.frombuffer(bare, np.uint8)
+    step = (np.isin(codes, (ord("["), ord("{"))).astype(np.int64)
+            - np.isin(codes, (ord("]"), ord("}"))))
+    if codes.size and np.cumsum(step).max() > MAX_DEPTH:
+        raise ValueError(f"JSON nested deeper than {MAX_DEPTH} levels; a mesh file needs 4")
 
 
 def _no_duplicate_keys(pairs: list) -> dict:
@@ -636,7 +687,7 @@ def _no_duplicate_keys(pairs: list) -> dict:
     data = dict(pairs)
     if len(data) != len(pairs):
         keys = [k for k, _ in pairs]
-        raise ValueError(f"repeated keys {sorted({k for k in keys if keys.count(k) > 1})}")
+        raise ValueError(f"repeated keys {quote(sorted({k for k in keys if keys.count(k) > 1}))}")
     return data
 
 

@@ -73,17 +73,28 @@ def rms255(a, b) -> float:
     return 255.0 * math.sqrt(_mse(a, b))
 
 
-def ssim(a, b) -> float:
-    """Mean structural similarity of [0, 1] images (scikit-image, ``data_range=1``).
+#: Smallest image side SSIM is defined for (scikit-image's default 7 x 7 window).
+SSIM_MIN_SIDE = 7
+
+
+def ssim(a, b, data_range: float = 1.0) -> float:
+    """Mean structural similarity (scikit-image) of images with values over ``data_range``.
 
     ``(H, W, k)`` arrays are compared per channel (``channel_axis=-1``) and
-    the channel values averaged; ``(H, W)`` arrays as one channel.  Images
-    need at least 7 pixels per side (the default window).
+    the channel values averaged; ``(H, W)`` arrays as one channel.
+
+    Raises
+    ------
+    ValueError
+        If a side is shorter than :data:`SSIM_MIN_SIDE` (the default window).
     """
     from skimage.metrics import structural_similarity
 
     a, b = _pair(a, b)
-    return float(structural_similarity(a, b, data_range=1.0,
+    if min(a.shape[:2]) < SSIM_MIN_SIDE:
+        raise ValueError(f"SSIM needs images of at least {SSIM_MIN_SIDE} x {SSIM_MIN_SIDE} "
+                         f"pixels, got {a.shape[1]} x {a.shape[0]}")
+    return float(structural_similarity(a, b, data_range=float(data_range),
                                        channel_axis=-1 if a.ndim == 3 else None))
 
 

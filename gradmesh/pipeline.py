@@ -47,8 +47,8 @@ class VectorizeOptions:
     cell : float
         Regular grid cell size in pixels, 2..4096 (ignored when ``grid`` is set).
     threshold : float
-        Simplify up to this cost (8-bit RMS units, finite, >= 0); 0 keeps the
-        regular mesh.
+        Simplify up to this cost (RMS in 1/255 of the image's range, see
+        :func:`value_scale`; finite, >= 0); 0 keeps the regular mesh.
     grid : (int, int) or None
         ``(rows, cols)`` of cells, overriding ``cell``.
     refit : bool
@@ -56,8 +56,12 @@ class VectorizeOptions:
     render : str or None
         Also produce the rendered image, in the format of this file extension:
         ``".png"``, ``".tif"``, ``".tiff"`` or ``".exr"``.
-    bits : {8, 16}
-        Bit depth of a rendered PNG or TIFF (EXR is float).
+    bits : {8, 16, 32} or None
+        Bit depth of the rendered image (32 = float); None: the input's, as
+        far as the format allows (PNG at most 16, EXR always float).
+    max_memory : int or None
+        Refuse, before fitting, a fit estimated to need more bytes
+        (:mod:`gradmesh._memory`); None: the memory available.
     mesh_format : {"json", "gmz"}
         The mesh file's format (see ``docs/mesh-format.md``).
     exact : bool
@@ -72,7 +76,8 @@ class VectorizeOptions:
     grid: tuple[int, int] | None = None
     refit: bool = True
     render: str | None = None
-    bits: int = 8
+    bits: int | None = None
+    max_memory: int | None = None
     mesh_format: str = "json"
     exact: bool = False
     optimize: int = 0
@@ -91,8 +96,8 @@ class VectorizeOptions:
             raise ValueError(f"grid must be (rows, cols) with both >= 1, got {self.grid}")
         if self.render not in (None, ".png", ".tif", ".tiff", ".exr"):
             raise ValueError(f"render must be .png, .tif, .tiff or .exr, got {self.render!r}")
-        if self.bits not in (8, 16):
-            raise ValueError(f"bits must be 8 or 16, got {self.bits}")
+        if self.bits not in (None, 8, 16, 32):
+            raise ValueError(f"bits must be 8, 16, 32 or None (the input's), got {self.bits}")
         if not (isinstance(self.optimize, int) and 0 <= self.optimize <= 1000):
             raise ValueError(f"optimize must be a number of rounds in 0..1000, got {self.optimize}")
         if self.mesh_format not in ("json", "gmz"):
@@ -150,12 +155,98 @@ def write_outputs(result: Vectorized, mesh_path: str, render_path: str | None = 
 
 
 def write_render(path: str, img, bits: int) -> None:
-    """Write a rendering (float, any range) clipped to [0, 1], atomically."""
-    import numpy as np
-
+    """Write a rendering atomically: 8/16-bit clipped to [0, 1], float (32) as is."""
     from .io import write_image
 
-    write_image(path, np.clip(img, 0.0, 1.0), bits=bits)
+    write_image(path, img, bits=bits)
+
+
+def value_scale(image) -> float:
+    """The unit of costs and thresholds, times 255: 1 for integer images, for
+    float ones the range between the 0.1th and 99.9th percentile of the samples
+    (1 if that is 0), so presets mean the same on linear EXRs."""
+    import numpy as np
+
+    if image.bits != 32:
+        return 1.0
+    lo, hi = np.percentile(image.pixels, [0.1, 99.9])
+    return float(hi - lo) if hi > lo else 1.0
+
+
+def describe(image, scale: float) -> str:
+    h, w, k = image.pixels.shape
+    text = (f"{image.path}: {w}x{h}, {k} channel{'s' * (k > 1)} ({', '.join(image.channels)}), "
+            f"{'float' if image.bits == 32 else str(image.bits) + '-bit'}")
+    if image.bits == 32:
+        text += (f", values in [{float(image.pixels.min()):.4g}, {float(image.pixels.max()):.4g}]"
+                 f"; costs in units of {scale:.4g}/255 (0.1-99.9th percentile range / 255)")
+    return text
+
+
+class StageBar:
+    """A tqdm bar fed by the fitter's ``progress(stage, fraction)`` callback.
+
+    ``n`` is the percentage done over all ``parts`` (fits), whether or not
+    the bar is shown (tqdm hides it when stderr is not a terminal).
+    """
+
+    # Share of a fit's time: assembling the normal equations, then solving.
+    SHARE = {"assemble": (0.0, 0.7), "solve": (0.7, 0.3)}
+
+    def __init__(self, desc: str, parts: int = 1):
+        from tqdm import tqdm
+
+        self.bar = tqdm(total=100 * parts, desc=desc, unit="%", delay=1.0, leave=False,
+                        disable=None, bar_format="{desc}: {percentage:3.0f}%|{bar}| "
+                                                 "[{elapsed}<{remaining}]")
+        self.part = 0
+        self.n = 0.0
+
+    def __call__(self, stage: str, fraction: float) -> None:
+        start, share = self.SHARE.get(stage, (0.0, 0.0))
+        target = 100 * (self.part + start + share * min(1.0, fraction))
+        if target > self.n:
+            self.bar.update(target - self.n)
+            self.n = target
+
+    def next_part(self) -> None:
+        self.part += 1
+
+    def close(self) -> None:
+        self.bar.close()
+
+
+def simplify_refit(mesh, image, thresholds, refit, progress=True, **options):
+    """Simplify ``image`` (an :class:`gradmesh.io.Image`), then refit each result with a bar."""
+    import time as _time
+
+    from gradmesh.fit import fit_mesh
+    from gradmesh.simplify import simplify
+
+    snaps = simplify(mesh, image.pixels, thresholds, refit=False, progress=progress, **options)
+    if refit:
+        bar = StageBar("refit", len(snaps)) if progress else (lambda stage, fraction: None)
+        extra = 0.0
+        try:
+            for s in snaps:
+                t = _time.perf_counter()
+                s.mesh = fit_mesh(s.mesh, image.pixels, progress=bar)
+                extra += _time.perf_counter() - t
+                s.seconds += extra
+                if progress:
+                    bar.next_part()
+        finally:
+            if progress:
+                bar.close()
+    return snaps
+
+
+def default_bits(path: str, source_bits: int) -> int:
+    """The source's depth as far as the format allows: EXR float, PNG at most 16."""
+    ext = os.path.splitext(path)[1].lower()
+    if ext == ".exr":
+        return 32
+    return min(source_bits, 16) if ext == ".png" else source_bits
 
 
 def _file_bytes(write: Callable[[str], None], suffix: str) -> bytes:
@@ -197,20 +288,32 @@ def vectorize_image(path: str | os.PathLike, options: VectorizeOptions, *,
     from .io import read_image
     from .metrics import baseline_raster, psnr
     from .raster import render
-    from .simplify import simplify
 
     log = log or (lambda line: None)
     t0 = time.perf_counter()
     image = read_image(path)
     h, w, k = image.pixels.shape
-    log(f"{os.fspath(path)}: {w}x{h}, {k} channel{'s' * (k > 1)} ({', '.join(image.channels)}), "
-        f"{image.bits}-bit")
-    mesh = fit_regular(image.pixels, cell=options.cell, grid=options.grid, channels=image.channels)
+    scale = value_scale(image)
+    log(describe(image, scale))
+    from ._memory import check, fit_bytes
+    from .fit import grid_shape
+
+    rows, cols = grid_shape(h, w, options.cell, options.grid)
+    nodes = (rows + 1) * (cols + 1)
+    check(fit_bytes(h, w, k, nodes), options.max_memory,
+          f"fitting {nodes} nodes to a {w}x{h} image")
+    bar = StageBar("fit") if progress else None
+    try:
+        mesh = fit_regular(image.pixels, cell=options.cell, grid=options.grid,
+                           channels=image.channels, progress=bar)
+    finally:
+        if bar is not None:
+            bar.close()
     log(f"regular mesh: {mesh.n_nodes} nodes, {mesh.n_faces} faces "
         f"({time.perf_counter() - t0:.2f} s)")
     if options.threshold > 0:
-        mesh = simplify(mesh, image.pixels, options.threshold, refit=options.refit,
-                        progress=progress)[0].mesh
+        mesh = simplify_refit(mesh, image, options.threshold * scale, options.refit,
+                              progress=progress)[0].mesh
     if options.optimize:
         from .metrics import rms255
         from .optimize import optimize_positions
@@ -233,9 +336,12 @@ def vectorize_image(path: str | os.PathLike, options: VectorizeOptions, *,
         mesh_bytes = mesh.to_json_text().encode()
     render_bytes = None
     if options.render:
-        render_bytes = _file_bytes(lambda p: write_render(p, img, options.bits), options.render)
+        bits = options.bits if options.bits is not None else default_bits(options.render,
+                                                                           image.bits)
+        render_bytes = _file_bytes(lambda p: write_render(p, img, bits), options.render)
     return Vectorized(
         width=w, height=h, channels=image.channels, bits=image.bits, nodes=mesh.n_nodes,
-        faces=mesh.n_faces, scalars=mesh.n_scalars, psnr=psnr(img, image.pixels),
-        baseline_psnr=psnr(baseline_raster(image.pixels, 3 * mesh.n_nodes), image.pixels),
+        faces=mesh.n_faces, scalars=mesh.n_scalars, psnr=psnr(img, image.pixels, peak=scale),
+        baseline_psnr=psnr(baseline_raster(image.pixels, 3 * mesh.n_nodes), image.pixels,
+                           peak=scale),
         seconds=time.perf_counter() - t0, mesh_bytes=mesh_bytes, render_bytes=render_bytes)

@@ -178,14 +178,14 @@ def test_write_rejects_float32_overflow(tmp_path):
 
 @pytest.mark.parametrize("exc", [KeyboardInterrupt, OSError])
 def test_failed_write_leaves_no_file(tmp_path, monkeypatch, exc):
-    real = gio._write_oiio
+    real = gio.ImageWriter.write
 
-    def write_then_fail(tmp, *args):
-        real(tmp, *args)
-        assert os.path.getsize(tmp) > 0   # the temporary file really was written
+    def write_then_fail(self, pixels):
+        real(self, pixels)
+        assert len(os.listdir(tmp_path)) == 1   # the temporary file really exists
         raise exc("interrupted")
 
-    monkeypatch.setattr(gio, "_write_oiio", write_then_fail)
+    monkeypatch.setattr(gio.ImageWriter, "write", write_then_fail)
     with pytest.raises(exc):
         write_image(tmp_path / "new.png", np.zeros((3, 3, 3)))
     assert list(tmp_path.iterdir()) == []
@@ -199,7 +199,7 @@ def test_failed_write_keeps_old_file(tmp_path, monkeypatch):
     def fail(*args):
         raise ValueError("disk full")
 
-    monkeypatch.setattr(gio, "_write_oiio", fail)
+    monkeypatch.setattr(gio.ImageWriter, "write", fail)
     with pytest.raises(ValueError, match="disk full"):
         write_image(path, np.zeros((3, 3, 3)))
     assert path.read_bytes() == before
