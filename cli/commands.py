@@ -166,7 +166,7 @@ def rasterize(args) -> None:
     from gradmesh.mesh import load_mesh
     from gradmesh.raster import DEFAULT_MAX_MEMORY, render_to_file
 
-    check_output(args.output, _IMAGE_EXTS, "output")
+    _check_output(args.output, _IMAGE_EXTS, "output")
     bits = args.bits if args.bits is not None else (8 if args.output.lower().endswith(".png")
                                                     else 32)
     _check_render_output(args.output, bits)

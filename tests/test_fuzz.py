@@ -170,3 +170,22 @@ def test_cli_parser_every_option_with_every_odd_value():
         for opt in OPTIONS:
             for value in VALUES:
                 _check_parse(base + [opt, value])
+
+
+@FUZZ
+@given(flips=st.lists(st.tuples(st.integers(0, 10 ** 6), st.integers(1, 255)), min_size=1,
+                      max_size=4), cut=st.integers(0, 10 ** 6))
+def test_gmz_loader_on_corrupted_files(tmp_path_factory, flips, cut):
+    from gradmesh.mesh import load_mesh, save_mesh
+
+    d = tmp_path_factory.mktemp("g")
+    good = GradientMesh.from_dict(VALID)
+    save_mesh(good, str(d / "m.gmz"))
+    data = bytearray((d / "m.gmz").read_bytes())
+    for where, xor in flips:
+        data[where % len(data)] ^= xor
+    (d / "bad.gmz").write_bytes(bytes(data[:max(1, cut % (len(data) + 1))]))
+    try:
+        load_mesh(str(d / "bad.gmz")).validate()
+    except ValueError:
+        pass

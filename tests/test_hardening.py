@@ -361,7 +361,7 @@ def test_cold_cache_is_detected(tmp_path):
 
 
 def test_fit_progress_reaches_100_percent(monkeypatch):
-    from cli.commands import _StageBar
+    from gradmesh.pipeline import StageBar as _StageBar
     from gradmesh.fit import fit_mesh, fit_regular
 
     bar = _StageBar("fit")
