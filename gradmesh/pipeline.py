@@ -77,10 +77,10 @@ class VectorizeOptions:
     refit: bool = True
     render: str | None = None
     bits: int | None = None
-    max_memory: int | None = None
     mesh_format: str = "json"
     exact: bool = False
     optimize: int = 0
+    max_memory: int | None = None
 
     @property
     def mesh_suffix(self) -> str:

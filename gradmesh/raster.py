@@ -269,6 +269,17 @@ def render(mesh: GradientMesh, scale: float | None = None, width: int | None = N
     return np.concatenate([strip for _, strip in _strips(mesh, plan, False)])
 
 
+def render_points(mesh: GradientMesh, scale: float | None = None,
+                  width: int | None = None) -> np.ndarray:
+    """The interpolant at each output pixel centre, one sample per pixel at any scale.
+
+    The same as :func:`render` for scales >= 1; below 1 it is the aliased
+    point-sampled image that :func:`render` area-averages away.
+    """
+    h, w = output_size(mesh, scale, width)
+    return _Kernel(mesh).rows(h, w, 0, h)
+
+
 def render_to_file(mesh: GradientMesh, path, scale: float | None = None, width: int | None = None,
                    bits: int = 8, wireframe: bool = False, max_memory: int = DEFAULT_MAX_MEMORY,
                    progress: bool = False) -> dict:

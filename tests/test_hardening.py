@@ -19,7 +19,13 @@ from gradmesh.mesh import GradientMesh
 from gradmesh.raster import DEFAULT_MAX_MEMORY, _Plan, output_size, render
 
 sys.path.insert(0, os.path.dirname(__file__))
-from test_cli import assert_one_line_error, run  # noqa: E402
+from test_cli import assert_one_line_error as _one_line_error, run  # noqa: E402
+
+
+def assert_one_line_error(code, err, pattern):
+    # The first run's compile note (a cold kernel cache) is not part of the error.
+    _one_line_error(code, "\n".join(line for line in err.splitlines()
+                                     if "compiling kernels" not in line), pattern)
 
 CH = ("R", "G", "B")
 

@@ -6,7 +6,7 @@ import pytest
 from conftest import at_one_and_two_threads
 from gradmesh.coords import cmv_interpolate, mean_value_coordinates, wachspress_coordinates
 from gradmesh.mesh import GradientMesh
-from gradmesh.raster import draw_wireframe, output_size, pixel_faces, render
+from gradmesh.raster import draw_wireframe, output_size, pixel_faces, render, render_points
 
 CH = ("R", "G", "B")
 
@@ -236,7 +236,7 @@ def test_pixel_equals_interpolant_of_its_winding_number_face(name, interpolant, 
     mesh = MESHES[name](interpolant)
     mesh.interpolant = interpolant
     random_data(mesh, seed=12)
-    img = render(mesh, **size)
+    img = render_points(mesh, **size)  # below scale 1, render() area-averages these samples
     assert img.shape == shape + (3,)
     h, w = shape
     x, y = centres(h, w, w / mesh.width, h / mesh.height)
