@@ -141,7 +141,7 @@ def _find(inputs: Iterable[str], recursive: bool) -> list[tuple[str, str]]:
 
 
 def plan(inputs: Sequence[str], out_dir: str, *, recursive: bool = False,
-         render: bool = False, mesh_suffix: str = VectorizeOptions.mesh_suffix) -> list[Job]:
+         render: bool = False, mesh_suffix: str = ".json") -> list[Job]:
     """The jobs of a batch, in input order.
 
     Parameters
