@@ -72,14 +72,6 @@ def _check_render_output(path: str, bits: int) -> None:
         raise _usage(str(exc)) from None
 
 
-def _default_bits(path: str, source_bits: int) -> int:
-    """The source's depth as far as the format allows: EXR float, PNG at most 16."""
-    ext = os.path.splitext(path)[1].lower()
-    if ext == ".exr":
-        return 32
-    return min(source_bits, 16) if ext == ".png" else source_bits
-
-
 def _compile_note(*modules: str) -> None:
     import sys
 
@@ -89,16 +81,6 @@ def _compile_note(*modules: str) -> None:
     if cold(os.path.dirname(gradmesh.__file__), modules):
         print("gradmesh: compiling kernels once, about 30 s (cached for later runs)",
               file=sys.stderr, flush=True)
-
-
-def _depth(image) -> str:
-    return "float" if image.bits == 32 else f"{image.bits}-bit"
-
-
-def _clip_note(img, bits) -> str:
-    import numpy as np
-
-    return _clip_text(float(np.mean((img < 0) | (img > 1))), bits)
 
 
 def _clip_text(fraction: float, bits: int) -> str:
