@@ -5,6 +5,7 @@ from numba import njit, prange
 
 from ._raster_kernels import WACHSPRESS, face_values, make_scratch
 from ._scan import polygon_pixels
+from ._threads import deal
 from .coords._cmv_kernels import edge_frames
 from .coords._polygon_kernels import wachspress_corners
 
@@ -137,24 +138,11 @@ def face_costs_bounded(offsets, loops, order, positions, colors, gradients, imag
 #          equals the current stamp (shared by a state and its copies, so the
 #          stamp lives here, not in meta).
 
-_NEXT_FACE, _POOL, _HEAP, _OPS, _STAMP, _CCOUNT, _CPOOL = 0, 1, 2, 3, 4, 5, 6
+_NEXT_FACE, _POOL, _HEAP, _OPS, _CCOUNT, _CPOOL = 0, 1, 2, 3, 5, 6
 REMOVE, STRAIGHTEN = 0, 1
 RUN_DONE, RUN_MORE = 0, 1
 # Lower bounds scored in full together, at most.
 REFINE = 256
-
-
-@njit(cache=True, error_model="numpy")
-def deal(work, threads):
-    """Round-robin by decreasing work over the threads (see gradmesh._threads)."""
-    rank = np.argsort(-work, kind="mergesort")
-    out = np.empty(rank.shape[0], np.int64)
-    q = 0
-    for t in range(threads):
-        for i in range(t, rank.shape[0], threads):
-            out[q] = rank[i]
-            q += 1
-    return out
 
 
 # -- indexed binary heap ------------------------------------------------

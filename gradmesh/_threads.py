@@ -2,6 +2,7 @@
 
 import numba
 import numpy as np
+from numba import njit
 
 
 def balanced_order(work: np.ndarray) -> np.ndarray:
@@ -22,7 +23,17 @@ def balanced_order(work: np.ndarray) -> np.ndarray:
     (m,) int64
         A permutation of ``range(m)``.
     """
-    rank = np.argsort(-np.asarray(work, dtype=np.float64), kind="stable")
-    threads = numba.get_num_threads()
-    return np.ascontiguousarray(np.concatenate([rank[t::threads] for t in range(threads)]),
-                                dtype=np.int64)
+    return deal(np.ascontiguousarray(work, dtype=np.float64), numba.get_num_threads())
+
+
+@njit(cache=True, error_model="numpy")
+def deal(work, threads):
+    """``balanced_order`` for ``threads`` threads, callable from compiled code."""
+    rank = np.argsort(-work, kind="mergesort")
+    out = np.empty(rank.shape[0], np.int64)
+    q = 0
+    for t in range(threads):
+        for i in range(t, rank.shape[0], threads):
+            out[q] = rank[i]
+            q += 1
+    return out

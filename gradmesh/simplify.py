@@ -67,18 +67,21 @@ class _State:
     def __init__(self, topo, heap):
         self.topo, self.heap = topo, heap
 
+    @staticmethod
+    def empty_heap(n2: int) -> tuple:
+        """Heap arrays for ``n2`` candidate ids, none queued."""
+        return (np.zeros(n2), np.full(n2, -1, np.int64), np.zeros(n2, np.int64),
+                np.ones(n2, np.bool_))
+
     @property
     def ops(self) -> int:
         return int(self.topo[6][K._OPS])
 
     def topology_copy(self) -> "_State":
         """A copy of the mesh state with an empty queue."""
-        n2 = self.heap[0].shape[0]
-        heap = (np.zeros(n2), np.full(n2, -1, np.int64), np.zeros(n2, np.int64),
-                np.ones(n2, np.bool_))
         topo = tuple(a.copy() for a in self.topo)
         topo[6][K._HEAP] = 0
-        return _State(topo, heap)
+        return _State(topo, self.empty_heap(self.heap[0].shape[0]))
 
     def faces(self) -> list[list[int]]:
         """The live face loops."""
@@ -197,10 +200,7 @@ class Simplifier:
         meta = np.zeros(8, np.int64)
         meta[K._NEXT_FACE], meta[K._POOL] = nfaces, len(nodes)
         topo = (np.ones(n, np.bool_), nface, nfc, fstart, flen, fpool, meta)
-        n2 = 2 * n
-        heap = (np.zeros(n2), np.full(n2, -1, np.int64), np.zeros(n2, np.int64),
-                np.ones(n2, np.bool_))
-        return _State(topo, heap)
+        return _State(topo, _State.empty_heap(2 * n))
 
     def _rescore_all(self, st: _State, ops, bound: float) -> None:
         mask = np.array([REMOVE in ops, STRAIGHTEN in ops], np.bool_)

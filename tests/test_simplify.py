@@ -140,8 +140,8 @@ def test_costs_of_removal_and_straightening_equal_independent_renders():
     # winding-number pixels (cap 0: every pixel), at that point of the run.
     mesh, img = noisy_scene(13)
     sim = Simplifier(mesh, img, cap=0)
-    ts = []
-    log = sim.sweep([3.0]) and sim.history
+    sim.sweep([3.0])
+    log = sim.history
     ref = ReferenceSimplifier(mesh, img, cap=0)
     st = ref._initial()
     checked = {REMOVE: 0, STRAIGHTEN: 0}
