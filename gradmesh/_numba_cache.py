@@ -3,22 +3,80 @@
 Numba keys a cached function on its own source file only.  A kernel that
 calls a function from another module (the rasterizer calls the CMV kernel,
 the fitter and simplifier call both) keeps running the old compiled callee
-after that module changes.  So the package stamps a hash of all its sources
-into each ``__pycache__`` and drops the cached kernels there when it differs.
+after that module changes.  So the package stamps a hash of the sources that
+compiled code can depend on (every module that uses numba, and every package
+module those import, transitively) into each ``__pycache__`` and drops the
+cached kernels there when it differs.  Edits elsewhere (the CLI, the
+pipeline, validation) keep the cache: recompiling costs minutes here.
 """
 
 from __future__ import annotations
 
+import ast
 import glob
 import hashlib
 import os
+import re
 
 STAMP = "gradmesh-kernels.sha256"
 
 
+# A decorator that compiles: a module with one holds cached machine code.
+_COMPILED = re.compile(r"^\s*@(numba\.)?(njit|jit|vectorize|guvectorize|stencil|cfunc)\b", re.M)
+
+
+def _package_imports(path: str, package_dir: str) -> set[str]:
+    """Paths of the package modules that the module at ``path`` imports."""
+    with open(path, "rb") as f:
+        tree = ast.parse(f.read(), path)
+    here = os.path.dirname(path)
+    found = set()
+    for node in ast.walk(tree):
+        if not isinstance(node, ast.ImportFrom):
+            continue
+        if node.level:
+            base = here
+            for _ in range(node.level - 1):
+                base = os.path.dirname(base)
+        elif node.module and node.module.split(".")[0] == os.path.basename(package_dir):
+            base, node.module = package_dir, ".".join(node.module.split(".")[1:]) or None
+        else:
+            continue
+        stem = os.path.join(base, *(node.module or "").split(".")) if node.module else base
+        # ``from .mod import f`` names a module; ``from . import mod`` names
+        # submodules of a package.
+        if node.module:
+            candidates = [stem + ".py", os.path.join(stem, "__init__.py")]
+        else:
+            candidates = []
+        candidates += [os.path.join(stem, a.name + ".py") for a in node.names]
+        found.update(c for c in candidates if os.path.isfile(c))
+    return found
+
+
+def kernel_sources(package_dir: str) -> list[str]:
+    """The sources compiled kernels can depend on, sorted: modules with a
+    numba-compiled function, closed under package imports."""
+    sources = glob.glob(os.path.join(package_dir, "**", "*.py"), recursive=True)
+    todo = []
+    for path in sources:
+        with open(path, encoding="utf-8") as f:
+            if _COMPILED.search(f.read()):
+                todo.append(path)
+    seen = set()
+    while todo:
+        path = todo.pop()
+        if path in seen or os.path.basename(path) == os.path.basename(__file__):
+            continue
+        seen.add(path)
+        todo.extend(_package_imports(path, package_dir) - seen)
+    return sorted(seen)
+
+
 def refresh(package_dir: str) -> None:
-    """Delete stale ``.nbi``/``.nbc`` files under ``package_dir`` if any source changed."""
-    sources = sorted(glob.glob(os.path.join(package_dir, "**", "*.py"), recursive=True))
+    """Delete stale ``.nbi``/``.nbc`` files under ``package_dir`` if any kernel
+    source (see :func:`kernel_sources`) changed."""
+    sources = kernel_sources(package_dir)
     h = hashlib.sha256()
     for path in sources:
         with open(path, "rb") as f:

@@ -1,0 +1,58 @@
+"""The numba cache stamp: kernel edits drop compiled code, other edits keep it."""
+
+import os
+
+from gradmesh import _numba_cache
+
+
+def _write(path, text):
+    os.makedirs(os.path.dirname(path), exist_ok=True)
+    with open(path, "w") as f:
+        f.write(text)
+
+
+def _package(tmp_path):
+    root = tmp_path / "pkg"
+    _write(str(root / "__init__.py"), "from . import front\n")
+    _write(str(root / "_kernels.py"),
+           "from numba import njit\nfrom ._shared import K\nfrom .sub import _helper\n\n"
+           "@njit(cache=True)\ndef f(x):\n    return x * K\n")
+    _write(str(root / "_shared.py"), "K = 2\n")
+    _write(str(root / "sub" / "__init__.py"), "")
+    _write(str(root / "sub" / "_helper.py"), "H = 1\n")
+    _write(str(root / "front.py"), "import numba\nfrom ._kernels import f\n")
+    return root
+
+
+def _compiled(root):
+    cache = root / "__pycache__" / "_kernels.f-5.py311.nbi"
+    _write(str(cache), "compiled")
+    return cache
+
+
+def test_kernel_sources_are_the_compiled_modules_and_their_imports(tmp_path):
+    root = _package(tmp_path)
+    got = {os.path.relpath(p, root) for p in _numba_cache.kernel_sources(str(root))}
+    # ``from .sub import _helper`` runs sub/__init__.py too.
+    assert got == {"_kernels.py", "_shared.py", os.path.join("sub", "__init__.py"),
+                   os.path.join("sub", "_helper.py")}
+
+
+def test_editing_a_module_no_kernel_imports_keeps_the_cache(tmp_path):
+    root = _package(tmp_path)
+    _numba_cache.refresh(str(root))
+    cache = _compiled(root)
+    _write(str(root / "front.py"), "import numba\nfrom ._kernels import f\nX = 3\n")
+    _numba_cache.refresh(str(root))
+    assert cache.exists()
+
+
+def test_editing_a_kernel_dependency_drops_the_cache(tmp_path):
+    root = _package(tmp_path)
+    _numba_cache.refresh(str(root))
+    cache = _compiled(root)
+    _numba_cache.refresh(str(root))
+    assert cache.exists()
+    _write(str(root / "sub" / "_helper.py"), "H = 2\n")
+    _numba_cache.refresh(str(root))
+    assert not cache.exists()
