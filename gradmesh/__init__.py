@@ -27,7 +27,16 @@ metrics
 
 import os as _os
 
-from . import _numba_cache
+# numba's OpenMP threads spin between parallel regions by default.  The
+# simplifier opens one small region per operation, and on a machine whose
+# other cores are busy (a shared box, a batch run with several workers) the
+# spinning threads starve the working one: a 1024x1024 simplification took
+# 49 s on 2 threads against 13 s on 1 thread, 19 s on 2 threads when waiting
+# threads sleep (measured in one run, load ~5).  libgomp reads this when
+# numba first starts its threads, which is after this import.
+_os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
+from . import _numba_cache  # noqa: E402
 
 __version__ = "0.1.0"
 

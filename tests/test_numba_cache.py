@@ -56,3 +56,21 @@ def test_editing_a_kernel_dependency_drops_the_cache(tmp_path):
     _write(str(root / "sub" / "_helper.py"), "H = 2\n")
     _numba_cache.refresh(str(root))
     assert not cache.exists()
+
+
+def _wait_policy(env):
+    import subprocess
+    import sys
+
+    code = "import os, gradmesh; print(os.environ.get('OMP_WAIT_POLICY'))"
+    return subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
+                          check=True).stdout.strip()
+
+
+def test_importing_gradmesh_makes_idle_openmp_threads_sleep():
+    env = {k: v for k, v in os.environ.items() if k != "OMP_WAIT_POLICY"}
+    assert _wait_policy(env) == "PASSIVE"
+
+
+def test_a_wait_policy_the_user_set_is_kept():
+    assert _wait_policy({**os.environ, "OMP_WAIT_POLICY": "ACTIVE"}) == "ACTIVE"
