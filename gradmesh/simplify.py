@@ -21,7 +21,7 @@ Costs are in 8-bit units (0-255 scale) of the image values: RMS over the
 face's pixels and channels (default), the maximum, or the 95th percentile.
 Faces covering more than ``cap`` pixel centres are scored on ``cap`` evenly
 spaced pixels in raster order (default 96); no face gets more than
-``max_corners`` corners (default 24).
+``max_corners`` corners (default 16).
 """
 
 from __future__ import annotations
@@ -41,7 +41,13 @@ METRICS = {"rms": K.RMS, "max": K.MAX, "p95": K.P95}
 KINDS = {"cmv": CMV, "mv": MV, "wachspress": WACHSPRESS}
 SCHEDULES = ("interleaved", "sequential")
 DEFAULT_CAP = 96
-DEFAULT_MAX_CORNERS = 24
+# Scoring a face costs its samples times its corners, and an operation
+# rescores about three faces per corner of the new face, so the cap sets the
+# time.  Measured on the four photographs from cells 8 and 4 (sweeps 2-24,
+# refit): 16 corners give the same PSNR per node as 24 (mean +0.00 to +0.18
+# dB, worst -0.04) at 2.0-2.4x less CPU; 12 is faster still but the sweep
+# then stops short of the strongest simplifications.
+DEFAULT_MAX_CORNERS = 16
 # Face costs remembered: hash slots (a power of two; 0 = 4 per node, 2^16 to
 # 2^22), half of them used at most before the cache is emptied.
 _CACHE_SLOTS = 0
