@@ -15,7 +15,11 @@ from gradmesh.pipeline import write_render as _write_render
 # README: node optimisation gains 1.5-3.5 dB at the same node count, and a
 # finer start simplified harder gains up to 4 dB per node where the
 # simplifier's time allows it (small images).
-PRESETS = {"fast": (16.0, 8.0, 0), "balanced": (8.0, 4.0, 2), "quality": (4.0, 16.0, 4)}
+# (cell, threshold, optimisation rounds, most start nodes): the cell grows on
+# large images so the start has at most that many nodes (the simplifier's
+# time follows the start's size); see the README's preset table.
+PRESETS = {"fast": (16.0, 8.0, 0, None), "balanced": (8.0, 4.0, 2, None),
+           "quality": (4.0, 16.0, 4, None)}
 
 
 def _size(path: str) -> str:
@@ -109,9 +113,14 @@ def vectorize_options(args, render: str | None, mesh_format: str | None = None):
     (``json`` or ``gmz``; default ``args.format``)."""
     from gradmesh.pipeline import VectorizeOptions
 
-    cell, threshold, optimize = PRESETS[args.preset]
+    cell, threshold, optimize, start_nodes = PRESETS[args.preset]
+    if args.max_start_nodes is not None:
+        start_nodes = args.max_start_nodes
+    elif args.cell is not None or args.grid is not None:
+        start_nodes = None  # the size asked for, as asked
     return VectorizeOptions(
         cell=args.cell if args.cell is not None else cell,
+        max_start_nodes=start_nodes,
         threshold=args.threshold if args.threshold is not None else threshold,
         optimize=args.optimize if args.optimize is not None else optimize,
         grid=args.grid, refit=not args.no_refit, render=render, bits=args.bits,

@@ -124,6 +124,9 @@ def add_vectorize_options(p) -> None:
                       help="regular grid cell size in pixels, 2..4096 (preset default)")
     size.add_argument("--grid", type=grid_spec, default=None, metavar="ROWSxCOLS",
                       help="regular grid of ROWS x COLS cells")
+    p.add_argument("--max-start-nodes", type=number(int, 4, 10 ** 9), default=None, metavar="N",
+                   help="grow the cell where needed so the regular start has at most N nodes "
+                        "(default: the preset's, none with --cell or --grid)")
     p.add_argument("--bits", type=int, choices=(8, 16, 32), default=None,
                    help="render bit depth, 32 = float (default: the input's, as far as the "
                         "format allows)")

@@ -51,7 +51,7 @@ from ._threads import balanced_order
 from .io import CHANNEL_NAMES
 from .mesh import GradientMesh
 
-__all__ = ["fit_regular", "fit_mesh", "grid_shape", "DEFAULT_CELL", "DEFAULT_REG",
+__all__ = ["fit_regular", "fit_mesh", "grid_shape", "cell_for_nodes", "DEFAULT_CELL", "DEFAULT_REG",
            "DEFAULT_SMOOTH_SIGMA"]
 
 DEFAULT_CELL = 16
@@ -133,6 +133,56 @@ def grid_for_nodes(height: int, width: int, nodes: int) -> tuple[int, int]:
     cols = max(1, round(math.sqrt(nodes * width / height)) - 1)
     rows = max(1, round(nodes / (cols + 1)) - 1)
     return min(rows, height), min(cols, width)
+
+
+def cell_for_nodes(height: int, width: int, cell: float, max_nodes: int) -> float:
+    """The cell size to start from: ``cell``, grown if its grid has more than ``max_nodes`` nodes.
+
+    The simplifier's time grows with the nodes it starts from, so a preset
+    starts fine on small images and caps the start on large ones.
+
+    Parameters
+    ----------
+    height, width : int
+        Image size in pixels.
+    cell : float
+        Preferred cell size, >= 1.
+    max_nodes : int
+        Most nodes of the regular start, >= 4.
+
+    Returns
+    -------
+    float
+        ``cell`` if :func:`grid_shape` gives it at most ``max_nodes`` nodes,
+        else the smallest multiple of 1/64 pixel that does.
+
+    Raises
+    ------
+    ValueError
+        For ``max_nodes < 4`` or a cell :func:`grid_shape` refuses.
+    """
+    if isinstance(max_nodes, bool) or not isinstance(max_nodes, numbers.Integral) \
+            or max_nodes < 4:
+        raise ValueError(f"max_nodes must be an integer >= 4, got {max_nodes!r}")
+
+    def nodes(c):
+        rows, cols = grid_shape(height, width, c)
+        return (rows + 1) * (cols + 1)
+
+    if nodes(cell) <= max_nodes:
+        return cell
+    # The node count never rises with the cell: bisect on 1/64 px steps.
+    lo = math.floor(cell * 64)
+    hi = max(lo + 1, math.ceil(math.sqrt(height * width / max_nodes) * 64))
+    while nodes(hi / 64) > max_nodes:
+        hi *= 2
+    while hi - lo > 1:
+        mid = (lo + hi) // 2
+        if nodes(mid / 64) <= max_nodes:
+            hi = mid
+        else:
+            lo = mid
+    return hi / 64
 
 
 def fit_regular(pixels, cell: float = DEFAULT_CELL, grid: tuple[int, int] | None = None,

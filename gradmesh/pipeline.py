@@ -69,6 +69,10 @@ class VectorizeOptions:
     optimize : int
         Rounds of node position optimisation after simplifying (0 = none;
         see :func:`gradmesh.optimize.optimize_positions`).
+    max_start_nodes : int or None
+        With ``grid`` unset: grow ``cell`` where needed so the regular start
+        has at most this many nodes (see :func:`gradmesh.fit.cell_for_nodes`);
+        None: ``cell`` as given.
     """
 
     cell: float
@@ -81,6 +85,7 @@ class VectorizeOptions:
     exact: bool = False
     optimize: int = 0
     max_memory: int | None = None
+    max_start_nodes: int | None = None
 
     @property
     def mesh_suffix(self) -> str:
@@ -100,6 +105,9 @@ class VectorizeOptions:
             raise ValueError(f"bits must be 8, 16, 32 or None (the input's), got {self.bits}")
         if not (isinstance(self.optimize, int) and 0 <= self.optimize <= 1000):
             raise ValueError(f"optimize must be a number of rounds in 0..1000, got {self.optimize}")
+        if self.max_start_nodes is not None and not (
+                isinstance(self.max_start_nodes, int) and self.max_start_nodes >= 4):
+            raise ValueError(f"max_start_nodes must be an integer >= 4, got {self.max_start_nodes}")
         if self.mesh_format not in ("json", "gmz"):
             raise ValueError(f"mesh format must be json or gmz, got {self.mesh_format!r}")
 
@@ -296,20 +304,25 @@ def vectorize_image(path: str | os.PathLike, options: VectorizeOptions, *,
     scale = value_scale(image)
     log(describe(image, scale))
     from ._memory import check, fit_bytes
-    from .fit import grid_shape
+    from .fit import cell_for_nodes, grid_shape
 
-    rows, cols = grid_shape(h, w, options.cell, options.grid)
+    cell = options.cell
+    if options.grid is None and options.max_start_nodes is not None:
+        cell = cell_for_nodes(h, w, cell, options.max_start_nodes)
+    rows, cols = grid_shape(h, w, cell, options.grid)
     nodes = (rows + 1) * (cols + 1)
     check(fit_bytes(h, w, k, nodes), options.max_memory,
           f"fitting {nodes} nodes to a {w}x{h} image")
     bar = StageBar("fit") if progress else None
     try:
-        mesh = fit_regular(image.pixels, cell=options.cell, grid=options.grid,
+        mesh = fit_regular(image.pixels, cell=cell, grid=options.grid,
                            channels=image.channels, progress=bar)
     finally:
         if bar is not None:
             bar.close()
-    log(f"regular mesh: {mesh.n_nodes} nodes, {mesh.n_faces} faces "
+    grown = (f", cell {cell:g} (not {options.cell:g}: at most {options.max_start_nodes} "
+             "start nodes)" if cell != options.cell else "")
+    log(f"regular mesh: {mesh.n_nodes} nodes, {mesh.n_faces} faces{grown} "
         f"({time.perf_counter() - t0:.2f} s)")
     if options.threshold > 0:
         mesh = simplify_refit(mesh, image, options.threshold * scale, options.refit,

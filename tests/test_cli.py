@@ -291,6 +291,8 @@ def test_simplify_optimize_keeps_both_curves(tmp_path, capsys, edge_image):
     (["vectorize", "{img}", "-o", "{d}/m.json", "--cell", "nan"], "--cell"),
     (["vectorize", "{img}", "-o", "{d}/m.json", "--grid", "0x3"], "--grid"),
     (["vectorize", "{img}", "-o", "{d}/m.json", "--threshold", "-1"], "--threshold"),
+    (["vectorize", "{img}", "-o", "{d}/m.json", "--max-start-nodes", "3"], "--max-start-nodes"),
+    (["batch", "{img}", "-o", "{d}/b", "--max-start-nodes", "1e5"], "--max-start-nodes"),
     (["vectorize", "{img}", "-o", "{d}/nodir/m.json"], "does not exist"),
     (["rasterize", "{d}/nothing.json", "-o", "{d}/o.png"], "nothing.json"),
     (["rasterize", "{bad}", "-o", "{d}/o.png"], "bad.json"),
@@ -441,3 +443,21 @@ def test_export_rejects_alpha_mesh(tmp_path, capsys):
     code, _, err = run(["export", str(mp), "-o", str(tmp_path / "o.pdf")], capsys)
     assert_one_line_error(code, err, "gray or RGB")
     assert sorted(os.listdir(tmp_path)) == ["m.json"]
+
+
+def test_max_start_nodes_grows_the_cell_and_says_so(tmp_path, capsys, small_image):
+    # 48x40 at cell 2: 25 x 21 = 525 nodes.  The smallest cell with at most
+    # 100 is just above 40/8.5 = 4.71: round(40/c) = 8 rows, round(48/c) = 10
+    # columns, 9 x 11 = 99 nodes.
+    out = tmp_path / "m.json"
+    code, stdout, _ = run(["vectorize", small_image, "-o", str(out), "--cell", "2",
+                           "--threshold", "0", "--max-start-nodes", "100"], capsys)
+    assert code == 0
+    mesh = GradientMesh.from_json(str(out))
+    assert mesh.n_nodes <= 100
+    assert mesh.n_nodes == 99
+    assert "at most 100 start nodes" in stdout
+    code, stdout, _ = run(["vectorize", small_image, "-o", str(out), "--cell", "2",
+                           "--threshold", "0"], capsys)
+    assert code == 0 and GradientMesh.from_json(str(out)).n_nodes == 25 * 21
+    assert "start nodes" not in stdout

@@ -473,3 +473,31 @@ def test_conjugate_gradients_equal_the_direct_solve(monkeypatch, cell):
     b = np.concatenate([direct.colors.ravel(), direct.gradients.ravel()])
     assert np.linalg.norm(a - b) <= 1e-8 * np.linalg.norm(b)
     assert not np.array_equal(a, b)  # two different solvers really ran
+
+
+@pytest.mark.parametrize("h,w,cell,budget", [(256, 256, 4.0, 20000), (1024, 1024, 4.0, 20000),
+                                             (3000, 4000, 4.0, 20000), (600, 512, 4.0, 5000),
+                                             (50, 7000, 2.0, 100), (1024, 1024, 8.0, 4)])
+def test_cell_for_nodes_is_the_smallest_cell_within_the_budget(h, w, cell, budget):
+    # Checked by brute force on the 1/64 px grid, from the grid rule itself.
+    from gradmesh.fit import cell_for_nodes, grid_shape
+
+    def nodes(c):
+        rows, cols = grid_shape(h, w, c)
+        return (rows + 1) * (cols + 1)
+
+    got = cell_for_nodes(h, w, cell, budget)
+    assert got >= cell and nodes(got) <= budget
+    if nodes(cell) <= budget:
+        assert got == cell
+    else:
+        assert got * 64 == int(got * 64)
+        assert nodes(got - 1 / 64) > budget or got - 1 / 64 < cell
+
+
+def test_cell_for_nodes_rejects_a_budget_below_one_cell():
+    from gradmesh.fit import cell_for_nodes
+
+    for bad in (3, 0, 2.5, True):
+        with pytest.raises(ValueError, match="max_nodes"):
+            cell_for_nodes(100, 100, 4.0, bad)
