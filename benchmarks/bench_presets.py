@@ -1,13 +1,19 @@
 """Preset table: start cell and threshold against nodes, PSNR and time, per sample.
 
 Usage: python benchmarks/bench_presets.py [--starts 8,4,3] [--thresholds 2,4,8,12,16,24,32]
+                                          [--preset balanced] [--no-table]
 
 For every bundled photograph and every start cell, one sweep over the
 thresholds (refit per threshold); prints nodes, PSNR, SSIM and the time of
-the sweep up to that threshold, and at the end the rate-distortion
-comparison of each start against today's balanced preset (cell 8,
-threshold 4): the PSNR each start reaches at the balanced preset's node
-count (linear interpolation in log node count between the sweep's points).
+the sweep up to that threshold, and the rate-distortion comparison of each
+start against the old balanced preset (cell 8, threshold 4, 24 corners, no
+optimisation): the PSNR each start reaches at that preset's node count
+(linear interpolation in log node count between the sweep's points).
+
+Then the preset itself (``cli.commands.PRESETS``: start cell grown to its
+start-node budget, optimisation rounds) against the same baseline: its own
+node count, PSNR and time, and its curve (thresholds around its own, each
+snapshot optimised) at the baseline's node count.
 """
 
 from __future__ import annotations
@@ -17,9 +23,15 @@ import glob
 import os
 import time
 
+import sys
+
 import numpy as np
 
 HERE = os.path.dirname(os.path.abspath(__file__))
+sys.path.insert(0, os.path.join(HERE, ".."))
+
+# The baseline: the balanced preset before the fine start (max_corners was 24 then).
+OLD = dict(cell=8.0, threshold=4.0, max_corners=24)
 
 
 def at_nodes(points, n):
@@ -34,6 +46,35 @@ def at_nodes(points, n):
     return None
 
 
+def preset_row(preset, name, img, nb, pb, t_base):
+    """The preset on one image, and its rate-distortion curve at ``nb`` nodes."""
+    from cli.commands import PRESETS
+    from gradmesh.fit import cell_for_nodes, fit_regular
+    from gradmesh.metrics import psnr
+    from gradmesh.optimize import optimize_positions
+    from gradmesh.raster import render
+    from gradmesh.simplify import simplify
+
+    cell, t, rounds, budget = PRESETS[preset]
+    h, w = img.shape[:2]
+    if budget is not None:
+        cell = cell_for_nodes(h, w, cell, budget)
+    ts = sorted({t / 2, t / 1.5, t, t * 1.5, t * 2, t * 3})
+    t0 = time.perf_counter()
+    mesh = fit_regular(img, cell=cell)
+    t_fit = time.perf_counter() - t0
+    pts, own = [], None
+    for s in simplify(mesh, img, ts):
+        t1 = time.perf_counter()
+        m = optimize_positions(s.mesh, img, rounds=rounds) if rounds else s.mesh
+        p = psnr(render(m), img)
+        pts.append((m.n_nodes, p))
+        if s.threshold == t:
+            own = (m.n_nodes, p, t_fit + s.seconds + time.perf_counter() - t1)
+        print(f"  preset curve: t {s.threshold:g}: {m.n_nodes} nodes {p:.2f} dB")
+    return [name, nb, pb, t_base, cell, *own, at_nodes(pts, nb)]
+
+
 def main():
     from gradmesh.fit import fit_regular
     from gradmesh.io import read_image
@@ -45,20 +86,26 @@ def main():
     ap.add_argument("--starts", default="8,4,3")
     ap.add_argument("--thresholds", default="2,4,8,12,16,24,32")
     ap.add_argument("--samples", default="astronaut,camera,chelsea,coffee")
+    ap.add_argument("--preset", default="balanced")
+    ap.add_argument("--no-table", action="store_true", help="only the preset comparison")
     a = ap.parse_args()
     starts = [float(x) for x in a.starts.split(",")]
     ts = [float(x) for x in a.thresholds.split(",")]
     warm = read_image(os.path.join(HERE, "..", "samples", "smooth.png")).pixels[:48, :48]
     simplify(fit_regular(warm, cell=8), warm, [1.0])
-    summary = []
+    summary, presets = [], []
     for name in a.samples.split(","):
         img = read_image(os.path.join(HERE, "..", "samples", f"{name}.png")).pixels
         t = time.perf_counter()
-        base = simplify(fit_regular(img, cell=8), img, 4.0)[0].mesh
+        base = simplify(fit_regular(img, cell=OLD["cell"]), img, OLD["threshold"],
+                        max_corners=OLD["max_corners"])[0].mesh
         t_base = time.perf_counter() - t
         nb, pb = base.n_nodes, psnr(render(base), img)
-        print(f"\n{name} {img.shape[1]}x{img.shape[0]}: balanced (cell 8, t=4) {nb} nodes "
-              f"{pb:.2f} dB, {t_base:.2f} s")
+        print(f"\n{name} {img.shape[1]}x{img.shape[0]}: old balanced (cell 8, t=4, 24 corners) "
+              f"{nb} nodes {pb:.2f} dB, {t_base:.2f} s")
+        presets.append(preset_row(a.preset, name, img, nb, pb, t_base))
+        if a.no_table:
+            continue
         print(f"{'cell':>5s} {'t':>5s} {'nodes':>7s} {'PSNR':>7s} {'SSIM':>7s} {'s':>7s}")
         row = [name, nb, pb]
         for cell in starts:
@@ -75,7 +122,17 @@ def main():
                       f"{ssim(r, img):7.4f} {t_fit + s.seconds:7.2f}")
             row.append(at_nodes(pts, nb))
         summary.append(row)
-    print("\nPSNR at the balanced preset's node count (gain over it)")
+    print(f"\npreset {a.preset!r} against the old balanced preset (its curve: thresholds "
+          "x1/2..x2 around the preset's, each optimised)")
+    print(f"{'sample':>10s} {'old n':>6s} {'old dB':>7s} {'old s':>6s} | {'cell':>5s} {'nodes':>6s} "
+          f"{'dB':>6s} {'s':>6s} | {'curve at old n':>14s} {'gain':>6s}")
+    for r in presets:
+        print("{:>10s} {:6d} {:7.2f} {:6.1f} | {:5.2f} {:6d} {:6.2f} {:6.1f} | {:>14s} {:>6s}".format(
+            *r[:8], "n/a" if r[8] is None else f"{r[8]:.2f}",
+            "n/a" if r[8] is None else f"{r[8] - r[2]:+.2f}"))
+    if a.no_table:
+        return
+    print("\nPSNR at the old balanced preset's node count (gain over it)")
     print(f"{'sample':>10s} {'nodes':>6s} {'balanced':>9s} "
           + " ".join(f"{'cell ' + format(c, 'g'):>14s}" for c in starts))
     for name, nb, pb, *ps in summary:

@@ -18,8 +18,8 @@ from gradmesh.pipeline import write_render as _write_render
 # (cell, threshold, optimisation rounds, most start nodes): the cell grows on
 # large images so the start has at most that many nodes (the simplifier's
 # time follows the start's size); see the README's preset table.
-PRESETS = {"fast": (16.0, 8.0, 0, None), "balanced": (8.0, 4.0, 2, None),
-           "quality": (4.0, 16.0, 4, None)}
+PRESETS = {"fast": (16.0, 8.0, 0, None), "balanced": (4.0, 8.0, 2, 20_000),
+           "quality": (4.0, 4.0, 4, 80_000)}
 
 
 def _size(path: str) -> str:
@@ -243,7 +243,9 @@ def simplify_sweep(args) -> None:
     _compile_note("_fit_kernels", "_raster_kernels", "_simplify_kernels", "coords/_cmv_kernels")
     snaps = simplify_refit(mesh, image, [t * scale for t in args.thresholds],
                            not args.no_refit, metric=args.metric, schedule=args.schedule,
-                           **({} if args.cap is None else {"cap": args.cap}))
+                           **{k: v for k, v in (("cap", args.cap),
+                                                ("max_corners", args.max_corners))
+                              if v is not None})
     for t, s in zip(args.thresholds, snaps):
         s.threshold = t  # reported in the image's units
     # Everything is computed before anything is written, and written to a

@@ -200,10 +200,13 @@ def build_parser() -> Parser:
                         "of the image's range")
     s.add_argument("--schedule", choices=("interleaved", "sequential"), default="interleaved",
                    help="one queue for removal and straightening (default) or removal first")
-    # The default is gradmesh.simplify.DEFAULT_CAP (not imported here: it
-    # would load numba for --help; a test keeps the two in step).
+    # The defaults are gradmesh.simplify.DEFAULT_CAP and DEFAULT_MAX_CORNERS
+    # (not imported here: it would load numba for --help; a test keeps them in
+    # step).
     s.add_argument("--cap", type=number(int, 0, 10 ** 7), default=None,
                    help="pixel sample cap per scored face, 0 = all (default 96)")
+    s.add_argument("--max-corners", type=number(int, 3, 1000), default=None, metavar="N",
+                   help="most corners of a merged face, 3..1000 (default 16)")
     s.add_argument("--no-refit", action="store_true", help="do not refit node data per result")
     s.add_argument("--render", action="store_true", help="also write DIR/render_tT.png per threshold")
     s.add_argument("--format", choices=("json", "gmz"), default="json",

@@ -319,6 +319,8 @@ def test_simplify_optimize_keeps_both_curves(tmp_path, capsys, edge_image):
     (["simplify", "{mesh}", "--image", "{img}", "--thresholds", "1", "--out-dir", "{d}/s",
       "--cap", "-1"], "--cap"),
     (["simplify", "{mesh}", "--image", "{img}", "--thresholds", "1", "--out-dir", "{d}/s",
+      "--max-corners", "2"], "--max-corners"),
+    (["simplify", "{mesh}", "--image", "{img}", "--thresholds", "1", "--out-dir", "{d}/s",
       "--metric", "mean"], "--metric"),
     (["simplify", "{mesh}", "--image", "{img}", "--thresholds", "1", "--out-dir", "{d}/s",
       "--schedule", "random"], "--schedule"),
@@ -405,14 +407,28 @@ def test_sweep_interrupted_while_writing_leaves_no_files(tmp_path, capsys, photo
     assert not out.exists() or os.listdir(out) == []
 
 
-def test_simplify_help_states_the_library_sample_cap(capsys):
-    from gradmesh.simplify import DEFAULT_CAP
+def test_simplify_help_states_the_library_defaults(capsys):
+    from gradmesh.simplify import DEFAULT_CAP, DEFAULT_MAX_CORNERS
 
     with pytest.raises(SystemExit) as exc:
         main(["simplify", "--help"])
     assert exc.value.code == 0
     help_text = " ".join(capsys.readouterr().out.split())
     assert f"0 = all (default {DEFAULT_CAP})" in help_text
+    assert f"3..1000 (default {DEFAULT_MAX_CORNERS})" in help_text
+
+
+def test_simplify_max_corners_caps_every_face(tmp_path, capsys, fitted_mesh, photo_image):
+    out = tmp_path / "s"
+    code, _, _ = run(["simplify", fitted_mesh, "--image", photo_image, "--thresholds", "10",
+                      "--out-dir", str(out), "--max-corners", "5"], capsys)
+    assert code == 0
+    faces = GradientMesh.from_json(str(out / "mesh_t10.json")).faces
+    assert max(len(f) for f in faces) <= 5
+    code, _, _ = run(["simplify", fitted_mesh, "--image", photo_image, "--thresholds", "10",
+                      "--out-dir", str(out)], capsys)
+    assert code == 0
+    assert max(len(f) for f in GradientMesh.from_json(str(out / "mesh_t10.json")).faces) > 5
 
 
 def test_gmz_through_every_command(tmp_path, capsys, small_image):
