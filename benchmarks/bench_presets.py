@@ -59,7 +59,7 @@ def preset_row(preset, name, img, nb, pb, t_base):
     h, w = img.shape[:2]
     if budget is not None:
         cell = cell_for_nodes(h, w, cell, budget)
-    ts = sorted({t / 2, t / 1.5, t, t * 1.5, t * 2, t * 3})
+    ts = sorted({t / 2, t, t * 1.5, t * 2, t * 3, t * 4, t * 6})
     t0 = time.perf_counter()
     mesh = fit_regular(img, cell=cell)
     t_fit = time.perf_counter() - t0
@@ -123,7 +123,7 @@ def main():
             row.append(at_nodes(pts, nb))
         summary.append(row)
     print(f"\npreset {a.preset!r} against the old balanced preset (its curve: thresholds "
-          "x1/2..x2 around the preset's, each optimised)")
+          "x1/2..x6 around the preset's, each optimised)")
     print(f"{'sample':>10s} {'old n':>6s} {'old dB':>7s} {'old s':>6s} | {'cell':>5s} {'nodes':>6s} "
           f"{'dB':>6s} {'s':>6s} | {'curve at old n':>14s} {'gain':>6s}")
     for r in presets:
