@@ -90,11 +90,17 @@ def triangulate(corners, offsets, tris, tri_face):
                 tris[base + t, c] = lo + local[t, c]
 
 
-@njit(cache=True, error_model="numpy")
-def _face_eval(kind, poly, tau, nrm, elen, wcor, nodes, colors, gradients, xs, ys, scratch, out):
+# Lattice of a face triangle's pieces: its corners are (0, 0), (SIDE, 0) and
+# (0, SIDE), and every vertex down to the deepest midpoints has integer
+# coordinates, which identify the edges that the triangles of a generation share.
+SIDE = 2 ** (MAX_DEPTH + 1)
+
+
+@njit(cache=True, error_model="numpy", nogil=True)
+def _face_eval(kind, poly, tau, nrm, elen, wcor, nodes, colors, gradients, xs, ys, scratch, wbuf,
+               out):
     """Interpolated colours at ``(xs, ys)`` in one face, clipped to [0, 1]."""
     m = xs.shape[0]
-    wbuf = np.empty((CHUNK, poly.shape[0], 3))
     for lo in range(0, m, CHUNK):
         hi = min(m, lo + CHUNK)
         face_values(kind, poly, tau, nrm, elen, wcor, nodes, colors, gradients, xs[lo:hi],
@@ -104,95 +110,128 @@ def _face_eval(kind, poly, tau, nrm, elen, wcor, nodes, colors, gradients, xs, y
             out[p, ch] = min(1.0, max(0.0, out[p, ch]))
 
 
+@njit(cache=True, error_model="numpy", nogil=True)
+def _grow(a, n):
+    """``a``, or a copy with room for at least ``n`` rows (doubling)."""
+    if n <= a.shape[0]:
+        return a
+    b = np.empty((max(n, 2 * a.shape[0]),) + a.shape[1:], a.dtype)
+    b[:a.shape[0]] = a
+    return b
 
 
-@njit(cache=True, error_model="numpy")
-def _refine(kind, poly, tau, nrm, elen, wcor, nodes, colors, gradients, a, b, c, eff, emit,
-            out_xy, out_col, first):
-    """Split triangle ``a, b, c`` of one face until it matches; return the piece count.
+@njit(cache=True, error_model="numpy", nogil=True)
+def refine_block(kind, corners, offsets, nodes, tau, nrm, elen, wcor, colors, gradients, tris,
+                 tri_face, t0, t1, eff):
+    """Split face triangles ``t0 .. t1 - 1`` until they match; return their pieces.
 
-    Works breadth first, a whole generation of triangles per interpolant
+    Works breadth first per triangle, a whole generation per interpolant
     call (the batched kernel wants many points).  A triangle is kept when
     its three edge midpoints are within ``eff`` of the linear interpolation
-    of its corners.  With ``emit``, pieces go to ``out_xy[first + i] (3, 2)``
-    and ``out_col[first + i] (3, k)``.
+    of its corners; otherwise its four children (the three corner triangles
+    and the middle one, with its orientation) form the next generation.  An
+    edge that two triangles of a generation share is evaluated once, and a
+    midpoint becomes the children's vertex, so every colour is computed
+    once; children at ``MAX_DEPTH`` are kept untested.
+
+    Returns ``xy (S, 3, 2)``, ``col (S, 3, k)``, ``tri (S,)`` (the face
+    triangle of each piece, non-decreasing) and the number of interpolant
+    evaluations.
     """
     k = colors.shape[1]
-    scratch = make_scratch(poly.shape[0])
-    xy = np.empty((4, 3, 2))       # generation: corners
-    col = np.empty((4, 3, k))      # and their colours
-    for d in range(2):
-        xy[0, 0, d], xy[0, 1, d], xy[0, 2, d] = a[d], b[d], c[d]
-    _face_eval(kind, poly, tau, nrm, elen, wcor, nodes, colors, gradients, xy[0, :, 0].copy(),
-               xy[0, :, 1].copy(), scratch, col[0])
-    m = 1
-    count = 0
-    for depth in range(MAX_DEPTH + 1):
-        xs = np.empty(3 * m)
-        ys = np.empty(3 * m)
-        for t in range(m):
-            for e in range(3):
-                xs[3 * t + e] = 0.5 * (xy[t, e, 0] + xy[t, (e + 1) % 3, 0])
-                ys[3 * t + e] = 0.5 * (xy[t, e, 1] + xy[t, (e + 1) % 3, 1])
-        mid = np.empty((3 * m, k))
-        _face_eval(kind, poly, tau, nrm, elen, wcor, nodes, colors, gradients, xs, ys, scratch,
-                   mid)
-        nxy = np.empty((4 * m, 3, 2))
-        ncol = np.empty((4 * m, 3, k))
-        nm = 0
-        for t in range(m):
-            err = 0.0
-            for e in range(3):
-                for ch in range(k):
-                    lin = 0.5 * (col[t, e, ch] + col[t, (e + 1) % 3, ch])
-                    err = max(err, abs(mid[3 * t + e, ch] - lin))
-            if err <= eff or depth == MAX_DEPTH:
-                if emit:
-                    out_xy[first + count] = xy[t]
-                    out_col[first + count] = col[t]
-                count += 1
-                continue
-            # Children: the three corner triangles and the middle one, all
-            # with the parent's orientation.  Midpoint e lies on edge e -> e+1.
-            for q in range(4):
-                for v in range(3):
-                    if q < 3:   # corner q: (corner q, mid q, mid q-1)
-                        src = (q, 3 + q, 3 + (q + 2) % 3)[v]
-                    else:
-                        src = (3, 4, 5)[v]
-                    if src < 3:
-                        nxy[nm, v, 0], nxy[nm, v, 1] = xy[t, src, 0], xy[t, src, 1]
-                    else:
-                        nxy[nm, v, 0], nxy[nm, v, 1] = xs[3 * t + src - 3], ys[3 * t + src - 3]
-                    for ch in range(k):
-                        ncol[nm, v, ch] = col[t, src, ch] if src < 3 else mid[3 * t + src - 3, ch]
-                nm += 1
-        if nm == 0:
-            break
-        xy, col, m = nxy, ncol, nm
-    return count
-
-
-@njit(cache=True, error_model="numpy", parallel=True)
-def subdivide(kind, corners, offsets, nodes, tau, nrm, elen, wcor, colors, gradients, tris,
-              tri_face, eff, emit, first, counts, out_xy, out_col):
-    """Refine every face triangle: piece ``counts`` (``emit`` false) or the pieces themselves."""
-    for t in prange(tris.shape[0]):
+    out_xy = np.empty((1024, 3, 2))
+    out_col = np.empty((1024, 3, k))
+    out_tri = np.empty(1024, np.int64)
+    n_out = 0
+    n_eval = 0
+    for t in range(t0, t1):
         f = tri_face[t]
         lo, hi = offsets[f], offsets[f + 1]
-        counts[t] = _refine(kind, corners[lo:hi], tau[lo:hi], nrm[lo:hi], elen[lo:hi],
-                            wcor[lo:hi], nodes[lo:hi], colors, gradients, corners[tris[t, 0]],
-                            corners[tris[t, 1]], corners[tris[t, 2]], eff, emit, out_xy, out_col,
-                            first[t])
-
-
-@njit(cache=True, error_model="numpy")
+        poly, ftau, fnrm, felen = corners[lo:hi], tau[lo:hi], nrm[lo:hi], elen[lo:hi]
+        fwcor, fnodes = wcor[lo:hi], nodes[lo:hi]
+        scratch = make_scratch(hi - lo)
+        wbuf = np.empty((CHUNK, hi - lo, 3))
+        # The triangle's vertices: position, colour, lattice coordinates.
+        vx, vy = np.empty(64), np.empty(64)
+        vcol = np.empty((64, k))
+        vij = np.zeros((64, 2), np.int64)
+        for c in range(3):
+            vx[c], vy[c] = corners[tris[t, c], 0], corners[tris[t, c], 1]
+        vij[1, 0] = vij[2, 1] = SIDE
+        _face_eval(kind, poly, ftau, fnrm, felen, fwcor, fnodes, colors, gradients, vx[:3],
+                   vy[:3], scratch, wbuf, vcol[:3])
+        nv = 3
+        gen = np.empty((1, 3), np.int64)     # the generation: vertex indices
+        gen[0, 0], gen[0, 1], gen[0, 2] = 0, 1, 2
+        for depth in range(MAX_DEPTH + 1):
+            m = gen.shape[0]
+            if m == 0:
+                break
+            keep = np.ones(m, np.bool_)
+            mid = np.empty(3 * m, np.int64)   # vertex of edge e's midpoint: 3 q + e
+            if depth < MAX_DEPTH:
+                keys = np.empty(3 * m, np.int64)
+                for q in range(m):
+                    for e in range(3):
+                        a, b = gen[q, e], gen[q, (e + 1) % 3]
+                        keys[3 * q + e] = (((vij[a, 0] + vij[b, 0]) // 2) * (SIDE + 1)
+                                           + (vij[a, 1] + vij[b, 1]) // 2)
+                order = np.argsort(keys)
+                vx, vy = _grow(vx, nv + 3 * m), _grow(vy, nv + 3 * m)
+                vcol, vij = _grow(vcol, nv + 3 * m), _grow(vij, nv + 3 * m)
+                nu = nv
+                for r in range(3 * m):
+                    s = order[r]
+                    if r == 0 or keys[s] != keys[order[r - 1]]:
+                        a, b = gen[s // 3, s % 3], gen[s // 3, (s % 3 + 1) % 3]
+                        # Symmetric in a and b, so the triangle across an
+                        # edge of the face triangle gets the same point.
+                        vx[nu], vy[nu] = 0.5 * (vx[a] + vx[b]), 0.5 * (vy[a] + vy[b])
+                        vij[nu, 0] = (vij[a, 0] + vij[b, 0]) // 2
+                        vij[nu, 1] = (vij[a, 1] + vij[b, 1]) // 2
+                        nu += 1
+                    mid[s] = nu - 1
+                _face_eval(kind, poly, ftau, fnrm, felen, fwcor, fnodes, colors, gradients,
+                           vx[nv:nu], vy[nv:nu], scratch, wbuf, vcol[nv:nu])
+                n_eval += nu - nv
+                nv = nu
+                for q in range(m):
+                    err = 0.0
+                    for e in range(3):
+                        a, b, c = gen[q, e], gen[q, (e + 1) % 3], mid[3 * q + e]
+                        for ch in range(k):
+                            err = max(err, abs(vcol[c, ch] - 0.5 * (vcol[a, ch] + vcol[b, ch])))
+                    keep[q] = err <= eff
+            nxt = np.empty((4 * m, 3), np.int64)
+            nm = 0
+            for q in range(m):
+                if keep[q]:
+                    out_xy, out_col = _grow(out_xy, n_out + 1), _grow(out_col, n_out + 1)
+                    out_tri = _grow(out_tri, n_out + 1)
+                    for v in range(3):
+                        out_xy[n_out, v, 0], out_xy[n_out, v, 1] = vx[gen[q, v]], vy[gen[q, v]]
+                        out_col[n_out, v] = vcol[gen[q, v]]
+                    out_tri[n_out] = t
+                    n_out += 1
+                    continue
+                # Midpoint e lies on edge e -> e + 1; corner child q is
+                # (corner q, mid q, mid q - 1).
+                m0, m1, m2 = mid[3 * q], mid[3 * q + 1], mid[3 * q + 2]
+                c0, c1, c2 = gen[q, 0], gen[q, 1], gen[q, 2]
+                nxt[nm, 0], nxt[nm, 1], nxt[nm, 2] = c0, m0, m2
+                nxt[nm + 1, 0], nxt[nm + 1, 1], nxt[nm + 1, 2] = c1, m1, m0
+                nxt[nm + 2, 0], nxt[nm + 2, 1], nxt[nm + 2, 2] = c2, m2, m1
+                nxt[nm + 3, 0], nxt[nm + 3, 1], nxt[nm + 3, 2] = m0, m1, m2
+                nm += 4
+            gen = nxt[:nm]
+    return out_xy[:n_out], out_col[:n_out], out_tri[:n_out], n_eval
+@njit(cache=True, error_model="numpy", nogil=True)
 def _put_be(out, pos, value, nbytes):
     for b in range(nbytes):
         out[pos + b] = (value >> (8 * (nbytes - 1 - b))) & 0xFF
 
 
-@njit(cache=True, error_model="numpy", parallel=True)
+@njit(cache=True, error_model="numpy", nogil=True)
 def pack_type4(xy, col, width, height, coord_bits, comp_bits, grow, out):
     """PDF type 4 vertex records of triangles ``xy (S, 3, 2)``, colours ``col (S, 3, k)``.
 
@@ -208,7 +247,7 @@ def pack_type4(xy, col, width, height, coord_bits, comp_bits, grow, out):
     rec = 1 + 2 * cb + k * vb
     top_c = 2.0 ** coord_bits - 1.0
     top_v = 2.0 ** comp_bits - 1.0
-    for t in prange(xy.shape[0]):
+    for t in range(xy.shape[0]):
         cx = (xy[t, 0, 0] + xy[t, 1, 0] + xy[t, 2, 0]) / 3.0
         cy = (xy[t, 0, 1] + xy[t, 1, 1] + xy[t, 2, 1]) / 3.0
         for c in range(3):

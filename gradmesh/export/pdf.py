@@ -12,16 +12,15 @@ from __future__ import annotations
 
 import os
 import zlib
-from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
 from .._atomic import atomic_path
 from ..mesh import GradientMesh
 from ._kernels import pack_type4
-from .tessellate import tessellate
+from .tessellate import map_blocks
 
-__all__ = ["COLOR_SPACES", "BITS_PER_COORDINATE", "BITS_PER_COMPONENT", "shading_stream",
+__all__ = ["COLOR_SPACES", "BITS_PER_COORDINATE", "BITS_PER_COMPONENT", "shading_streams",
            "write_pdf"]
 
 COLOR_SPACES = {1: "/DeviceGray", 3: "/DeviceRGB"}
@@ -35,8 +34,6 @@ BITS_PER_COMPONENT = 16
 # colour shift at the steepest slopes of a photograph's mesh.
 GROW = 1.0 / 256
 _FLATE_LEVEL = 6
-# Shading objects per file (at most; fewer for small meshes).
-_CHUNKS = 8
 
 
 def check_channels(mesh: GradientMesh) -> None:
@@ -46,21 +43,26 @@ def check_channels(mesh: GradientMesh) -> None:
                          f"{', '.join(mesh.channels)} (alpha is not exported)")
 
 
-def shading_stream(mesh: GradientMesh, tolerance: float = 0.5) -> tuple[bytes, int]:
-    """The packed vertex data of the type 4 shading and its triangle count.
+def shading_streams(mesh: GradientMesh, tolerance: float = 0.5) -> tuple[list[bytes], int]:
+    """The deflated vertex data of the type 4 shadings and their triangle count.
 
-    Per vertex, big-endian: flag (8 bits, always 0), x and y (24 bits each,
+    One stream per block of :func:`~gradmesh.export.tessellate.map_blocks`
+    (packed and deflated in its thread), painted in order.  Per vertex,
+    big-endian: flag (8 bits, always 0), x and y (24 bits each,
     ``[0, 2^24 - 1]`` decoded to ``[0, W]`` and ``[0, H]`` in mesh pixels),
     then each colour component (16 bits, decoded to [0, 1]).
     """
     check_channels(mesh)
-    tess = tessellate(mesh, tolerance)
-    n = len(tess.face)
     rec = 1 + 2 * BITS_PER_COORDINATE // 8 + mesh.n_channels * BITS_PER_COMPONENT // 8
-    out = np.empty(3 * rec * n, np.uint8)
-    pack_type4(tess.points, tess.colors, float(mesh.width), float(mesh.height),
-               BITS_PER_COORDINATE, BITS_PER_COMPONENT, GROW, out)
-    return out.tobytes(), n
+    w, h = float(mesh.width), float(mesh.height)
+
+    def pack(face, xy, col):
+        out = np.empty(3 * rec * len(face), np.uint8)
+        pack_type4(xy, col, w, h, BITS_PER_COORDINATE, BITS_PER_COMPONENT, GROW, out)
+        return zlib.compress(out, _FLATE_LEVEL), len(face)
+
+    parts = [p for p in map_blocks(mesh, tolerance, pack) if p[1]]
+    return [p[0] for p in parts], sum(p[1] for p in parts)
 
 
 def write_pdf(mesh: GradientMesh, path: str | os.PathLike, tolerance: float = 0.5,
@@ -89,15 +91,8 @@ def write_pdf(mesh: GradientMesh, path: str | os.PathLike, tolerance: float = 0.
 
     if not (np.isfinite(dpi) and dpi > 0):
         raise ValueError(f"dpi must be a positive number, got {dpi!r}")
-    data, n_tris = shading_stream(mesh, tolerance)
+    packed, n_tris = shading_streams(mesh, tolerance)
     k = mesh.n_channels
-    # Several shadings of whole triangles, so the threads can deflate them
-    # side by side; painted in order, they draw the same as one.
-    rec = 3 * len(data) // max(1, 3 * n_tris)
-    per = max(1, -(-n_tris // _CHUNKS)) * rec
-    with ThreadPoolExecutor(max_workers=os.cpu_count() or 1) as pool:
-        packed = list(pool.map(lambda lo: zlib.compress(data[lo:lo + per], _FLATE_LEVEL),
-                               range(0, len(data), per)))
     pdf = pikepdf.new()
     shadings = Dictionary({f"/Sh{i}": pdf.make_stream(
         z, Filter=Name.FlateDecode, ShadingType=4, ColorSpace=Name(COLOR_SPACES[k]),

@@ -11,7 +11,9 @@ every edge, evaluated with the renderer's batched kernels.
 
 from __future__ import annotations
 
-from typing import NamedTuple
+import os
+from concurrent.futures import ThreadPoolExecutor
+from typing import Callable, NamedTuple, TypeVar
 
 import numpy as np
 
@@ -19,9 +21,10 @@ from .. import _raster_kernels as RK
 from ..mesh import GradientMesh
 from . import _kernels as K
 
-__all__ = ["Tessellation", "tessellate"]
+__all__ = ["Tessellation", "tessellate", "map_blocks"]
 
 _KINDS = {"cmv": RK.CMV, "mv": RK.MV, "wachspress": RK.WACHSPRESS}
+T = TypeVar("T")
 
 
 class Tessellation(NamedTuple):
@@ -40,6 +43,45 @@ class Tessellation(NamedTuple):
     face: np.ndarray
     points: np.ndarray
     colors: np.ndarray
+
+
+# Face triangles are refined in blocks handed to threads as they free up
+# (the depth of refinement varies widely between triangles).  The split
+# depends only on the triangle count, so the output does not depend on the
+# machine.
+_BLOCKS = 64
+
+
+def map_blocks(mesh: GradientMesh, tolerance: float,
+               work: Callable[[np.ndarray, np.ndarray, np.ndarray], T]) -> list[T]:
+    """Tessellate ``mesh`` block by block and return ``work(face, points, colors)`` of each.
+
+    The blocks are consecutive runs of :func:`tessellate`'s rows, in order;
+    ``work`` runs in the worker threads (it should release the GIL, as
+    compiled kernels and zlib do, to run side by side).
+    """
+    tolerance = float(tolerance)
+    if not (np.isfinite(tolerance) and tolerance > 0):
+        raise ValueError(f"tolerance must be a positive number, got {tolerance!r}")
+    flat, offsets = mesh.flat_faces()
+    corners = np.ascontiguousarray(mesh.positions[flat])
+    tau, nrm, elen, wcor = RK.face_frames(corners, offsets)
+    n_tris = int(offsets[-1]) - 2 * mesh.n_faces
+    tris = np.empty((n_tris, 3), np.int64)
+    tri_face = np.empty(n_tris, np.int64)
+    K.triangulate(corners, offsets, tris, tri_face)
+    args = (_KINDS[mesh.interpolant], corners, offsets, flat, tau, nrm, elen, wcor,
+            np.ascontiguousarray(mesh.colors), np.ascontiguousarray(mesh.gradients), tris,
+            tri_face)
+    eff = 0.75 * tolerance / 255.0
+    edges = np.linspace(0, n_tris, min(_BLOCKS, n_tris) + 1).astype(np.int64)
+
+    def run(b):
+        xy, col, tri, _ = K.refine_block(*args, edges[b], edges[b + 1], eff)
+        return work(tri_face[tri], xy, col)
+
+    with ThreadPoolExecutor(max_workers=os.cpu_count() or 1) as pool:
+        return list(pool.map(run, range(len(edges) - 1)))
 
 
 def tessellate(mesh: GradientMesh, tolerance: float = 0.5) -> Tessellation:
@@ -61,27 +103,5 @@ def tessellate(mesh: GradientMesh, tolerance: float = 0.5) -> Tessellation:
     Tessellation
         Deterministic: the same mesh and tolerance give the same arrays.
     """
-    tolerance = float(tolerance)
-    if not (np.isfinite(tolerance) and tolerance > 0):
-        raise ValueError(f"tolerance must be a positive number, got {tolerance!r}")
-    flat, offsets = mesh.flat_faces()
-    corners = np.ascontiguousarray(mesh.positions[flat])
-    tau, nrm, elen, wcor = RK.face_frames(corners, offsets)
-    n_tris = int(offsets[-1]) - 2 * mesh.n_faces
-    tris = np.empty((n_tris, 3), np.int64)
-    tri_face = np.empty(n_tris, np.int64)
-    K.triangulate(corners, offsets, tris, tri_face)
-    k = mesh.n_channels
-    args = (_KINDS[mesh.interpolant], corners, offsets, flat, tau, nrm, elen, wcor,
-            np.ascontiguousarray(mesh.colors), np.ascontiguousarray(mesh.gradients), tris,
-            tri_face, 0.75 * tolerance / 255.0)
-    counts = np.empty(n_tris, np.int64)
-    first = np.zeros(n_tris, np.int64)
-    # Count, then fill: the second pass repeats the evaluations but keeps
-    # the threads writing to disjoint, preallocated rows.
-    K.subdivide(*args, False, first, counts, np.empty((0, 3, 2)), np.empty((0, 3, k)))
-    first = np.concatenate([[0], np.cumsum(counts)[:-1]])
-    total = int(counts.sum())
-    points, colors = np.empty((total, 3, 2)), np.empty((total, 3, k))
-    K.subdivide(*args, True, first, counts, points, colors)
-    return Tessellation(np.repeat(tri_face, counts), points, colors)
+    parts = map_blocks(mesh, tolerance, lambda face, xy, col: (face, xy, col))
+    return Tessellation(*(np.concatenate([p[i] for p in parts]) for i in range(3)))
