@@ -168,6 +168,7 @@ def rasterize(args) -> None:
 
 
 def export(args) -> None:
+    from gradmesh.export import DEFAULT_TOLERANCE
     from gradmesh.export import export as write_vector
     from gradmesh.mesh import load_mesh
 
@@ -179,9 +180,10 @@ def export(args) -> None:
 
         raise UsageError(f"{args.mesh}: export needs a gray or RGB mesh, this one has channels "
                          f"{', '.join(mesh.channels)}")
-    stats = write_vector(mesh, args.output, tolerance=args.tolerance, dpi=args.dpi)
+    tolerance = DEFAULT_TOLERANCE if args.tolerance is None else args.tolerance
+    stats = write_vector(mesh, args.output, tolerance=tolerance, dpi=args.dpi)
     print(f"{args.mesh}: {mesh.n_nodes} nodes, {mesh.n_faces} faces, {mesh.width}x{mesh.height}")
-    print(f"{stats['triangles']} triangles within {args.tolerance:g}/255 of the mesh "
+    print(f"{stats['triangles']} triangles within {tolerance:g}/255 of the mesh "
           f"({stats['triangles'] / mesh.n_faces:.1f} per face)")
     print(f"wrote {args.output} ({stats['bytes']} bytes, {stats['bytes'] / mesh.n_faces:.0f} "
           f"bytes/face), time {time.perf_counter() - t0:.2f} s")

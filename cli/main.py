@@ -249,8 +249,8 @@ def build_parser() -> Parser:
     e.add_argument("mesh", help="input mesh (.json or .gmz), gray or RGB")
     e.add_argument("-o", "--output", required=True,
                    help="output .pdf (portable) or .svg (Inkscape; browsers do not draw it)")
-    e.add_argument("--tolerance", type=number(float, 0.01, 255.0), default=0.5,
-                   help="largest colour error of the shading, 8-bit units, 0.01..255 (default 0.5)")
+    e.add_argument("--tolerance", type=number(float, 0.01, 255.0), default=None,
+                   help="largest colour error of the shading, 8-bit units, 0.01..255 (default 2)")
     e.add_argument("--dpi", type=number(float, 1.0, 10000.0), default=72.0,
                    help="PDF page size: image pixels per inch, 1..10000 (default 72: 1 px = 1 pt)")
     e.set_defaults(func=commands.export)

@@ -68,6 +68,93 @@ def test_triangles_match_the_interpolant_within_tolerance():
     assert np.all(np.diff(t.face) >= 0)
 
 
+def naive_pieces(m, tol):
+    """The split rule of ``tessellate`` without its bookkeeping: every triangle of a
+    generation evaluates its own three edge midpoints with ``cmv_interpolate``.
+
+    Returns the pieces ``(S, 3, 2)``, their colours ``(S, 3, k)`` and the number of
+    distinct points evaluated (face triangle corners and tested midpoints).
+    """
+    from gradmesh.export import _kernels as K
+
+    flat, offsets = m.flat_faces()
+    corners = m.positions[flat]
+    n_tris = len(flat) - 2 * m.n_faces
+    tris, tri_face = np.empty((n_tris, 3), np.int64), np.empty(n_tris, np.int64)
+    K.triangulate(np.ascontiguousarray(corners), offsets, tris, tri_face)
+    eff = 0.75 * tol / 255
+    pieces, colors, evaluated = [], [], 0
+    for t in range(n_tris):
+        nodes = m.faces[tri_face[t]]
+
+        def value(p):
+            out = cmv_interpolate(m.positions[nodes], m.colors[nodes], m.gradients[nodes],
+                                  p.reshape(-1, 2))
+            return np.clip(out, 0, 1).reshape(p.shape[:-1] + (-1,))
+
+        xy = corners[tris[t]][None]
+        col = value(xy)
+        evaluated += 3
+        for depth in range(K.MAX_DEPTH + 1):
+            if depth == K.MAX_DEPTH:
+                pieces.append(xy)
+                colors.append(col)
+                break
+            mid = 0.5 * (xy + xy[:, [1, 2, 0]])
+            evaluated += len({tuple(p) for p in mid.reshape(-1, 2)})
+            mcol = value(mid)
+            err = np.abs(mcol - 0.5 * (col + col[:, [1, 2, 0]])).max(axis=(1, 2))
+            keep = err <= eff
+            pieces.append(xy[keep])
+            colors.append(col[keep])
+            s = ~keep
+            if not s.any():
+                break
+            p3 = np.concatenate([xy[s], mid[s]], axis=1)
+            c3 = np.concatenate([col[s], mcol[s]], axis=1)
+            # corner children (q, mid q, mid q - 1), then the middle one
+            idx = np.array([[0, 3, 5], [1, 4, 3], [2, 5, 4], [3, 4, 5]])
+            xy = p3[:, idx].reshape(-1, 3, 2)
+            col = c3[:, idx].reshape(-1, 3, m.n_channels)
+    return np.concatenate(pieces), np.concatenate(colors), evaluated
+
+
+def test_pieces_match_the_naive_split_and_each_point_is_evaluated_once():
+    from gradmesh import _raster_kernels as RK
+    from gradmesh.export import _kernels as K
+
+    m = moved_mesh()
+    tol = 2.0
+    ref_xy, ref_col, evaluated = naive_pieces(m, tol)
+    t = tessellate(m, tol)
+    assert len(t.face) == len(ref_xy) > 100
+    order_t = np.lexsort(t.points.reshape(-1, 6).T)
+    order_r = np.lexsort(ref_xy.reshape(-1, 6).T)
+    assert np.array_equal(t.points[order_t], ref_xy[order_r])
+    assert np.allclose(t.colors[order_t], ref_col[order_r], rtol=0, atol=1e-9)
+    # The kernel evaluates each distinct point of a face triangle once.
+    flat, offsets = m.flat_faces()
+    corners = np.ascontiguousarray(m.positions[flat])
+    n_tris = len(flat) - 2 * m.n_faces
+    tris, tri_face = np.empty((n_tris, 3), np.int64), np.empty(n_tris, np.int64)
+    K.triangulate(corners, offsets, tris, tri_face)
+    *_, n_eval = K.refine_block(RK.CMV, corners, offsets, flat, *RK.face_frames(corners, offsets),
+                                m.colors, m.gradients, tris, tri_face, 0, n_tris,
+                                0.75 * tol / 255)
+    assert n_eval == evaluated
+
+
+def test_tessellation_does_not_depend_on_the_block_split(monkeypatch):
+    import importlib
+
+    T = importlib.import_module("gradmesh.export.tessellate")   # the module, not the function
+    m = moved_mesh()
+    a = tessellate(m, 1.0)
+    monkeypatch.setattr(T, "_BLOCKS", 3)
+    b = tessellate(m, 1.0)
+    assert all(np.array_equal(x, y) for x, y in zip(a, b))
+
+
 def test_bad_tolerance_and_channels():
     m = moved_mesh()
     with pytest.raises(ValueError, match="tolerance"):

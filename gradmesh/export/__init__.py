@@ -12,14 +12,14 @@ svg
 
 from .pdf import write_pdf
 from .svg import write_svg
-from .tessellate import Tessellation, tessellate
+from .tessellate import DEFAULT_TOLERANCE, Tessellation, tessellate
 
-__all__ = ["write_pdf", "write_svg", "tessellate", "Tessellation", "export"]
+__all__ = ["write_pdf", "write_svg", "tessellate", "Tessellation", "export", "DEFAULT_TOLERANCE"]
 
 WRITERS = {".pdf": write_pdf, ".svg": write_svg}
 
 
-def export(mesh, path, tolerance: float = 0.5, dpi: float = 72.0) -> dict:
+def export(mesh, path, tolerance: float = DEFAULT_TOLERANCE, dpi: float = 72.0) -> dict:
     """Write ``mesh`` as PDF or SVG, chosen by ``path``'s extension (``dpi``: PDF only)."""
     import os
 

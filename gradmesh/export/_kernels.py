@@ -161,6 +161,7 @@ def refine_block(kind, corners, offsets, nodes, tau, nrm, elen, wcor, colors, gr
         _face_eval(kind, poly, ftau, fnrm, felen, fwcor, fnodes, colors, gradients, vx[:3],
                    vy[:3], scratch, wbuf, vcol[:3])
         nv = 3
+        n_eval += 3
         gen = np.empty((1, 3), np.int64)     # the generation: vertex indices
         gen[0, 0], gen[0, 1], gen[0, 2] = 0, 1, 2
         for depth in range(MAX_DEPTH + 1):
@@ -170,27 +171,31 @@ def refine_block(kind, corners, offsets, nodes, tau, nrm, elen, wcor, colors, gr
             keep = np.ones(m, np.bool_)
             mid = np.empty(3 * m, np.int64)   # vertex of edge e's midpoint: 3 q + e
             if depth < MAX_DEPTH:
-                keys = np.empty(3 * m, np.int64)
-                for q in range(m):
-                    for e in range(3):
-                        a, b = gen[q, e], gen[q, (e + 1) % 3]
-                        keys[3 * q + e] = (((vij[a, 0] + vij[b, 0]) // 2) * (SIDE + 1)
-                                           + (vij[a, 1] + vij[b, 1]) // 2)
-                order = np.argsort(keys)
+                # Open-addressing table: lattice midpoint -> vertex.
+                size = 1
+                while size < 6 * m:
+                    size *= 2
+                table = np.full(size, -1, np.int64)
+                tkey = np.empty(size, np.int64)
                 vx, vy = _grow(vx, nv + 3 * m), _grow(vy, nv + 3 * m)
                 vcol, vij = _grow(vcol, nv + 3 * m), _grow(vij, nv + 3 * m)
                 nu = nv
-                for r in range(3 * m):
-                    s = order[r]
-                    if r == 0 or keys[s] != keys[order[r - 1]]:
-                        a, b = gen[s // 3, s % 3], gen[s // 3, (s % 3 + 1) % 3]
-                        # Symmetric in a and b, so the triangle across an
-                        # edge of the face triangle gets the same point.
-                        vx[nu], vy[nu] = 0.5 * (vx[a] + vx[b]), 0.5 * (vy[a] + vy[b])
-                        vij[nu, 0] = (vij[a, 0] + vij[b, 0]) // 2
-                        vij[nu, 1] = (vij[a, 1] + vij[b, 1]) // 2
-                        nu += 1
-                    mid[s] = nu - 1
+                for q in range(m):
+                    for e in range(3):
+                        a, b = gen[q, e], gen[q, (e + 1) % 3]
+                        i, j = (vij[a, 0] + vij[b, 0]) // 2, (vij[a, 1] + vij[b, 1]) // 2
+                        key = i * (SIDE + 1) + j
+                        h = ((key * 0x9E3779B1) >> 7) & (size - 1)
+                        while table[h] >= 0 and tkey[h] != key:
+                            h = (h + 1) & (size - 1)
+                        if table[h] < 0:
+                            table[h], tkey[h] = nu, key
+                            # Symmetric in a and b, so the triangle across an
+                            # edge of the face triangle gets the same point.
+                            vx[nu], vy[nu] = 0.5 * (vx[a] + vx[b]), 0.5 * (vy[a] + vy[b])
+                            vij[nu, 0], vij[nu, 1] = i, j
+                            nu += 1
+                        mid[3 * q + e] = table[h]
                 _face_eval(kind, poly, ftau, fnrm, felen, fwcor, fnodes, colors, gradients,
                            vx[nv:nu], vy[nv:nu], scratch, wbuf, vcol[nv:nu])
                 n_eval += nu - nv
@@ -202,12 +207,12 @@ def refine_block(kind, corners, offsets, nodes, tau, nrm, elen, wcor, colors, gr
                         for ch in range(k):
                             err = max(err, abs(vcol[c, ch] - 0.5 * (vcol[a, ch] + vcol[b, ch])))
                     keep[q] = err <= eff
+            out_xy, out_col = _grow(out_xy, n_out + m), _grow(out_col, n_out + m)
+            out_tri = _grow(out_tri, n_out + m)
             nxt = np.empty((4 * m, 3), np.int64)
             nm = 0
             for q in range(m):
                 if keep[q]:
-                    out_xy, out_col = _grow(out_xy, n_out + 1), _grow(out_col, n_out + 1)
-                    out_tri = _grow(out_tri, n_out + 1)
                     for v in range(3):
                         out_xy[n_out, v, 0], out_xy[n_out, v, 1] = vx[gen[q, v]], vy[gen[q, v]]
                         out_col[n_out, v] = vcol[gen[q, v]]
@@ -225,6 +230,8 @@ def refine_block(kind, corners, offsets, nodes, tau, nrm, elen, wcor, colors, gr
                 nm += 4
             gen = nxt[:nm]
     return out_xy[:n_out], out_col[:n_out], out_tri[:n_out], n_eval
+
+
 @njit(cache=True, error_model="numpy", nogil=True)
 def _put_be(out, pos, value, nbytes):
     for b in range(nbytes):

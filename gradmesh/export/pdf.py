@@ -18,7 +18,7 @@ import numpy as np
 from .._atomic import atomic_path
 from ..mesh import GradientMesh
 from ._kernels import pack_type4
-from .tessellate import map_blocks
+from .tessellate import DEFAULT_TOLERANCE, map_blocks
 
 __all__ = ["COLOR_SPACES", "BITS_PER_COORDINATE", "BITS_PER_COMPONENT", "shading_streams",
            "write_pdf"]
@@ -33,7 +33,9 @@ BITS_PER_COMPONENT = 16
 # 24-bit coordinates on a 1024 px page, and about 0.1 of an 8-bit level of
 # colour shift at the steepest slopes of a photograph's mesh.
 GROW = 1.0 / 256
-_FLATE_LEVEL = 6
+# zlib level 4: measured on the 1024x1024 mesh's streams, 0.3% larger than
+# level 6 at 40% of its time (level 3 and below: 7-9% larger).
+_FLATE_LEVEL = 4
 
 
 def check_channels(mesh: GradientMesh) -> None:
@@ -43,7 +45,7 @@ def check_channels(mesh: GradientMesh) -> None:
                          f"{', '.join(mesh.channels)} (alpha is not exported)")
 
 
-def shading_streams(mesh: GradientMesh, tolerance: float = 0.5) -> tuple[list[bytes], int]:
+def shading_streams(mesh: GradientMesh, tolerance: float = DEFAULT_TOLERANCE) -> tuple[list[bytes], int]:
     """The deflated vertex data of the type 4 shadings and their triangle count.
 
     One stream per block of :func:`~gradmesh.export.tessellate.map_blocks`
@@ -65,7 +67,8 @@ def shading_streams(mesh: GradientMesh, tolerance: float = 0.5) -> tuple[list[by
     return [p[0] for p in parts], sum(p[1] for p in parts)
 
 
-def write_pdf(mesh: GradientMesh, path: str | os.PathLike, tolerance: float = 0.5,
+def write_pdf(mesh: GradientMesh, path: str | os.PathLike,
+              tolerance: float = DEFAULT_TOLERANCE,
               dpi: float = 72.0) -> dict:
     """Write the mesh as a one-page vector PDF (atomically).
 

@@ -17,7 +17,7 @@ import numpy as np
 from .._atomic import atomic_write
 from ..mesh import GradientMesh
 from .pdf import GROW, check_channels
-from .tessellate import tessellate
+from .tessellate import DEFAULT_TOLERANCE, tessellate
 
 __all__ = ["write_svg"]
 
@@ -33,7 +33,8 @@ def _num(v: np.ndarray) -> np.ndarray:
     return np.char.mod("%.3f", v)
 
 
-def write_svg(mesh: GradientMesh, path: str | os.PathLike, tolerance: float = 0.5) -> dict:
+def write_svg(mesh: GradientMesh, path: str | os.PathLike,
+              tolerance: float = DEFAULT_TOLERANCE) -> dict:
     """Write the mesh as an SVG 2 file of mesh gradients (atomically).
 
     Parameters

@@ -21,10 +21,15 @@ from .. import _raster_kernels as RK
 from ..mesh import GradientMesh
 from . import _kernels as K
 
-__all__ = ["Tessellation", "tessellate", "map_blocks"]
+__all__ = ["DEFAULT_TOLERANCE", "Tessellation", "tessellate", "map_blocks"]
 
 _KINDS = {"cmv": RK.CMV, "mv": RK.MV, "wachspress": RK.WACHSPRESS}
 T = TypeVar("T")
+# 8-bit units.  MuPDF's render at 4x is the same from tolerance 0.5 to 2 (its
+# own pixel placement dominates) and a pixel-exact rasterizer of the file is
+# at >= 54.9 dB at 4x on the bundled photographs; 2 makes files 4x smaller
+# and 4x faster to write than 0.5 (figures in the README).
+DEFAULT_TOLERANCE = 2.0
 
 
 class Tessellation(NamedTuple):
@@ -84,7 +89,7 @@ def map_blocks(mesh: GradientMesh, tolerance: float,
         return list(pool.map(run, range(len(edges) - 1)))
 
 
-def tessellate(mesh: GradientMesh, tolerance: float = 0.5) -> Tessellation:
+def tessellate(mesh: GradientMesh, tolerance: float = DEFAULT_TOLERANCE) -> Tessellation:
     """Split every face until its linear shading matches the mesh within ``tolerance``.
 
     Parameters
