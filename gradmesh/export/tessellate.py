@@ -26,9 +26,9 @@ __all__ = ["DEFAULT_TOLERANCE", "Tessellation", "tessellate", "map_blocks"]
 _KINDS = {"cmv": RK.CMV, "mv": RK.MV, "wachspress": RK.WACHSPRESS}
 T = TypeVar("T")
 # 8-bit units.  MuPDF's render at 4x is the same from tolerance 0.5 to 2 (its
-# own pixel placement dominates) and a pixel-exact rasterizer of the file is
-# at >= 54.9 dB at 4x on the bundled photographs; 2 makes files 4x smaller
-# and 4x faster to write than 0.5 (figures in the README).
+# own pixel placement dominates) and the pieces rasterized exactly at 4x are
+# at >= 52.6 dB on the bundled samples; 2 makes files 4x smaller and 4x
+# faster to write than 0.5 (figures in the README).
 DEFAULT_TOLERANCE = 2.0
 
 
