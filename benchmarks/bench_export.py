@@ -220,8 +220,8 @@ def large(tmp, before):
     rounds = PRESETS[PRESET][2]
     m, _, sec_opt = timed(lambda: optimize_positions(m, px, rounds=rounds))
     print(f"1024x1024 {PRESET}: {m.n_nodes} nodes, {m.n_faces} faces (fit + simplify {sec:.1f} s, "
-          f"{rounds} optimisation rounds {sec_opt:.1f} s), gmz {len(gmz.encode(m)) / m.n_nodes:.2f} "
-          f"B/node; export target <= 5 s")
+          f"{rounds} optimisation rounds {sec_opt:.1f} s), "
+          f"gmz {len(gmz.encode(m)) / m.n_nodes:.2f} B/node; export target <= 5 s")
     if before:
         from _export_before import old_streams, old_tessellate
 

@@ -45,7 +45,8 @@ def check_channels(mesh: GradientMesh) -> None:
                          f"{', '.join(mesh.channels)} (alpha is not exported)")
 
 
-def shading_streams(mesh: GradientMesh, tolerance: float = DEFAULT_TOLERANCE) -> tuple[list[bytes], int]:
+def shading_streams(mesh: GradientMesh,
+                    tolerance: float = DEFAULT_TOLERANCE) -> tuple[list[bytes], int]:
     """The deflated vertex data of the type 4 shadings and their triangle count.
 
     One stream per block of :func:`~gradmesh.export.tessellate.map_blocks`
@@ -63,7 +64,7 @@ def shading_streams(mesh: GradientMesh, tolerance: float = DEFAULT_TOLERANCE) ->
         pack_type4(xy, col, w, h, BITS_PER_COORDINATE, BITS_PER_COMPONENT, GROW, out)
         return zlib.compress(out, _FLATE_LEVEL), len(face)
 
-    parts = [p for p in map_blocks(mesh, tolerance, pack) if p[1]]
+    parts = map_blocks(mesh, tolerance, pack)
     return [p[0] for p in parts], sum(p[1] for p in parts)
 
 
