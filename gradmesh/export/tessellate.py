@@ -11,10 +11,10 @@ every edge, evaluated with the renderer's batched kernels.
 
 from __future__ import annotations
 
-import os
 from concurrent.futures import ThreadPoolExecutor
 from typing import Callable, NamedTuple, TypeVar
 
+import numba
 import numpy as np
 
 from .. import _raster_kernels as RK
@@ -85,7 +85,8 @@ def map_blocks(mesh: GradientMesh, tolerance: float,
         xy, col, tri, _ = K.refine_block(*args, edges[b], edges[b + 1], eff)
         return work(tri_face[tri], xy, col)
 
-    with ThreadPoolExecutor(max_workers=os.cpu_count() or 1) as pool:
+    # As many threads as numba's kernels use (batch workers limit them to one).
+    with ThreadPoolExecutor(max_workers=numba.get_num_threads()) as pool:
         return list(pool.map(run, range(len(edges) - 1)))
 
 
