@@ -2,10 +2,11 @@
 
 Each face is cut into triangles fine enough that their linear colour
 interpolation stays within the tolerance of the mesh's interpolant
-(:func:`gradmesh.export.tessellate.tessellate`), and all of them go into one
-PDF shading of type 4 painted with ``sh``: every vertex has edge flag 0 (each
-triangle stands alone, which every viewer draws) and the colours are given
-directly (no ``/Function``).  The page is the image, 1 px = 1 pt at 72 dpi.
+(:func:`gradmesh.export.tessellate.tessellate`), and they go into PDF shadings
+of type 4 (one per block of faces, written side by side by the threads)
+painted in order with ``sh``: every vertex has edge flag 0 (each triangle
+stands alone, which every viewer draws) and the colours are given directly
+(no ``/Function``).  The page is the image, 1 px = 1 pt at 72 dpi.
 """
 
 from __future__ import annotations
