@@ -46,7 +46,7 @@ from cli.commands import PRESETS  # noqa: E402
 from gradmesh import gmz  # noqa: E402
 from gradmesh.export import DEFAULT_TOLERANCE, tessellate, write_pdf, write_svg  # noqa: E402
 from gradmesh.export.pdf import shading_streams  # noqa: E402
-from gradmesh.fit import fit_regular  # noqa: E402
+from gradmesh.fit import cell_for_nodes, fit_regular  # noqa: E402
 from gradmesh.io import read_image  # noqa: E402
 from gradmesh.metrics import psnr  # noqa: E402
 from gradmesh.raster import render  # noqa: E402
@@ -61,7 +61,9 @@ TOOL_LIMIT = 50_000
 
 
 def default_mesh(pixels, channels):
-    cell, threshold = PRESETS[PRESET][:2]
+    cell, threshold, _, budget = PRESETS[PRESET]
+    if budget is not None:
+        cell = cell_for_nodes(pixels.shape[0], pixels.shape[1], cell, budget)
     mesh = fit_regular(pixels, cell=cell, channels=channels)
     return simplify(mesh, pixels, threshold)[0].mesh
 
