@@ -61,11 +61,15 @@ TOOL_LIMIT = 50_000
 
 
 def default_mesh(pixels, channels):
-    cell, threshold, _, budget = PRESETS[PRESET]
+    """What ``vectorize`` writes at the preset: start budget, simplification, optimisation."""
+    from gradmesh.optimize import optimize_positions
+
+    cell, threshold, rounds, budget = PRESETS[PRESET]
     if budget is not None:
         cell = cell_for_nodes(pixels.shape[0], pixels.shape[1], cell, budget)
     mesh = fit_regular(pixels, cell=cell, channels=channels)
-    return simplify(mesh, pixels, threshold)[0].mesh
+    mesh = simplify(mesh, pixels, threshold)[0].mesh
+    return optimize_positions(mesh, pixels, rounds=rounds) if rounds else mesh
 
 
 def ours(mesh, scale):
@@ -215,14 +219,10 @@ def large(tmp, before):
     sys.path.insert(0, os.path.join(ROOT, "benchmarks"))
     from bench_simplify import large_image
 
-    from gradmesh.optimize import optimize_positions
-
     px = large_image()
     m, _, sec = timed(lambda: default_mesh(px, ("R", "G", "B")))
-    rounds = PRESETS[PRESET][2]
-    m, _, sec_opt = timed(lambda: optimize_positions(m, px, rounds=rounds))
-    print(f"1024x1024 {PRESET}: {m.n_nodes} nodes, {m.n_faces} faces (fit + simplify {sec:.1f} s, "
-          f"{rounds} optimisation rounds {sec_opt:.1f} s), "
+    print(f"1024x1024 {PRESET}: {m.n_nodes} nodes, {m.n_faces} faces (fit, simplify and "
+          f"{PRESETS[PRESET][2]} optimisation rounds {sec:.1f} s), "
           f"gmz {len(gmz.encode(m)) / m.n_nodes:.2f} B/node; export target <= 5 s")
     if before:
         from _export_before import old_streams, old_tessellate
