@@ -1,6 +1,6 @@
 """Simplification benchmark: rate-distortion of adaptive vs regular meshes.
 
-Usage: python benchmarks/bench_simplify.py [--cell 8] [--thresholds 1,2,4,8] [--quick]
+Usage: python benchmarks/bench_simplify.py [--cell 8] [--thresholds 1,2,4,8] [--quick | --large-only]
 
 For every image in samples/ (from cell 8, and from cell 2 with one more
 threshold) and a 1024x1024 photograph (scikit-image's
@@ -51,14 +51,15 @@ def run(name, pixels, cell, thresholds, extras):
     h, w, k = pixels.shape
     print(f"\n{name}: {w}x{h}x{k}, regular cell {cell:g}: {base.n_nodes} nodes, "
           f"PSNR {psnr(render(base), pixels):.2f} dB, fit {t_fit:.2f} s")
-    t = time.perf_counter()
+    t, c = time.perf_counter(), time.process_time()
     raw = simplify(base, pixels, thresholds, refit=False)
-    t_sweep = time.perf_counter() - t
-    t = time.perf_counter()
+    t_sweep, c_sweep = time.perf_counter() - t, time.process_time() - c
+    t, c = time.perf_counter(), time.process_time()
     refit = [fit_mesh(s.mesh, pixels) for s in raw]
-    t_refit = time.perf_counter() - t
+    t_refit, c_refit = time.perf_counter() - t, time.process_time() - c
     print(f"sweep over {','.join(f'{x:g}' for x in thresholds)}: {t_sweep:.2f} s "
-          f"+ refits {t_refit:.2f} s = {t_sweep + t_refit:.2f} s")
+          f"({c_sweep:.1f} CPU-s) + refits {t_refit:.2f} s ({c_refit:.1f} CPU-s) "
+          f"= {t_sweep + t_refit:.2f} s")
     print(f"{'t':>5s} {'nodes':>7s} {'scalars':>8s} {'PSNR raw':>9s} {'refit':>7s} "
           f"{'regular':>8s} {'raster':>7s} {'gain':>6s}")
     for a, b in zip(raw, refit):
@@ -83,6 +84,7 @@ def main():
     ap.add_argument("--cell", type=float, default=8.0)
     ap.add_argument("--thresholds", default="1,2,4,8")
     ap.add_argument("--quick", action="store_true", help="samples only, no 1024x1024 image")
+    ap.add_argument("--large-only", action="store_true", help="only the 1024x1024 image")
     a = ap.parse_args()
     ts = [float(x) for x in a.thresholds.split(",")]
 
@@ -91,14 +93,19 @@ def main():
     # Warm up numba outside the timings.
     run("warm-up", read_image(os.path.join(HERE, "..", "samples", "smooth.png")).pixels[:64, :64],
         a.cell, ts[:1], False)
-    for path in sorted(glob.glob(os.path.join(HERE, "..", "samples", "*.png"))):
+    for path in [] if a.large_only else sorted(glob.glob(os.path.join(HERE, "..", "samples",
+                                                                       "*.png"))):
         run(os.path.basename(path), read_image(path).pixels, a.cell, ts, True)
         # The small samples are coarse at cell 8 (a 256 px image at cell 2
         # is what the 1024 px one is at cell 8); a finer start shows what
         # adaptivity buys there.
         run(os.path.basename(path), read_image(path).pixels, a.cell / 4, ts + [2 * ts[-1]], False)
     if not a.quick:
+        import resource
+
         run("astronaut 1024x1024", large_image(), a.cell, ts, False)
+        print(f"peak resident memory of the process: "
+              f"{resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MB")
 
 
 if __name__ == "__main__":
