@@ -1,6 +1,7 @@
 """Pipeline benchmark: least-squares fit of regular meshes (time, memory, PSNR).
 
 Usage: python benchmarks/bench_pipeline.py [--repeat R] [--skip-compile] [--skip-large]
+       python benchmarks/bench_pipeline.py --cell2 [--compare TREE] [--superlu] [--repeat R]
 
 Prints
   * numba compile time of the fit kernels (cold private cache) and the time
@@ -16,6 +17,17 @@ Prints
   * for every image in samples/ at cells 16 and 8: mesh PSNR against the
     same-size raster baseline (INTER_AREA down to at most 3 scalars per node
     and channel, INTER_CUBIC back up), and both SSIMs.
+
+With ``--cell2``, the fit at scale instead (issue 8): the 1024 x 1024
+astronaut of ``bench_simplify.large_image`` at cell 2 (263,169 nodes), split
+setup / assembly / solve in wall and CPU seconds with the peak resident set,
+and the refit (``fit_mesh``) of the four snapshots of a sweep from cell 8
+(thresholds 1, 2, 4, 8, ``refit=False``).  Each measurement runs in a fresh
+process; ``--compare TREE`` runs the same children on another checkout of
+the package (e.g. ``git archive`` of an older commit) in alternation with
+this one, so both see the same machine load, and prints the relative
+difference of their cell-2 solutions; ``--superlu`` adds the direct solve
+(SuperLU, 1.5 min and 5 GB) as the accuracy reference.
 
 Targets (issue): 1 MP under 2 s on the 2-core machine, memory under 10x the
 image, mesh PSNR >= baseline PSNR for every sample.
@@ -208,13 +220,118 @@ def psnr_table() -> None:
                   f"{ssim(rendered, img):9.4f} {ssim(base, img):11.4f}")
 
 
+SCALE_CELL = 2
+SWEEP = (1.0, 2.0, 4.0, 8.0)
+
+
+def scale_child(tree: str, work: str, label: str, superlu: bool) -> dict:
+    """The cell-2 fit and the refits with the package at ``tree``, in this process."""
+    sys.path.insert(0, tree)
+    sys.path.insert(1, str(ROOT / "benchmarks"))
+    import pickle
+
+    import gradmesh.fit as F
+    from bench_simplify import large_image
+
+    assert Path(F.__file__).resolve().is_relative_to(Path(tree).resolve()), F.__file__
+    img = large_image()
+    with open(Path(work) / "snapshots.pkl", "rb") as f:
+        snapshots = pickle.load(f)
+    warm = img[:64, :64]
+    F.fit_mesh(F.fit_regular(warm, cell=4), warm)
+    if superlu:
+        F._CG_MIN_NODES = 1 << 62
+    rss0 = _status_kb("VmRSS")
+    with open("/proc/self/clear_refs", "w") as f:
+        f.write("5")
+    marks = {}
+
+    def record(stage, fraction):
+        marks.setdefault((stage, fraction), (time.perf_counter(), time.process_time()))
+    t0 = (time.perf_counter(), time.process_time())
+    mesh = F.fit_regular(img, cell=SCALE_CELL, progress=record)
+    t1 = (time.perf_counter(), time.process_time())
+    peak = _status_kb("VmHWM")
+    np.save(Path(work) / f"{label}.npy",
+            np.concatenate([mesh.colors.ravel(), mesh.gradients.ravel()]))
+    a0, a1 = marks[("assemble", 0.0)], marks[("assemble", 1.0)]
+    s0, s1 = marks[("solve", 0.0)], marks[("solve", 1.0)]
+    out = {"nodes": mesh.n_nodes, "rss0": rss0, "peak": peak,
+           "split": [[b[0] - a[0], b[1] - a[1]] for a, b in
+                     ((t0, a0), (a0, a1), (s0, s1), (t0, t1))]}
+    refits = []
+    for snap in ([] if superlu else snapshots):
+        t = (time.perf_counter(), time.process_time())
+        F.fit_mesh(snap, img)
+        refits.append([snap.n_nodes, time.perf_counter() - t[0], time.process_time() - t[1]])
+    out["refits"] = refits
+    return out
+
+
+def make_snapshots(work: str) -> None:
+    """Pickle the meshes of a sweep from cell 8 of the 1024 x 1024 image (no refit)."""
+    code = (f"import pickle, sys; sys.path[:0] = [{str(ROOT)!r}, {str(ROOT / 'benchmarks')!r}]\n"
+            "from bench_simplify import large_image\n"
+            "from gradmesh.fit import fit_regular\n"
+            "from gradmesh.simplify import simplify\n"
+            "img = large_image()\n"
+            f"snaps = simplify(fit_regular(img, cell=8), img, {list(SWEEP)!r}, refit=False)\n"
+            f"pickle.dump([s.mesh for s in snaps], open({str(Path(work) / 'snapshots.pkl')!r}, 'wb'))\n")
+    subprocess.run([sys.executable, "-c", code], check=True, cwd=ROOT)
+
+
+def scale_table(repeat: int, compare: str | None, superlu: bool) -> None:
+    trees = [("this", str(ROOT))] + ([("compare", str(Path(compare).resolve()))] if compare else [])
+    with tempfile.TemporaryDirectory() as work:
+        make_snapshots(work)
+        runs = [(name, tree, f"{name}{i}", False) for i in range(repeat) for name, tree in trees]
+        if superlu:
+            runs.append(("superlu", str(ROOT), "superlu", True))
+        print(f"1024x1024 astronaut, fit at cell {SCALE_CELL}, then fit_mesh of the sweep "
+              f"{','.join(f'{t:g}' for t in SWEEP)} from cell 8 (fresh process each; "
+              "wall s / CPU s)")
+        for name, tree, label, direct in runs:
+            out = subprocess.run([sys.executable, __file__, "--scale-child", tree, work, label,
+                                  str(int(direct))], check=True, capture_output=True, text=True,
+                                 cwd=ROOT)
+            r = json.loads(out.stdout.splitlines()[-1])
+            split = "  ".join(f"{stage} {w:6.2f} / {c:6.2f}" for stage, (w, c) in
+                              zip(("setup", "assembly", "solve", "total"), r["split"]))
+            print(f"{name:>8s} cell {SCALE_CELL}: {r['nodes']} nodes  {split};  peak RSS "
+                  f"{r['peak'] / 1024:.0f} MB ({r['rss0'] / 1024:.0f} MB before)")
+            if r["refits"]:
+                each = ", ".join(f"{n} nodes {w:.2f}/{c:.2f}" for n, w, c in r["refits"])
+                tw = sum(x[1] for x in r["refits"])
+                tc = sum(x[2] for x in r["refits"])
+                print(f"{name:>8s} refits: {each}; total {tw:.2f} / {tc:.2f}")
+        solutions = {label: np.load(Path(work) / f"{label}.npy") for _, _, label, _ in runs}
+        ref_label = "superlu" if superlu else "this0"
+        ref = solutions[ref_label]
+        for label, u in solutions.items():
+            if label != ref_label:
+                print(f"{label} vs {ref_label}: relative difference "
+                      f"{np.linalg.norm(u - ref) / np.linalg.norm(ref):.2e}")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--skip-compile", action="store_true", help="skip the cold-compile timing")
     ap.add_argument("--skip-large", action="store_true", help="skip the 2048 x 2048 image")
+    ap.add_argument("--cell2", action="store_true",
+                    help="the 1024x1024 fit at cell 2 and the refits of a sweep instead")
+    ap.add_argument("--compare", metavar="TREE", help="with --cell2: also run this checkout")
+    ap.add_argument("--superlu", action="store_true", help="with --cell2: add the direct solve")
     ap.add_argument("--child", nargs=3, help=argparse.SUPPRESS)
+    ap.add_argument("--scale-child", nargs=4, help=argparse.SUPPRESS)
     a = ap.parse_args()
+    if a.scale_child:
+        tree, work, label, direct = a.scale_child
+        print(json.dumps(scale_child(tree, work, label, direct == "1")))
+        return
+    if a.cell2:
+        scale_table(a.repeat, a.compare, a.superlu)
+        return
     if a.child:
         kind, path, repeat = a.child
         print(json.dumps(child(kind, path, int(repeat))))

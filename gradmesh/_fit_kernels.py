@@ -7,7 +7,8 @@ weights of ``node_weights_from_coords``.  Per face, with ``W`` the
 a in (value, d/dx, d/dy)) and ``b`` their ``(m, k)`` values, the kernels
 return the local Gram matrix ``W^T W`` and right-hand sides ``W^T b``.  The
 global system, with node j's unknowns at ``3j, 3j + 1, 3j + 2``, is their
-sum, formed by scipy from these slots (see :mod:`gradmesh.fit`).
+sum, formed as 3x3 blocks per node pair (``assemble_blocks``) and solved by
+the conjugate-gradient kernels at the end (see :mod:`gradmesh.fit`).
 
 Faces are passed flat, as in the rasterizer: ``corners[offsets[f]:offsets[f +
 1]]`` are the corner positions of face f (positive shoelace area).  Face f
@@ -169,108 +170,293 @@ def template_rhs(corners, offsets, faces, template, weights, woff, img, height, 
         _rhs(weights[woff[t]:woff[t + 1]], pix, img, rhs[3 * lo:3 * hi])
 
 
-@njit(cache=True, error_model="numpy")
-def gram_triplets(nodes, offsets, goff, rows, cols):
-    """Global row and column of every local Gram entry (same layout as ``gram``)."""
-    for f in range(offsets.shape[0] - 1):
-        lo = offsets[f]
-        q = 3 * (offsets[f + 1] - lo)
-        base = 9 * goff[f]
-        for u in range(q):
-            gu = 3 * nodes[lo + u // 3] + u % 3
-            for v in range(q):
-                rows[base + u * q + v] = gu
-                cols[base + u * q + v] = 3 * nodes[lo + v // 3] + v % 3
-
+# ----------------------------------------------------------------------
+# The global normal equations as 3x3 blocks per node pair.  Every global
+# entry is owned by one node row, and each row sums its faces' slots in
+# ascending face order, so rows run in parallel and the sums are the same
+# whatever the number of threads.
 
 @njit(cache=True, error_model="numpy")
-def scatter_rhs(nodes, rhs, out):
-    """Sum local right-hand sides ``rhs (3 * len(nodes), k)`` into ``out (3N, k)``.
-
-    Serial, in face order, so the sums are reproducible.
-    """
+def node_corners(nodes, n_nodes):
+    """CSR over nodes of the flat corners (indices into ``nodes``) that are that
+    node: ``ptr (N + 1,)`` and ``corner (C,)``, ascending, so in face order."""
+    ptr = np.zeros(n_nodes + 1, np.int64)
     for c in range(nodes.shape[0]):
+        ptr[nodes[c] + 1] += 1
+    for i in range(n_nodes):
+        ptr[i + 1] += ptr[i]
+    fill = ptr[:-1].copy()
+    corner = np.empty(nodes.shape[0], np.int64)
+    for c in range(nodes.shape[0]):
+        corner[fill[nodes[c]]] = c
+        fill[nodes[c]] += 1
+    return ptr, corner
+
+
+@njit(cache=True, error_model="numpy")
+def corner_faces(offsets):
+    """The face of every flat corner."""
+    face = np.empty(offsets[-1], np.int64)
+    for f in range(offsets.shape[0] - 1):
+        face[offsets[f]:offsets[f + 1]] = f
+    return face
+
+
+@njit(cache=True, error_model="numpy")
+def _neighbours(nodes, offsets, face_of, ptr, corner, i):
+    """The sorted distinct nodes that share a face with node i (i included)."""
+    m = 0
+    for s in range(ptr[i], ptr[i + 1]):
+        f = face_of[corner[s]]
+        m += offsets[f + 1] - offsets[f]
+    buf = np.empty(m, np.int64)
+    m = 0
+    for s in range(ptr[i], ptr[i + 1]):
+        f = face_of[corner[s]]
+        for c in range(offsets[f], offsets[f + 1]):
+            buf[m] = nodes[c]
+            m += 1
+    buf.sort()
+    u = 0
+    for t in range(m):
+        if t == 0 or buf[t] != buf[u - 1]:
+            buf[u] = buf[t]
+            u += 1
+    return buf[:u]
+
+
+@njit(cache=True, error_model="numpy", parallel=True)
+def block_pattern(nodes, offsets, face_of, ptr, corner):
+    """Node-pair pattern ``(indptr, indices)``: CSR over nodes, row i the sorted
+    nodes sharing a face with i."""
+    n = ptr.shape[0] - 1
+    indptr = np.zeros(n + 1, np.int64)
+    for i in prange(n):
+        indptr[i + 1] = _neighbours(nodes, offsets, face_of, ptr, corner, i).shape[0]
+    for i in range(n):
+        indptr[i + 1] += indptr[i]
+    indices = np.empty(indptr[n], np.int64)
+    for i in prange(n):
+        indices[indptr[i]:indptr[i + 1]] = _neighbours(nodes, offsets, face_of, ptr, corner, i)
+    return indptr, indices
+
+
+@njit(cache=True, error_model="numpy", parallel=True)
+def assemble_blocks(nodes, offsets, face_of, ptr, corner, gram, gram_off, indptr, indices,
+                    out):
+    """Sum the local Gram matrices into the blocks ``out (nnzb, 3, 3)``.
+
+    Face f's ``(3n, 3n)`` local matrix is ``gram[gram_off[f]:gram_off[f] + 9 n^2]``
+    (faces may share one: a regular grid's templates).
+    """
+    for i in prange(indptr.shape[0] - 1):
+        r0 = indptr[i]
+        row = indices[r0:indptr[i + 1]]
+        out[r0:indptr[i + 1]] = 0.0
+        for s in range(ptr[i], ptr[i + 1]):
+            c = corner[s]
+            f = face_of[c]
+            lo = offsets[f]
+            n = offsets[f + 1] - lo
+            q = 3 * n
+            top = gram_off[f] + 3 * (c - lo) * q
+            for b in range(n):
+                t = r0 + np.searchsorted(row, nodes[lo + b])
+                for p in range(3):
+                    for r in range(3):
+                        out[t, p, r] += gram[top + p * q + 3 * b + r]
+
+
+@njit(cache=True, error_model="numpy", parallel=True)
+def scatter_rhs(ptr, corner, rhs, out):
+    """Sum local right-hand sides ``rhs (3C, k)`` into ``out (3N, k)``, in face order."""
+    k = out.shape[1]
+    for i in prange(ptr.shape[0] - 1):
         for a in range(3):
-            out[3 * nodes[c] + a] += rhs[3 * c + a]
+            for ch in range(k):
+                s = 0.0
+                for t in range(ptr[i], ptr[i + 1]):
+                    s += rhs[3 * corner[t] + a, ch]
+                out[3 * i + a, ch] = s
 
 
 # ----------------------------------------------------------------------
-# The normal equations as 3x3 blocks per node pair, and their CG solve.
+# Conjugate gradients on the block system, vectors ``(N, 3, k)``.  Dot
+# products are summed per fixed chunk of nodes, then over the chunks in
+# order: reproducible whatever the number of threads.
 
-@njit(cache=True, error_model="numpy")
-def assemble_blocks(nodes, offsets, goff, local_gram, indptr, indices, out):
-    """Sum every face's local Gram matrix into the blocks ``out (nnzb, 3, 3)``.
-
-    Block row i of the node-pair pattern ``indptr, indices`` (CSR over
-    nodes, columns sorted) holds the node pairs (i, j) that share a face.
-    Serial, in face order, so the sums are reproducible.
-    """
-    out[:] = 0.0
-    for f in range(offsets.shape[0] - 1):
-        lo = offsets[f]
-        n = offsets[f + 1] - lo
-        q = 3 * n
-        base = 9 * goff[f]
-        for a in range(n):
-            i = nodes[lo + a]
-            row = indices[indptr[i]:indptr[i + 1]]
-            for b in range(n):
-                j = nodes[lo + b]
-                s = indptr[i] + np.searchsorted(row, j)
-                for p in range(3):
-                    for r in range(3):
-                        out[s, p, r] += local_gram[base + (3 * a + p) * q + 3 * b + r]
-
-
-@njit(cache=True, error_model="numpy", parallel=True)
-def block_matvec(indptr, indices, data, x, out):
-    """``out = A x`` for the block matrix A, ``x, out (N, 3, k)``; each row in a fixed order."""
-    n = indptr.shape[0] - 1
-    k = x.shape[2]
-    for i in prange(n):
-        for p in range(3):
-            for c in range(k):
-                out[i, p, c] = 0.0
-        for s in range(indptr[i], indptr[i + 1]):
-            j = indices[s]
-            for p in range(3):
-                for r in range(3):
-                    a = data[s, p, r]
-                    for c in range(k):
-                        out[i, p, c] += a * x[j, r, c]
-
-
-@njit(cache=True, error_model="numpy", parallel=True)
-def block_apply(blocks, x, out):
-    """``out[i] = blocks[i] @ x[i]`` for ``blocks (N, 3, 3)``, ``x, out (N, 3, k)``."""
-    for i in prange(x.shape[0]):
-        for p in range(3):
-            for c in range(x.shape[2]):
-                s = 0.0
-                for r in range(3):
-                    s += blocks[i, p, r] * x[i, r, c]
-                out[i, p, c] = s
+_CHUNK = 512
 
 
 @njit(cache=True, error_model="numpy")
-def column_dots(a, b):
-    """Per-channel dot products of ``a, b (N, 3, k)``, summed serially (reproducible)."""
-    k = a.shape[2]
-    out = np.zeros(k)
-    for i in range(a.shape[0]):
-        for p in range(3):
-            for c in range(k):
-                out[c] += a[i, p, c] * b[i, p, c]
+def _chunks(n):
+    return (n + _CHUNK - 1) // _CHUNK
+
+
+@njit(cache=True, error_model="numpy")
+def _total(part):
+    out = np.zeros(part.shape[1])
+    for ch in range(part.shape[0]):
+        out += part[ch]
     return out
 
 
 @njit(cache=True, error_model="numpy")
-def face_pairs(nodes, offsets, goff, n_nodes, out):
-    """Keys ``i * n_nodes + j`` of every corner pair (i, j) of every face, ``out (goff[-1],)``."""
-    for f in range(offsets.shape[0] - 1):
-        lo = offsets[f]
-        n = offsets[f + 1] - lo
-        base = goff[f]
-        for a in range(n):
-            for b in range(n):
-                out[base + a * n + b] = nodes[lo + a] * n_nodes + nodes[lo + b]
+def diagonal_slots(indptr, indices):
+    """The slot of block (i, i) in every row."""
+    n = indptr.shape[0] - 1
+    out = np.empty(n, np.int64)
+    for i in range(n):
+        out[i] = indptr[i] + np.searchsorted(indices[indptr[i]:indptr[i + 1]], i)
+    return out
+
+
+@njit(cache=True, error_model="numpy", parallel=True)
+def scale_blocks(indptr, indices, blocks, scale, extra):
+    """In place: ``blocks[(i, j)] = S_i blocks[(i, j)] S_j`` with ``S = diag(scale)``,
+    plus ``extra`` on the diagonal of the (i, i) blocks."""
+    for i in prange(indptr.shape[0] - 1):
+        for s in range(indptr[i], indptr[i + 1]):
+            j = indices[s]
+            for p in range(3):
+                for r in range(3):
+                    blocks[s, p, r] *= scale[3 * i + p] * scale[3 * j + r]
+            if j == i:
+                for p in range(3):
+                    blocks[s, p, p] += extra[3 * i + p]
+
+
+@njit(cache=True, error_model="numpy", parallel=True)
+def dots(a, b):
+    """Per-channel dot products of ``a, b (N, 3, k)``."""
+    n, _, k = a.shape
+    part = np.zeros((_chunks(n), k))
+    for ch in prange(part.shape[0]):
+        for i in range(ch * _CHUNK, min(n, (ch + 1) * _CHUNK)):
+            for p in range(3):
+                for c in range(k):
+                    part[ch, c] += a[i, p, c] * b[i, p, c]
+    return _total(part)
+
+
+@njit(cache=True, error_model="numpy", parallel=True)
+def matvec(indptr, indices, a, x, out):
+    """``out = A x``."""
+    n, _, k = x.shape
+    for ch in prange(_chunks(n)):
+        for i in range(ch * _CHUNK, min(n, (ch + 1) * _CHUNK)):
+            for p in range(3):
+                for c in range(k):
+                    out[i, p, c] = 0.0
+            for s in range(indptr[i], indptr[i + 1]):
+                j = indices[s]
+                for p in range(3):
+                    for r in range(3):
+                        for c in range(k):
+                            out[i, p, c] += a[s, p, r] * x[j, r, c]
+
+
+@njit(cache=True, error_model="numpy", parallel=True)
+def cg_step(indptr, indices, a, z, beta, p, q, x, alpha):
+    """One fused pass of CG: ``x += alpha p``, then ``p = z + beta p`` and
+    ``q = A z + beta q`` (which is ``A p``); returns ``p . q`` per channel.
+
+    Channels go in threes with scalar accumulators (twice as fast as a loop
+    over an accumulator array), the rest one at a time.
+    """
+    n, _, k = z.shape
+    part = np.zeros((_chunks(n), k))
+    for ch in prange(part.shape[0]):
+        for i in range(ch * _CHUNK, min(n, (ch + 1) * _CHUNK)):
+            s0 = indptr[i]
+            s1 = indptr[i + 1]
+            c = 0
+            while c < k:
+                if c + 3 <= k:
+                    a00 = a01 = a02 = a10 = a11 = a12 = a20 = a21 = a22 = 0.0
+                    for s in range(s0, s1):
+                        j = indices[s]
+                        z00 = z[j, 0, c]
+                        z01 = z[j, 0, c + 1]
+                        z02 = z[j, 0, c + 2]
+                        z10 = z[j, 1, c]
+                        z11 = z[j, 1, c + 1]
+                        z12 = z[j, 1, c + 2]
+                        z20 = z[j, 2, c]
+                        z21 = z[j, 2, c + 1]
+                        z22 = z[j, 2, c + 2]
+                        m0, m1, m2 = a[s, 0, 0], a[s, 0, 1], a[s, 0, 2]
+                        a00 += m0 * z00 + m1 * z10 + m2 * z20
+                        a01 += m0 * z01 + m1 * z11 + m2 * z21
+                        a02 += m0 * z02 + m1 * z12 + m2 * z22
+                        m0, m1, m2 = a[s, 1, 0], a[s, 1, 1], a[s, 1, 2]
+                        a10 += m0 * z00 + m1 * z10 + m2 * z20
+                        a11 += m0 * z01 + m1 * z11 + m2 * z21
+                        a12 += m0 * z02 + m1 * z12 + m2 * z22
+                        m0, m1, m2 = a[s, 2, 0], a[s, 2, 1], a[s, 2, 2]
+                        a20 += m0 * z00 + m1 * z10 + m2 * z20
+                        a21 += m0 * z01 + m1 * z11 + m2 * z21
+                        a22 += m0 * z02 + m1 * z12 + m2 * z22
+                    _step_entry(i, 0, c, a00, z, beta, p, q, x, alpha, part[ch])
+                    _step_entry(i, 0, c + 1, a01, z, beta, p, q, x, alpha, part[ch])
+                    _step_entry(i, 0, c + 2, a02, z, beta, p, q, x, alpha, part[ch])
+                    _step_entry(i, 1, c, a10, z, beta, p, q, x, alpha, part[ch])
+                    _step_entry(i, 1, c + 1, a11, z, beta, p, q, x, alpha, part[ch])
+                    _step_entry(i, 1, c + 2, a12, z, beta, p, q, x, alpha, part[ch])
+                    _step_entry(i, 2, c, a20, z, beta, p, q, x, alpha, part[ch])
+                    _step_entry(i, 2, c + 1, a21, z, beta, p, q, x, alpha, part[ch])
+                    _step_entry(i, 2, c + 2, a22, z, beta, p, q, x, alpha, part[ch])
+                    c += 3
+                else:
+                    a0 = a1 = a2 = 0.0
+                    for s in range(s0, s1):
+                        j = indices[s]
+                        z0 = z[j, 0, c]
+                        z1 = z[j, 1, c]
+                        z2 = z[j, 2, c]
+                        a0 += a[s, 0, 0] * z0 + a[s, 0, 1] * z1 + a[s, 0, 2] * z2
+                        a1 += a[s, 1, 0] * z0 + a[s, 1, 1] * z1 + a[s, 1, 2] * z2
+                        a2 += a[s, 2, 0] * z0 + a[s, 2, 1] * z1 + a[s, 2, 2] * z2
+                    _step_entry(i, 0, c, a0, z, beta, p, q, x, alpha, part[ch])
+                    _step_entry(i, 1, c, a1, z, beta, p, q, x, alpha, part[ch])
+                    _step_entry(i, 2, c, a2, z, beta, p, q, x, alpha, part[ch])
+                    c += 1
+    return _total(part)
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _step_entry(i, a, c, az, z, beta, p, q, x, alpha, part):
+    pv = p[i, a, c]
+    x[i, a, c] += alpha[c] * pv
+    pv = z[i, a, c] + beta[c] * pv
+    qv = az + beta[c] * q[i, a, c]
+    p[i, a, c] = pv
+    q[i, a, c] = qv
+    part[c] += pv * qv
+
+
+@njit(cache=True, error_model="numpy", parallel=True)
+def cg_residual(r, q, alpha, pinv, z):
+    """``r -= alpha q`` and ``z = pinv r`` (the 3x3 block Jacobi preconditioner
+    ``pinv (N, 3, 3)``); returns ``(r . r, r . z)`` per channel."""
+    n, _, k = r.shape
+    prr = np.zeros((_chunks(n), k))
+    prz = np.zeros((_chunks(n), k))
+    for ch in prange(prr.shape[0]):
+        for i in range(ch * _CHUNK, min(n, (ch + 1) * _CHUNK)):
+            for c in range(k):
+                r0 = r[i, 0, c] - alpha[c] * q[i, 0, c]
+                r1 = r[i, 1, c] - alpha[c] * q[i, 1, c]
+                r2 = r[i, 2, c] - alpha[c] * q[i, 2, c]
+                r[i, 0, c] = r0
+                r[i, 1, c] = r1
+                r[i, 2, c] = r2
+                z0 = pinv[i, 0, 0] * r0 + pinv[i, 0, 1] * r1 + pinv[i, 0, 2] * r2
+                z1 = pinv[i, 1, 0] * r0 + pinv[i, 1, 1] * r1 + pinv[i, 1, 2] * r2
+                z2 = pinv[i, 2, 0] * r0 + pinv[i, 2, 1] * r1 + pinv[i, 2, 2] * r2
+                z[i, 0, c] = z0
+                z[i, 1, c] = z1
+                z[i, 2, c] = z2
+                prr[ch, c] += r0 * r0 + r1 * r1 + r2 * r2
+                prz[ch, c] += r0 * z0 + r1 * z1 + r2 * z2
+    return _total(prr), _total(prz)

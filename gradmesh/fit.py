@@ -320,7 +320,7 @@ def _face_equations(mesh: GradientMesh, img: np.ndarray, report: Progress):
     order = balanced_order(mesh.face_areas() * np.diff(offsets) ** 2.0)
     K.face_normal_equations(corners, offsets, goff, order, img.reshape(-1, k), height, width,
                             local_gram, local_rhs)
-    out = _global(mesh, nodes, offsets, goff, local_gram, local_rhs)
+    out = _global(mesh.n_nodes, nodes, offsets, local_gram, 9 * goff[:-1], local_rhs)
     report("assemble", 1.0)
     return out
 
@@ -365,24 +365,25 @@ def _template_equations(mesh: GradientMesh, img: np.ndarray, report: Progress):
         if t1 < len(rep):
             report("assemble", t1 / len(rep))
         t0 = t1
-    out = _global(mesh, nodes, offsets, goff, gram_t[template].ravel(), local_rhs)
+    # Every cell reads its template's Gram matrix in place.
+    out = _global(mesh.n_nodes, nodes, offsets, gram_t.ravel(), 144 * template, local_rhs)
     report("assemble", 1.0)
     return out
 
 
-def _global(mesh, nodes, offsets, goff, local_gram, local_rhs):
-    """Sum per-face slots into the global Gram matrix, as 3x3 blocks per node
-    pair ``(indptr, indices, blocks)``, and ``R (3N, k)``."""
-    n = mesh.n_nodes
-    keys = np.empty(goff[-1], np.int64)
-    K.face_pairs(nodes, offsets, goff, n, keys)
-    keys = np.unique(keys)
-    indices = keys % n
-    indptr = np.searchsorted(keys // n, np.arange(n + 1))
-    blocks = np.empty((len(keys), 3, 3))
-    K.assemble_blocks(nodes, offsets, goff, local_gram, indptr, indices, blocks)
-    rhs = np.zeros((3 * n, local_rhs.shape[1]))
-    K.scatter_rhs(nodes, local_rhs, rhs)
+def _global(n, nodes, offsets, gram, gram_off, local_rhs):
+    """Sum per-face Gram matrices (face f's at ``gram[gram_off[f]:]``) and
+    right-hand sides into the global Gram matrix, as 3x3 blocks per node pair
+    ``(indptr, indices, blocks)`` (CSR over nodes, columns sorted), and
+    ``R (3N, k)``."""
+    face_of = K.corner_faces(offsets)
+    ptr, corner = K.node_corners(nodes, n)
+    indptr, indices = K.block_pattern(nodes, offsets, face_of, ptr, corner)
+    blocks = np.empty((len(indices), 3, 3))
+    K.assemble_blocks(nodes, offsets, face_of, ptr, corner, gram, gram_off, indptr, indices,
+                      blocks)
+    rhs = np.empty((3 * n, local_rhs.shape[1]))
+    K.scatter_rhs(ptr, corner, local_rhs, rhs)
     return (indptr, indices, blocks), rhs
 
 
@@ -436,24 +437,23 @@ def _bilinear(img: np.ndarray, positions: np.ndarray) -> np.ndarray:
 def _solve(gram, rhs: np.ndarray, x0: np.ndarray, reg: float) -> np.ndarray:
     """Minimize ``|W u - b|^2 + sum_u lam_u (u - x0_u)^2`` for all channels at once.
 
-    ``gram = W^T W`` as node blocks (see ``_global``), ``rhs = W^T b``.  The
-    SPD matrix is scaled to unit diagonal (unknowns of very different face
-    sizes then have comparable pivots) and solved by conjugate gradients
-    with the inverse 3x3 diagonal blocks as preconditioner, started from the
-    prior, to a relative residual of ``_CG_RTOL`` per channel.  The matrix
-    is a mass-matrix-like Gram plus a diagonal, so its condition does not
-    grow with the mesh size and CG needs 40-120 iterations at any size (a
-    direct factorization's fill grows faster than linearly).  Below
-    ``_CG_MIN_NODES`` nodes, with ``reg = 0``, or should CG not converge in
-    ``_CG_MAXITER`` iterations, SuperLU solves it directly (and detects a
-    singular system).
+    ``gram = W^T W`` as node blocks (see ``_global``; its blocks are
+    overwritten), ``rhs = W^T b``.  The SPD matrix is scaled to unit
+    diagonal (unknowns of very different face sizes then have comparable
+    pivots) and solved by conjugate gradients with the inverse 3x3 diagonal
+    blocks as preconditioner, started from the prior, to a relative residual
+    of ``_CG_RTOL`` per channel.  The matrix is a mass-matrix-like Gram plus
+    a diagonal, so its condition does not grow with the mesh size and CG
+    needs 40-120 iterations at any size (a direct factorization's fill grows
+    faster than linearly).  Below ``_CG_MIN_NODES`` nodes, with ``reg = 0``,
+    or should CG not converge in ``_CG_MAXITER`` iterations, SuperLU solves
+    it directly (and detects a singular system).
     """
-    indptr, indices, blocks = gram
+    indptr, indices, a = gram
     n = len(indptr) - 1
     k = rhs.shape[1]
-    rows = np.repeat(np.arange(n), np.diff(indptr))
-    dslot = np.flatnonzero(indices == rows)  # the (i, i) block of every row
-    diag = np.diagonal(blocks[dslot], axis1=1, axis2=2).ravel()
+    dslot = K.diagonal_slots(indptr, indices)
+    diag = np.diagonal(a[dslot], axis1=1, axis2=2).ravel()
     kind_mean = diag.reshape(-1, 3).mean(axis=0)
     lam = reg * np.maximum(diag, _FLOOR * np.tile(kind_mean, len(diag) // 3))
     total = diag + lam
@@ -462,10 +462,7 @@ def _solve(gram, rhs: np.ndarray, x0: np.ndarray, reg: float) -> np.ndarray:
         raise ValueError(f"node {node} influences no pixel; the least-squares system is "
                          "singular without regularization (use reg > 0)")
     scale = 1.0 / np.sqrt(total)
-    s3 = scale.reshape(n, 3)
-    a = blocks * s3[rows][:, :, None] * s3[indices][:, None, :]
-    for c in range(3):
-        a[dslot, c, c] += (lam * scale * scale)[c::3]
+    K.scale_blocks(indptr, indices, a, scale, lam * scale * scale)
     b = (scale[:, None] * (rhs + lam[:, None] * x0)).reshape(n, 3, k)
     # Without regularization the system may be singular (cells of a pixel or
     # two), which only the direct solver detects.
@@ -485,34 +482,50 @@ def _solve(gram, rhs: np.ndarray, x0: np.ndarray, reg: float) -> np.ndarray:
 
 
 def as_sparse(gram) -> sp.bsr_matrix:
-    """The block Gram matrix of ``_global`` as a scipy sparse matrix ``(3N, 3N)``."""
+    """The block Gram matrix of ``_global`` as a scipy sparse matrix ``(3N, 3N)``.
+
+    Parameters
+    ----------
+    gram : (indptr, indices, blocks)
+        CSR over nodes of the 3x3 blocks ``blocks (nnzb, 3, 3)``.
+
+    Returns
+    -------
+    scipy.sparse.bsr_matrix
+        Sharing ``blocks``.
+    """
     indptr, indices, blocks = gram
     n = 3 * (len(indptr) - 1)
     return sp.bsr_matrix((blocks, indices, indptr), shape=(n, n))
 
 
 def _cg(indptr, indices, a, b, x, pinv):
-    """Preconditioned conjugate gradients on every channel at once; None if not converged."""
-    ax = np.empty_like(x)
-    K.block_matvec(indptr, indices, a, x, ax)
-    r = b - ax
+    """Preconditioned conjugate gradients on every channel at once, ``x`` updated
+    in place; None if not converged.
+
+    Each iteration is two passes over the nodes: ``K.cg_step`` forms the new
+    direction p and ``q = A p`` as ``A z + beta q`` (so z is the only vector
+    read at the neighbours) and applies the previous step to x, then
+    ``K.cg_residual`` updates the residual and preconditions it.
+    """
+    k = b.shape[2]
+    r = np.empty_like(b)
+    K.matvec(indptr, indices, a, x, r)
+    np.subtract(b, r, out=r)
     z = np.empty_like(r)
-    K.block_apply(pinv, r, z)
-    p = z.copy()
-    rz = K.column_dots(r, z)
-    goal = (_CG_RTOL ** 2) * K.column_dots(b, b)
-    for _ in range(_CG_MAXITER):
-        if (K.column_dots(r, r) <= goal).all():
+    zero = np.zeros(k)
+    rr, rz = K.cg_residual(r, r, zero, pinv, z)
+    p = np.zeros_like(r)
+    q = np.zeros_like(r)
+    alpha = beta = zero
+    goal = (_CG_RTOL ** 2) * K.dots(b, b)
+    for _ in range(_CG_MAXITER + 1):
+        if (rr <= goal).all():
+            x += alpha[None, None, :] * p
             return x
-        K.block_matvec(indptr, indices, a, p, ax)
-        pap = K.column_dots(p, ax)
-        alpha = np.divide(rz, pap, out=np.zeros_like(rz), where=pap > 0)
-        x += alpha * p
-        r -= alpha * ax
-        K.block_apply(pinv, r, z)
-        rz_new = K.column_dots(r, z)
+        pq = K.cg_step(indptr, indices, a, z, beta, p, q, x, alpha)
+        alpha = np.divide(rz, pq, out=np.zeros_like(rz), where=pq > 0)
+        rr, rz_new = K.cg_residual(r, q, alpha, pinv, z)
         beta = np.divide(rz_new, rz, out=np.zeros_like(rz), where=rz > 0)
-        p *= beta
-        p += z
         rz = rz_new
     return None

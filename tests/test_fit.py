@@ -151,6 +151,63 @@ def test_normal_equations_equal_dense_brute_force(make):
     np.testing.assert_allclose(fitted.gradients, np.moveaxis(u[:, 1:], 1, 2), rtol=0, atol=1e-10)
 
 
+def hexagon_mesh():
+    """A 7 x 4 grid whose cells are merged in horizontal pairs (hexagons with a
+    straight corner top and bottom), but for one column of quads."""
+    rows, cols = 4, 7
+    pos = np.stack(np.meshgrid(np.arange(cols + 1) * (46 / cols), np.arange(rows + 1) * 7.25),
+                   -1).reshape(-1, 2)
+    node = lambda i, j: i * (cols + 1) + j  # noqa: E731
+    faces = [[node(i, 0), node(i, 1), node(i + 1, 1), node(i + 1, 0)] for i in range(rows)]
+    faces += [[node(i, j), node(i, j + 1), node(i, j + 2), node(i + 1, j + 2), node(i + 1, j + 1),
+               node(i + 1, j)] for i in range(rows) for j in range(1, cols, 2)]
+    return _fixed(pos, faces, 46, 29)
+
+
+@pytest.mark.parametrize("make, regular", [(irregular_mesh, False), (hexagon_mesh, False),
+                                           (lambda: GradientMesh.regular(37, 23, 5, 6, CH), True)],
+                         ids=["irregular", "hexagons", "regular"])
+def test_block_assembly_equals_ordered_slot_sums(make, regular):
+    # Independent of the kernels' bookkeeping: every face's local Gram slot
+    # and right-hand side added with np.add.at, face by face (so in the same
+    # order as the kernels: bit for bit), into dense arrays; and the pattern
+    # is exactly the node pairs that share a face.
+    mesh = make()
+    img = np.random.default_rng(9).random((mesh.height, mesh.width, 2))
+    nodes, offsets, corners, goff = F._flat(mesh)
+    k = img.shape[2]
+    local_gram = np.empty(9 * goff[-1])
+    local_rhs = np.empty((3 * offsets[-1], k))
+    order = np.arange(mesh.n_faces)
+    F.K.face_normal_equations(corners, offsets, goff, order, img.reshape(-1, k), mesh.height,
+                              mesh.width, local_gram, local_rhs)
+    dense = np.zeros((3 * mesh.n_nodes, 3 * mesh.n_nodes))
+    rhs = np.zeros((3 * mesh.n_nodes, k))
+    pairs = np.zeros((mesh.n_nodes, mesh.n_nodes), bool)
+    for f, face in enumerate(mesh.faces):
+        q = 3 * len(face)
+        idx = (3 * np.asarray(face)[:, None] + np.arange(3)).ravel()
+        np.add.at(dense, np.ix_(idx, idx), local_gram[9 * goff[f]:9 * goff[f + 1]].reshape(q, q))
+        np.add.at(rhs, idx, local_rhs[3 * offsets[f]:3 * offsets[f + 1]])
+        pairs[np.ix_(face, face)] = True
+    paths = [F._face_equations] + ([F._template_equations] if regular else [])
+    for equations in paths:
+        (indptr, indices, blocks), got_rhs = equations(mesh, img, no_progress)
+        got = np.zeros_like(pairs)
+        for i in range(mesh.n_nodes):
+            row = indices[indptr[i]:indptr[i + 1]]
+            assert (np.diff(row) > 0).all()
+            got[i, row] = True
+        np.testing.assert_array_equal(got, pairs)
+        if equations is F._face_equations:
+            assert F.as_sparse((indptr, indices, blocks)).toarray().tobytes() == dense.tobytes()
+            assert got_rhs.tobytes() == rhs.tobytes()
+        else:   # a template's weights are those of a translate: equal to rounding
+            np.testing.assert_allclose(F.as_sparse((indptr, indices, blocks)).toarray(), dense,
+                                       rtol=0, atol=1e-12)
+            np.testing.assert_allclose(got_rhs, rhs, rtol=0, atol=1e-12)
+
+
 @pytest.mark.parametrize("shape, kw", [((48, 64), dict(cell=16)),   # divisible: one template
                                        ((70, 70), dict(grid=(4, 4))),  # cells of 17.5 px
                                        ((37, 53), dict(cell=8)),
