@@ -20,6 +20,8 @@ depend on the number of threads.  Pixels are those of the scanline rule of
 float64, and all sums are in float64.  No validation here.
 """
 
+import math
+
 import numpy as np
 from numba import njit, prange
 
@@ -436,27 +438,153 @@ def _step_entry(i, a, c, az, z, beta, p, q, x, alpha, part):
 
 
 @njit(cache=True, error_model="numpy", parallel=True)
-def cg_residual(r, q, alpha, pinv, z):
-    """``r -= alpha q`` and ``z = pinv r`` (the 3x3 block Jacobi preconditioner
-    ``pinv (N, 3, 3)``); returns ``(r . r, r . z)`` per channel."""
+def cg_residual(r, q, alpha):
+    """``r -= alpha q``; returns ``r . r`` per channel."""
     n, _, k = r.shape
-    prr = np.zeros((_chunks(n), k))
-    prz = np.zeros((_chunks(n), k))
-    for ch in prange(prr.shape[0]):
+    part = np.zeros((_chunks(n), k))
+    for ch in prange(part.shape[0]):
         for i in range(ch * _CHUNK, min(n, (ch + 1) * _CHUNK)):
-            for c in range(k):
-                r0 = r[i, 0, c] - alpha[c] * q[i, 0, c]
-                r1 = r[i, 1, c] - alpha[c] * q[i, 1, c]
-                r2 = r[i, 2, c] - alpha[c] * q[i, 2, c]
-                r[i, 0, c] = r0
-                r[i, 1, c] = r1
-                r[i, 2, c] = r2
-                z0 = pinv[i, 0, 0] * r0 + pinv[i, 0, 1] * r1 + pinv[i, 0, 2] * r2
-                z1 = pinv[i, 1, 0] * r0 + pinv[i, 1, 1] * r1 + pinv[i, 1, 2] * r2
-                z2 = pinv[i, 2, 0] * r0 + pinv[i, 2, 1] * r1 + pinv[i, 2, 2] * r2
-                z[i, 0, c] = z0
-                z[i, 1, c] = z1
-                z[i, 2, c] = z2
-                prr[ch, c] += r0 * r0 + r1 * r1 + r2 * r2
-                prz[ch, c] += r0 * z0 + r1 * z1 + r2 * z2
-    return _total(prr), _total(prz)
+            for a in range(3):
+                for c in range(k):
+                    v = r[i, a, c] - alpha[c] * q[i, a, c]
+                    r[i, a, c] = v
+                    part[ch, c] += v * v
+    return _total(part)
+
+
+# The preconditioner: additive Schwarz over the faces, ``z = sum_f R_f^T
+# A_f^-1 R_f r`` with A_f the principal submatrix of the face's corners'
+# unknowns.  Face f's inverse is ``inv[inv_off[f]:]`` (faces with equal
+# local systems may share one).
+
+@njit(cache=True, error_model="numpy")
+def _spd_inverse(a, out):
+    """``out = a^-1`` for a symmetric positive definite ``a`` by Cholesky, exactly
+    symmetric; False if a pivot is not positive."""
+    q = a.shape[0]
+    low = np.zeros((q, q))
+    for j in range(q):
+        d = a[j, j]
+        for t in range(j):
+            d -= low[j, t] * low[j, t]
+        if not d > 0.0:
+            return False
+        low[j, j] = math.sqrt(d)
+        for i in range(j + 1, q):
+            v = a[i, j]
+            for t in range(j):
+                v -= low[i, t] * low[j, t]
+            low[i, j] = v / low[j, j]
+    # m = low^-1 (lower triangular), then a^-1 = m^T m.
+    m = np.zeros((q, q))
+    for c in range(q):
+        m[c, c] = 1.0 / low[c, c]
+        for i in range(c + 1, q):
+            v = 0.0
+            for t in range(c, i):
+                v -= low[i, t] * m[t, c]
+            m[i, c] = v / low[i, i]
+    for u in range(q):
+        for v in range(u, q):
+            acc = 0.0
+            for t in range(v, q):
+                acc += m[t, u] * m[t, v]
+            out[u, v] = acc
+            out[v, u] = acc
+    return True
+
+
+@njit(cache=True, error_model="numpy", parallel=True)
+def face_inverses(nodes, offsets, faces, inv_off, indptr, indices, a, inv):
+    """The inverse local systems of ``faces`` into ``inv``; False if one is not
+    positive definite."""
+    ok = np.ones(faces.shape[0], np.bool_)
+    for t in prange(faces.shape[0]):
+        f = faces[t]
+        lo = offsets[f]
+        n = offsets[f + 1] - lo
+        q = 3 * n
+        sub = np.empty((q, q))
+        for u in range(n):
+            i = nodes[lo + u]
+            row = indices[indptr[i]:indptr[i + 1]]
+            for v in range(n):
+                s = indptr[i] + np.searchsorted(row, nodes[lo + v])
+                for p in range(3):
+                    for r in range(3):
+                        sub[3 * u + p, 3 * v + r] = a[s, p, r]
+        ok[t] = _spd_inverse(sub, inv[inv_off[f]:inv_off[f] + q * q].reshape((q, q)))
+    return ok.all()
+
+
+@njit(cache=True, error_model="numpy", parallel=True)
+def schwarz(nodes, offsets, face_of, ptr, corner, inv, inv_off, r, z):
+    """``z = M r`` for the Schwarz preconditioner M, node by node (each node
+    sums its rows of its faces' corrections, in face order); returns
+    ``r . z`` per channel.  Channels in threes as in ``cg_step``."""
+    n, _, k = r.shape
+    part = np.zeros((_chunks(n), k))
+    for ch in prange(part.shape[0]):
+        for i in range(ch * _CHUNK, min(n, (ch + 1) * _CHUNK)):
+            c = 0
+            while c < k:
+                if c + 3 <= k:
+                    a00 = a01 = a02 = a10 = a11 = a12 = a20 = a21 = a22 = 0.0
+                    for t in range(ptr[i], ptr[i + 1]):
+                        f = face_of[corner[t]]
+                        lo = offsets[f]
+                        q = 3 * (offsets[f + 1] - lo)
+                        row = inv_off[f] + 3 * (corner[t] - lo) * q
+                        for b in range(q // 3):
+                            j = nodes[lo + b]
+                            for e in range(3):
+                                w0 = inv[row + 3 * b + e]
+                                w1 = inv[row + q + 3 * b + e]
+                                w2 = inv[row + 2 * q + 3 * b + e]
+                                x0 = r[j, e, c]
+                                x1 = r[j, e, c + 1]
+                                x2 = r[j, e, c + 2]
+                                a00 += w0 * x0
+                                a01 += w0 * x1
+                                a02 += w0 * x2
+                                a10 += w1 * x0
+                                a11 += w1 * x1
+                                a12 += w1 * x2
+                                a20 += w2 * x0
+                                a21 += w2 * x1
+                                a22 += w2 * x2
+                    _precond_entry(i, 0, c, a00, r, z, part[ch])
+                    _precond_entry(i, 0, c + 1, a01, r, z, part[ch])
+                    _precond_entry(i, 0, c + 2, a02, r, z, part[ch])
+                    _precond_entry(i, 1, c, a10, r, z, part[ch])
+                    _precond_entry(i, 1, c + 1, a11, r, z, part[ch])
+                    _precond_entry(i, 1, c + 2, a12, r, z, part[ch])
+                    _precond_entry(i, 2, c, a20, r, z, part[ch])
+                    _precond_entry(i, 2, c + 1, a21, r, z, part[ch])
+                    _precond_entry(i, 2, c + 2, a22, r, z, part[ch])
+                    c += 3
+                else:
+                    a0 = a1 = a2 = 0.0
+                    for t in range(ptr[i], ptr[i + 1]):
+                        f = face_of[corner[t]]
+                        lo = offsets[f]
+                        q = 3 * (offsets[f + 1] - lo)
+                        row = inv_off[f] + 3 * (corner[t] - lo) * q
+                        for b in range(q // 3):
+                            j = nodes[lo + b]
+                            for e in range(3):
+                                x0 = r[j, e, c]
+                                a0 += inv[row + 3 * b + e] * x0
+                                a1 += inv[row + q + 3 * b + e] * x0
+                                a2 += inv[row + 2 * q + 3 * b + e] * x0
+                    _precond_entry(i, 0, c, a0, r, z, part[ch])
+                    _precond_entry(i, 1, c, a1, r, z, part[ch])
+                    _precond_entry(i, 2, c, a2, r, z, part[ch])
+                    c += 1
+    return _total(part)
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _precond_entry(i, a, c, value, r, z, part):
+    z[i, a, c] = value
+    part[c] += r[i, a, c] * value

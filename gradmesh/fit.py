@@ -40,6 +40,7 @@ from __future__ import annotations
 import math
 import numbers
 from collections.abc import Callable, Sequence
+from typing import NamedTuple
 
 import cv2
 import numpy as np
@@ -292,9 +293,9 @@ def _fit(mesh: GradientMesh, img: np.ndarray, reg: float, smooth_sigma: float,
     """Fill ``mesh``'s colours and gradients (in place) and return it."""
     report = progress or (lambda stage, fraction: None)
     x0 = _prior(img, mesh.positions, smooth_sigma)
-    gram, rhs = equations(mesh, img, report)
+    gram, rhs, faces = equations(mesh, img, report)
     report("solve", 0.0)
-    u = _solve(gram, rhs, x0, reg).reshape(mesh.n_nodes, 3, -1)
+    u = _solve(gram, rhs, x0, reg, faces).reshape(mesh.n_nodes, 3, -1)
     report("solve", 1.0)
     mesh.colors = np.ascontiguousarray(u[:, 0])
     mesh.gradients = np.ascontiguousarray(np.moveaxis(u[:, 1:], 1, 2))
@@ -320,9 +321,10 @@ def _face_equations(mesh: GradientMesh, img: np.ndarray, report: Progress):
     order = balanced_order(mesh.face_areas() * np.diff(offsets) ** 2.0)
     K.face_normal_equations(corners, offsets, goff, order, img.reshape(-1, k), height, width,
                             local_gram, local_rhs)
-    out = _global(mesh.n_nodes, nodes, offsets, local_gram, 9 * goff[:-1], local_rhs)
+    gram, rhs, faces = _global(mesh.n_nodes, nodes, offsets, local_gram, 9 * goff[:-1],
+                               local_rhs)
     report("assemble", 1.0)
-    return out
+    return gram, rhs, faces
 
 
 def _template_equations(mesh: GradientMesh, img: np.ndarray, report: Progress):
@@ -342,8 +344,7 @@ def _template_equations(mesh: GradientMesh, img: np.ndarray, report: Progress):
     rel = np.concatenate([quad[:, [0, 2], 0] - box[:, 2:3], quad[:, [0, 2], 1] - box[:, 0:1]],
                          axis=1)
     key = np.concatenate([box[:, [1, 3]], np.round(rel / _KEY_QUANTUM).astype(np.int64)], axis=1)
-    _, rep, template = np.unique(key, axis=0, return_index=True, return_inverse=True)
-    template = template.ravel()
+    rep, template = _unique_rows(key)
     sizes = box[rep, 1] * box[rep, 3]
     order = np.argsort(template, kind="stable")
     first = np.searchsorted(template[order], np.arange(len(rep) + 1))
@@ -366,16 +367,49 @@ def _template_equations(mesh: GradientMesh, img: np.ndarray, report: Progress):
             report("assemble", t1 / len(rep))
         t0 = t1
     # Every cell reads its template's Gram matrix in place.
-    out = _global(mesh.n_nodes, nodes, offsets, gram_t.ravel(), 144 * template, local_rhs)
+    gram, rhs, faces = _global(mesh.n_nodes, nodes, offsets, gram_t.ravel(), 144 * template,
+                               local_rhs)
+    # A cell's local system (the blocks among its corners, scaled by their
+    # diagonals) sums the Gram matrices of the 3 x 3 cells around it, in the
+    # same order for every cell: equal neighbourhoods of templates give
+    # equal local systems (one for every interior cell when a single template
+    # covers the image).
+    cols = int(mesh.faces[0][3]) - 1
+    cells = np.pad(template.reshape(-1, cols), 1, constant_values=-1)
+    rows = cells.shape[0] - 2
+    around = np.stack([cells[i:i + rows, j:j + cols] for i in range(3) for j in range(3)], -1)
+    shared = _unique_rows(around.reshape(-1, 9))[1]
     report("assemble", 1.0)
-    return out
+    return gram, rhs, faces._replace(shared=shared)
+
+
+def _unique_rows(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """First occurrence of every distinct row of an int64 array, and the
+    number of each row's class (classes in byte order): ``np.unique(axis=0)``'s
+    partition, 4x faster on rows viewed as single byte strings."""
+    rows = np.ascontiguousarray(a).view(np.dtype((np.void, 8 * a.shape[1]))).ravel()
+    _, first, inverse = np.unique(rows, return_index=True, return_inverse=True)
+    return first, inverse.ravel()
+
+
+class _Faces(NamedTuple):
+    """The face loops (``nodes``, ``offsets``) with the face of every corner and
+    the corners of every node (``ptr``, ``corner``: CSR over nodes, in face
+    order), for the preconditioner.  ``shared``: faces with equal values have
+    equal local systems (None: take every face as distinct)."""
+    nodes: np.ndarray
+    offsets: np.ndarray
+    face_of: np.ndarray
+    ptr: np.ndarray
+    corner: np.ndarray
+    shared: np.ndarray | None = None
 
 
 def _global(n, nodes, offsets, gram, gram_off, local_rhs):
     """Sum per-face Gram matrices (face f's at ``gram[gram_off[f]:]``) and
     right-hand sides into the global Gram matrix, as 3x3 blocks per node pair
     ``(indptr, indices, blocks)`` (CSR over nodes, columns sorted), and
-    ``R (3N, k)``."""
+    ``R (3N, k)``; and the :class:`_Faces`."""
     face_of = K.corner_faces(offsets)
     ptr, corner = K.node_corners(nodes, n)
     indptr, indices = K.block_pattern(nodes, offsets, face_of, ptr, corner)
@@ -384,7 +418,7 @@ def _global(n, nodes, offsets, gram, gram_off, local_rhs):
                       blocks)
     rhs = np.empty((3 * n, local_rhs.shape[1]))
     K.scatter_rhs(ptr, corner, local_rhs, rhs)
-    return (indptr, indices, blocks), rhs
+    return (indptr, indices, blocks), rhs, _Faces(nodes, offsets, face_of, ptr, corner)
 
 
 # ----------------------------------------------------------------------
@@ -434,20 +468,24 @@ def _bilinear(img: np.ndarray, positions: np.ndarray) -> np.ndarray:
     return top * (1.0 - fv) + bottom * fv
 
 
-def _solve(gram, rhs: np.ndarray, x0: np.ndarray, reg: float) -> np.ndarray:
+def _solve(gram, rhs: np.ndarray, x0: np.ndarray, reg: float, faces: _Faces) -> np.ndarray:
     """Minimize ``|W u - b|^2 + sum_u lam_u (u - x0_u)^2`` for all channels at once.
 
     ``gram = W^T W`` as node blocks (see ``_global``; its blocks are
     overwritten), ``rhs = W^T b``.  The SPD matrix is scaled to unit
     diagonal (unknowns of very different face sizes then have comparable
-    pivots) and solved by conjugate gradients with the inverse 3x3 diagonal
-    blocks as preconditioner, started from the prior, to a relative residual
-    of ``_CG_RTOL`` per channel.  The matrix is a mass-matrix-like Gram plus
-    a diagonal, so its condition does not grow with the mesh size and CG
-    needs 40-120 iterations at any size (a direct factorization's fill grows
-    faster than linearly).  Below ``_CG_MIN_NODES`` nodes, with ``reg = 0``,
-    or should CG not converge in ``_CG_MAXITER`` iterations, SuperLU solves
-    it directly (and detects a singular system).
+    pivots) and solved by conjugate gradients, started from the prior, to a
+    relative residual of ``_CG_RTOL`` per channel.  The preconditioner is
+    additive Schwarz over the faces: each face's local system (the unknowns
+    of its corners) solved exactly, the corrections summed.  It takes a
+    third of the iterations of the 3x3 block Jacobi preconditioner (36
+    against 101 at cell 2): at cells of a few pixels the weakly determined
+    directions couple the neighbouring nodes of a cell.  The matrix is a
+    mass-matrix-like Gram plus a diagonal, so its condition does not grow
+    with the mesh size (a direct factorization's fill grows faster than
+    linearly).  Below ``_CG_MIN_NODES`` nodes, with ``reg = 0``, or should
+    CG not converge in ``_CG_MAXITER`` iterations, SuperLU solves it
+    directly (and detects a singular system).
     """
     indptr, indices, a = gram
     n = len(indptr) - 1
@@ -468,8 +506,7 @@ def _solve(gram, rhs: np.ndarray, x0: np.ndarray, reg: float) -> np.ndarray:
     # two), which only the direct solver detects.
     y = None
     if reg > 0 and n >= _CG_MIN_NODES:
-        y = _cg(indptr, indices, a, b, (x0 / scale[:, None]).reshape(n, 3, k),
-                np.linalg.inv(a[dslot]))
+        y = _cg(indptr, indices, a, b, (x0 / scale[:, None]).reshape(n, 3, k), faces)
     if y is None:
         system = as_sparse((indptr, indices, a)).tocsc()
         try:
@@ -499,25 +536,41 @@ def as_sparse(gram) -> sp.bsr_matrix:
     return sp.bsr_matrix((blocks, indices, indptr), shape=(n, n))
 
 
-def _cg(indptr, indices, a, b, x, pinv):
+def _cg(indptr, indices, a, b, x, faces: _Faces):
     """Preconditioned conjugate gradients on every channel at once, ``x`` updated
-    in place; None if not converged.
+    in place; None if not converged (or a local system is not positive definite).
 
-    Each iteration is two passes over the nodes: ``K.cg_step`` forms the new
-    direction p and ``q = A p`` as ``A z + beta q`` (so z is the only vector
-    read at the neighbours) and applies the previous step to x, then
-    ``K.cg_residual`` updates the residual and preconditions it.
+    Each iteration is three passes over the nodes: ``K.cg_step`` forms the
+    new direction p and ``q = A p`` as ``A z + beta q`` (so z is the only
+    vector read at the neighbours) and applies the previous step to x,
+    ``K.cg_residual`` updates the residual, ``K.schwarz`` preconditions it.
     """
     k = b.shape[2]
+    nodes, offsets = faces.nodes, faces.offsets
+    if faces.shared is None:
+        solo = np.arange(len(offsets) - 1)
+        shared = solo
+    else:
+        shared = faces.shared
+        _, solo = np.unique(shared, return_index=True)
+    size = 9 * np.diff(offsets)[solo] ** 2
+    inv_off = np.concatenate([[0], np.cumsum(size)[:-1]])[shared]
+    inv = np.empty(size.sum())
+    if not K.face_inverses(nodes, offsets, solo, inv_off, indptr, indices, a, inv):
+        return None
+
+    def precondition(r, z):
+        return K.schwarz(nodes, offsets, faces.face_of, faces.ptr, faces.corner, inv, inv_off,
+                         r, z)
     r = np.empty_like(b)
     K.matvec(indptr, indices, a, x, r)
     np.subtract(b, r, out=r)
     z = np.empty_like(r)
-    zero = np.zeros(k)
-    rr, rz = K.cg_residual(r, r, zero, pinv, z)
+    rr = K.dots(r, r)
+    rz = precondition(r, z)
     p = np.zeros_like(r)
     q = np.zeros_like(r)
-    alpha = beta = zero
+    alpha = beta = np.zeros(k)
     goal = (_CG_RTOL ** 2) * K.dots(b, b)
     for _ in range(_CG_MAXITER + 1):
         if (rr <= goal).all():
@@ -525,7 +578,8 @@ def _cg(indptr, indices, a, b, x, pinv):
             return x
         pq = K.cg_step(indptr, indices, a, z, beta, p, q, x, alpha)
         alpha = np.divide(rz, pq, out=np.zeros_like(rz), where=pq > 0)
-        rr, rz_new = K.cg_residual(r, q, alpha, pinv, z)
+        rr = K.cg_residual(r, q, alpha)
+        rz_new = precondition(r, z)
         beta = np.divide(rz_new, rz, out=np.zeros_like(rz), where=rz > 0)
         rz = rz_new
     return None

@@ -48,13 +48,13 @@ def _fixed(pos, faces, width, height, channels=CH):
                         width=width, height=height, channels=channels)
 
 
-def irregular_mesh():
+def irregular_mesh(channels=CH):
     """40 x 30 tiling with a pentagon, a non-convex hexagon and a triangle; no
     pixel centre lies on an edge (checked in the test that uses it)."""
     pos = np.array([[0, 0], [21.2, 0], [40, 0], [0, 30], [12.7, 30], [40, 30],
                     [23.3, 19.1], [11.1, 14.3], [40, 13.6], [0, 16.2]], dtype=float)
     faces = [[0, 9, 7, 6, 1], [1, 6, 8, 2], [9, 3, 4, 7], [7, 4, 5, 6], [6, 5, 8]]
-    return _fixed(pos, faces, 40, 30)
+    return _fixed(pos, faces, 40, 30, channels)
 
 
 def dense_system(mesh, img):
@@ -134,7 +134,7 @@ def test_normal_equations_equal_dense_brute_force(make):
     if make is not irregular_mesh:
         paths.append(F._template_equations)
     for equations in paths:
-        gram, rhs = equations(mesh, img, no_progress)
+        gram, rhs, _ = equations(mesh, img, no_progress)
         np.testing.assert_allclose(F.as_sparse(gram).toarray(), A.T @ A, rtol=0, atol=1e-12)
         np.testing.assert_allclose(rhs, A.T @ b, rtol=0, atol=1e-12)
     # The solve, unregularized and regularized, against dense linear algebra.
@@ -151,7 +151,7 @@ def test_normal_equations_equal_dense_brute_force(make):
     np.testing.assert_allclose(fitted.gradients, np.moveaxis(u[:, 1:], 1, 2), rtol=0, atol=1e-10)
 
 
-def hexagon_mesh():
+def hexagon_mesh(channels=CH):
     """A 7 x 4 grid whose cells are merged in horizontal pairs (hexagons with a
     straight corner top and bottom), but for one column of quads."""
     rows, cols = 4, 7
@@ -161,7 +161,7 @@ def hexagon_mesh():
     faces = [[node(i, 0), node(i, 1), node(i + 1, 1), node(i + 1, 0)] for i in range(rows)]
     faces += [[node(i, j), node(i, j + 1), node(i, j + 2), node(i + 1, j + 2), node(i + 1, j + 1),
                node(i + 1, j)] for i in range(rows) for j in range(1, cols, 2)]
-    return _fixed(pos, faces, 46, 29)
+    return _fixed(pos, faces, 46, 29, channels)
 
 
 @pytest.mark.parametrize("make, regular", [(irregular_mesh, False), (hexagon_mesh, False),
@@ -192,7 +192,7 @@ def test_block_assembly_equals_ordered_slot_sums(make, regular):
         pairs[np.ix_(face, face)] = True
     paths = [F._face_equations] + ([F._template_equations] if regular else [])
     for equations in paths:
-        (indptr, indices, blocks), got_rhs = equations(mesh, img, no_progress)
+        (indptr, indices, blocks), got_rhs, _ = equations(mesh, img, no_progress)
         got = np.zeros_like(pairs)
         for i in range(mesh.n_nodes):
             row = indices[indptr[i]:indptr[i + 1]]
@@ -216,8 +216,8 @@ def test_cached_regular_path_equals_general_path(shape, kw):
     rng = np.random.default_rng(3)
     img = rng.random(shape + (3,))
     mesh = fit_regular(img, **kw)
-    gram_t, rhs_t = F._template_equations(mesh, img, no_progress)
-    gram_f, rhs_f = F._face_equations(mesh, img, no_progress)
+    gram_t, rhs_t, _ = F._template_equations(mesh, img, no_progress)
+    gram_f, rhs_f, _ = F._face_equations(mesh, img, no_progress)
     assert abs(F.as_sparse(gram_t) - F.as_sparse(gram_f)).max() < 1e-12
     np.testing.assert_allclose(rhs_t, rhs_f, rtol=0, atol=1e-12)
     general = fit_mesh(mesh, img)
@@ -247,7 +247,7 @@ def test_every_pixel_counted_once(shape, cell):
     rows, cols = grid_shape(*shape, cell)
     mesh = GradientMesh.regular(shape[1], shape[0], rows, cols, ("Y", "A"))
     for equations in (F._template_equations, F._face_equations):
-        gram, rhs = equations(mesh, img, no_progress)
+        gram, rhs, _ = equations(mesh, img, no_progress)
         np.testing.assert_allclose(rhs[0::3].sum(axis=0), img.sum(axis=(0, 1)), rtol=1e-12)
         assert F.as_sparse(gram).tocsr()[0::3, 0::3].sum() == pytest.approx(shape[0] * shape[1], rel=1e-12)
     # The unregularized fit is the least-squares optimum over every pixel
@@ -515,18 +515,73 @@ def test_grid_for_nodes_rejects_too_few():
         grid_for_nodes(10, 10, 3)
 
 
-@pytest.mark.parametrize("cell", [8, 3])
-def test_conjugate_gradients_equal_the_direct_solve(monkeypatch, cell):
-    # The iterative path (used from _CG_MIN_NODES nodes) against SuperLU on the same system.
+def cg_image(h=60, w=72, k=3):
     rng = np.random.default_rng(21)
-    yy, xx = np.mgrid[0:60, 0:72] + 0.5
-    img = np.stack([np.sin(xx / 7) * np.cos(yy / 5), xx / 72, yy / 60], -1) + rng.normal(
-        scale=0.05, size=(60, 72, 3))
+    yy, xx = np.mgrid[0:h, 0:w] + 0.5
+    base = [np.sin(xx / 7) * np.cos(yy / 5), xx / w, yy / h, np.cos(xx * yy / 300), (xx - yy) / w]
+    return np.stack(base[:k], -1) + rng.normal(scale=0.05, size=(h, w, k))
+
+
+@pytest.mark.parametrize("fit, shape, k", [
+    (lambda img: fit_regular(img, cell=8), (60, 72), 3),
+    (lambda img: fit_regular(img, cell=3), (60, 72), 3),
+    (lambda img: fit_regular(img, cell=5.5), (60, 72), 4),
+    (lambda img: fit_mesh(hexagon_mesh(tuple("abcde")), img), (29, 46), 5),
+    (lambda img: fit_mesh(irregular_mesh(("Y",)), img), (30, 40), 1)],
+    ids=["cell8", "cell3", "cell5.5-rgba", "hexagons-5ch", "irregular-1ch"])
+def test_conjugate_gradients_equal_the_direct_solve(monkeypatch, fit, shape, k):
+    # The iterative path (used from _CG_MIN_NODES nodes) against SuperLU on the same system.
+    img = cg_image(*shape, k)
     monkeypatch.setattr(F, "_CG_MIN_NODES", 0)
-    iterative = fit_regular(img, cell=cell)
+    iterative = fit(img)
     monkeypatch.setattr(F, "_CG_MIN_NODES", 1 << 60)
-    direct = fit_regular(img, cell=cell)
+    direct = fit(img)
     a = np.concatenate([iterative.colors.ravel(), iterative.gradients.ravel()])
     b = np.concatenate([direct.colors.ravel(), direct.gradients.ravel()])
     assert np.linalg.norm(a - b) <= 1e-8 * np.linalg.norm(b)
     assert not np.array_equal(a, b)  # two different solvers really ran
+
+
+@pytest.mark.parametrize("k", [1, 2, 3, 4, 5])
+def test_schwarz_preconditioner_equals_dense_sum(k):
+    # z = sum over faces of R_f^T A_f^-1 R_f r, with numpy's inverses of the
+    # principal submatrices, against the node-by-node kernel.
+    mesh = hexagon_mesh()
+    img = cg_image(29, 46, 2)
+    (indptr, indices, blocks), _, faces = F._face_equations(mesh, img, no_progress)
+    blocks += 0.1 * np.eye(3)[None] * (indices == np.repeat(np.arange(mesh.n_nodes),
+                                                             np.diff(indptr)))[:, None, None]
+    dense = F.as_sparse((indptr, indices, blocks)).toarray()
+    r = np.random.default_rng(22).normal(size=(mesh.n_nodes, 3, k))
+    want = np.zeros((3 * mesh.n_nodes, k))
+    for face in mesh.faces:
+        idx = (3 * np.asarray(face)[:, None] + np.arange(3)).ravel()
+        want[idx] += np.linalg.inv(dense[np.ix_(idx, idx)]) @ r.reshape(-1, k)[idx]
+    size = 9 * np.diff(faces.offsets) ** 2
+    inv_off = np.concatenate([[0], np.cumsum(size)[:-1]])
+    inv = np.empty(size.sum())
+    assert F.K.face_inverses(faces.nodes, faces.offsets, np.arange(mesh.n_faces), inv_off, indptr,
+                             indices, blocks, inv)
+    z = np.empty_like(r)
+    rz = F.K.schwarz(faces.nodes, faces.offsets, faces.face_of, faces.ptr, faces.corner, inv,
+                     inv_off, r, z)
+    np.testing.assert_allclose(z.reshape(-1, k), want, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(rz, np.einsum("uk,uk->k", r.reshape(-1, k), want), rtol=1e-12)
+    # A local system that is not positive definite is reported.
+    blocks[:] = -blocks
+    assert not F.K.face_inverses(faces.nodes, faces.offsets, np.arange(mesh.n_faces), inv_off,
+                                 indptr, indices, blocks, inv)
+
+
+def test_shared_local_systems_change_nothing(monkeypatch):
+    # The template path lets cells with equal neighbourhoods of templates share
+    # one inverse local system; solving with every face's own gives the same bytes.
+    img = cg_image(70, 140)
+    mesh = GradientMesh.regular(140, 70, 4, 8, CH)     # cells of 17.5 px: 4 templates
+    (indptr, indices, blocks), rhs, faces = F._template_equations(mesh, img, no_progress)
+    assert 1 < len(np.unique(faces.shared)) < mesh.n_faces
+    x0 = F._prior(img, mesh.positions, 1.0)
+    monkeypatch.setattr(F, "_CG_MIN_NODES", 0)
+    shared = F._solve((indptr, indices, blocks.copy()), rhs, x0, 1e-4, faces)
+    own = F._solve((indptr, indices, blocks.copy()), rhs, x0, 1e-4, faces._replace(shared=None))
+    assert shared.tobytes() == own.tobytes()
