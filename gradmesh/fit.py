@@ -6,8 +6,8 @@ render and the image over every pixel solve a sparse linear least-squares
 problem.  With node j's unknowns ``[f_j, gx_j, gy_j]`` at ``3j, 3j + 1,
 3j + 2``, the normal matrix ``G = W^T W`` (W: pixels x unknowns, the CMV
 weights of each pixel on the corners of its face) is the same for every
-channel, so it is factorized once and every channel is a right-hand side
-column.
+channel, so it is formed and solved once (factorized, or iterated on
+all channels together) with every channel a right-hand side column.
 
 A small Tikhonov term pulls each unknown towards a prior ``x0``: the
 Gaussian-smoothed image's value and derivatives sampled bilinearly at the
@@ -384,9 +384,9 @@ def _template_equations(mesh: GradientMesh, img: np.ndarray, report: Progress):
 
 
 def _unique_rows(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """First occurrence of every distinct row of an int64 array, and the
-    number of each row's class (classes in byte order): ``np.unique(axis=0)``'s
-    partition, 4x faster on rows viewed as single byte strings."""
+    """First occurrence of every distinct row of an int64 array, and each row's
+    class (classes numbered in byte order): the partition of
+    ``np.unique(axis=0)``, 4x faster with rows viewed as single byte strings."""
     rows = np.ascontiguousarray(a).view(np.dtype((np.void, 8 * a.shape[1]))).ravel()
     _, first, inverse = np.unique(rows, return_index=True, return_inverse=True)
     return first, inverse.ravel()

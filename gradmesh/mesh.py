@@ -217,11 +217,18 @@ class GradientMesh:
     def __init__(self, positions, faces: Sequence, *, width: int, height: int,
                  channels: Sequence[str], colors=None, gradients=None,
                  interpolant: str = "cmv"):
-        if isinstance(channels, str):
-            raise ValueError(f"channels must be a sequence of names, got {quote(channels)}")
         if isinstance(faces, (str, bytes)) or not isinstance(faces, (Sequence, np.ndarray)):
             raise ValueError("faces must be a list of node index lists, got "
                              f"{type(faces).__name__}")
+        self._set_nodes(positions, width, height, channels, colors, gradients, interpolant)
+        self.faces = [_as_face(f, i) for i, f in enumerate(faces)]
+        self.validate()
+
+    def _set_nodes(self, positions, width, height, channels, colors, gradients,
+                   interpolant) -> None:
+        """Set everything but the faces (converted, not validated)."""
+        if isinstance(channels, str):
+            raise ValueError(f"channels must be a sequence of names, got {quote(channels)}")
         self.width = _as_int(width, "width")
         self.height = _as_int(height, "height")
         self.channels = tuple(channels)
@@ -232,8 +239,6 @@ class GradientMesh:
                        else _as_float_array(colors, "colors"))
         self.gradients = (np.zeros(n + (k, 2)) if gradients is None
                           else _as_float_array(gradients, "gradients"))
-        self.faces = [_as_face(f, i) for i, f in enumerate(faces)]
-        self.validate()
 
     def __repr__(self) -> str:
         return (f"GradientMesh({self.n_nodes} nodes, {self.n_faces} faces, "
@@ -275,8 +280,15 @@ class GradientMesh:
         positions = np.stack([width * j / cols, height * i / rows], axis=-1).reshape(-1, 2)
         node = (np.arange(rows)[:, None] * (cols + 1) + np.arange(cols)[None, :]).ravel()
         faces = np.stack([node, node + 1, node + cols + 2, node + cols + 1], axis=1)
-        return cls(positions, list(faces), width=width, height=height,
-                   channels=channels, interpolant=interpolant)
+        # A grid is valid by construction: only the header and node arrays are
+        # checked, not the face and edge rules (1.5 s for 512 x 512 cells).
+        mesh = object.__new__(cls)
+        mesh._set_nodes(positions, width, height, channels, None, None, interpolant)
+        mesh.faces = list(faces)
+        mesh._validate_header()
+        mesh._validate_arrays()
+        mesh._validate_magnitudes()
+        return mesh
 
     def copy(self) -> GradientMesh:
         """A deep copy (not re-validated: the copy is as valid as ``self``)."""

@@ -67,6 +67,31 @@ def test_regular_grid_with_uneven_cells_is_valid():
     assert m.face_areas().sum() == pytest.approx(97 * 61, rel=1e-12)
 
 
+@pytest.mark.parametrize("w, h, rows, cols", [(97, 61, 7, 11), (1, 1, 1, 1), (1000, 3, 3, 1000),
+                                            (53, 37, 37, 53), (640, 480, 48, 64)])
+def test_regular_grid_passes_the_full_validation(w, h, rows, cols):
+    # regular() skips the face and edge rules (valid by construction): the
+    # validating constructor must accept the same mesh and store the same faces.
+    m = GradientMesh.regular(w, h, rows, cols, RGB)
+    m.validate()
+    full = GradientMesh(m.positions, [f.tolist() for f in m.faces], width=w, height=h,
+                        channels=RGB)
+    assert all(a.dtype == b.dtype == np.int64 and np.array_equal(a, b)
+               for a, b in zip(m.faces, full.faces))
+
+
+@pytest.mark.parametrize("kw, match", [(dict(channels="RGB"), "sequence of names"),
+                                       (dict(channels=("R", "R")), "distinct"),
+                                       (dict(interpolant="bogus"), "interpolant"),
+                                       (dict(rows=0), "positive"),
+                                       (dict(width=True), "integer"),
+                                       (dict(width=2 ** 31), "larger than")])
+def test_regular_grid_still_checks_its_arguments(kw, match):
+    args = dict(width=W, height=H, rows=ROWS, cols=COLS, channels=RGB) | kw
+    with pytest.raises(ValueError, match=match):
+        GradientMesh.regular(**args)
+
+
 def test_edges_are_unique_and_sorted():
     e = GradientMesh.regular(W, H, ROWS, COLS, RGB).edges()
     assert e.shape == (ROWS * (COLS + 1) + COLS * (ROWS + 1), 2)
