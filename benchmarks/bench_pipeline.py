@@ -270,13 +270,14 @@ def scale_child(tree: str, work: str, label: str, superlu: bool) -> dict:
 
 def make_snapshots(work: str) -> None:
     """Pickle the meshes of a sweep from cell 8 of the 1024 x 1024 image (no refit)."""
+    out = str(Path(work) / "snapshots.pkl")
     code = (f"import pickle, sys; sys.path[:0] = [{str(ROOT)!r}, {str(ROOT / 'benchmarks')!r}]\n"
             "from bench_simplify import large_image\n"
             "from gradmesh.fit import fit_regular\n"
             "from gradmesh.simplify import simplify\n"
             "img = large_image()\n"
             f"snaps = simplify(fit_regular(img, cell=8), img, {list(SWEEP)!r}, refit=False)\n"
-            f"pickle.dump([s.mesh for s in snaps], open({str(Path(work) / 'snapshots.pkl')!r}, 'wb'))\n")
+            f"pickle.dump([s.mesh for s in snaps], open({out!r}, 'wb'))\n")
     subprocess.run([sys.executable, "-c", code], check=True, cwd=ROOT)
 
 
