@@ -184,19 +184,22 @@ def template_weights(corners, offsets, rep, woff, height, width, weights, gram):
 
 
 @njit(cache=True, error_model="numpy", parallel=True)
-def template_rhs(corners, offsets, faces, template, weights, woff, img, height, width, rhs):
+def template_rhs(offsets, box, faces, template, weights, woff, img, width, rhs):
     """Right-hand sides of ``faces`` from the weights of their templates.
 
     ``template[i]`` is the template of ``faces[i]``, an index into ``woff``;
-    each face's pixels come in the same row-major order as its template's.
+    each face's pixels are its ``pixel_boxes`` box, in the row-major order of
+    its template's.
     """
     for i in prange(faces.shape[0]):
         f = faces[i]
         t = template[i]
-        lo = offsets[f]
-        hi = offsets[f + 1]
-        pix = _face_pixels(corners[lo:hi], height, width)
-        _rhs(weights[woff[t]:woff[t + 1]], pix, img, rhs[3 * lo:3 * hi])
+        r0, nr, c0, nc = box[f, 0], box[f, 1], box[f, 2], box[f, 3]
+        pix = np.empty(nr * nc, np.int64)
+        for a in range(nr):
+            for b in range(nc):
+                pix[a * nc + b] = (r0 + a) * width + c0 + b
+        _rhs(weights[woff[t]:woff[t + 1]], pix, img, rhs[3 * offsets[f]:3 * offsets[f + 1]])
 
 
 # ----------------------------------------------------------------------

@@ -361,8 +361,8 @@ def _template_equations(mesh: GradientMesh, img: np.ndarray, report: Progress):
         K.template_weights(corners, offsets, rep[t0:t1], woff, height, width, weights,
                            gram_t[t0:t1])
         faces = order[first[t0]:first[t1]]
-        K.template_rhs(corners, offsets, faces, template[faces] - t0, weights, woff,
-                       img.reshape(-1, k), height, width, local_rhs)
+        K.template_rhs(offsets, box, faces, template[faces] - t0, weights, woff,
+                       img.reshape(-1, k), width, local_rhs)
         if t1 < len(rep):
             report("assemble", t1 / len(rep))
         t0 = t1
