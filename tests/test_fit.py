@@ -542,6 +542,22 @@ def test_conjugate_gradients_equal_the_direct_solve(monkeypatch, fit, shape, k):
     assert not np.array_equal(a, b)  # two different solvers really ran
 
 
+def test_conjugate_gradients_thread_count_independent(monkeypatch):
+    # The CG path byte for byte at 1 and 2 threads: several 512-node chunks
+    # of partial dot products, shared (regular) and per-face (fit_mesh) inverses.
+    monkeypatch.setattr(F, "_CG_MIN_NODES", 0)
+    img = cg_image(80, 90)
+
+    def fits():
+        regular = fit_regular(img, cell=2)
+        return regular, fit_mesh(regular, img)
+    one, two = at_one_and_two_threads(fits)
+    assert one[0].n_nodes > 3 * 512
+    for a, b in zip(one, two):
+        for name in ("colors", "gradients"):
+            assert getattr(a, name).tobytes() == getattr(b, name).tobytes(), name
+
+
 @pytest.mark.parametrize("k", [1, 2, 3, 4, 5])
 def test_schwarz_preconditioner_equals_dense_sum(k):
     # z = sum over faces of R_f^T A_f^-1 R_f r, with numpy's inverses of the
