@@ -1,14 +1,11 @@
-"""Numba kernels of the node position optimiser: trial-face checks, pixel counts, colouring.
-
-The error of a trial face comes from the simplifier's scoring kernel
-(:func:`gradmesh._simplify_kernels.face_costs`); these kernels only decide
-which trial faces are admissible and how many pixel centres each covers.
-"""
+"""Numba kernels of the node position optimiser: face errors, trial-face checks, colouring."""
 
 import numpy as np
 from numba import njit, prange
 
-from ._scan import polygon_spans, span_capacity
+from ._raster_kernels import CMV, face_values, make_scratch
+from ._scan import face_rows, polygon_spans_rows
+from .coords._cmv_kernels import BATCH, edge_frames
 
 
 @njit(cache=True, error_model="numpy")
@@ -85,18 +82,6 @@ def moved_face_ok(poly, c, gap):
 
 
 @njit(cache=True, error_model="numpy")
-def _pixel_count(poly, height, width):
-    """Pixel centres inside a polygon by the scanline rule (the rule the scoring kernel samples)."""
-    ys = poly[:, 1].copy()
-    spans = np.empty((span_capacity(ys, poly.shape[0], 1.0), 3), np.int64)
-    ns = polygon_spans(poly[:, 0].copy(), ys, 1.0, 1.0, height, width, spans)
-    total = 0
-    for s in range(ns):
-        total += spans[s, 2] - spans[s, 1]
-    return total
-
-
-@njit(cache=True, error_model="numpy")
 def _polygon(loops, lo, hi, positions):
     poly = np.empty((hi - lo, 2))
     for i in range(hi - lo):
@@ -105,26 +90,79 @@ def _polygon(loops, lo, hi, positions):
     return poly
 
 
-@njit(cache=True, error_model="numpy", parallel=True)
-def pixel_counts(offsets, loops, positions, height, width, count):
-    """``count[j]``: pixel centres covered by face ``loops[offsets[j]:offsets[j + 1]]``."""
-    for j in prange(offsets.shape[0] - 1):
-        count[j] = _pixel_count(_polygon(loops, offsets[j], offsets[j + 1], positions), height,
-                                width)
+@njit(cache=True, error_model="numpy")
+def _batch_sq_error(poly, tau, nrm, elen, nodes, colors, gradients, image, px, py, m, scratch,
+                    wbuf, vals):
+    """Squared error (8-bit units^2) summed over the pixel centres ``(px[:m], py[:m])``."""
+    face_values(CMV, poly, tau, nrm, elen, elen, nodes, colors, gradients, px[:m], py[:m], scratch,
+                wbuf, vals)
+    acc = 0.0
+    for s in range(m):
+        r = int(py[s])
+        c = int(px[s])
+        for ch in range(vals.shape[1]):
+            d = (vals[s, ch] - image[r, c, ch]) * 255.0
+            acc += d * d
+    return acc
 
 
 @njit(cache=True, error_model="numpy", parallel=True)
-def trial_faces(offsets, loops, corner, positions, gap, height, width, ok, count):
-    """Admissibility and pixel count of each trial face.
+def face_sq_errors(offsets, loops, order, positions, colors, gradients, image, box, stride, out):
+    """Squared error (8-bit units^2) of each face's CMV interpolant, over part of its pixels.
 
-    ``loops[offsets[j]:offsets[j + 1]]`` is trial face j, whose corner
-    ``corner[j]`` moved.  ``ok[j]``: :func:`moved_face_ok`; ``count[j]``: its
-    pixel centres (0 where not ok).
+    ``loops[offsets[j]:offsets[j + 1]]`` is face j (positive area); ``out[j]``
+    sums ``(255 (value - image))^2`` over the channels and the pixel centres
+    of face j (the scanline rule of the renderer) at rows ``box[j, 2] <= r <
+    box[j, 3]`` and columns ``box[j, 0] <= c < box[j, 1]`` that are both
+    multiples of ``stride``.  Pixels are summed in raster order, so the result
+    does not depend on ``order`` (a permutation of the faces that only splits
+    the work between threads, see :func:`gradmesh._threads.balanced_order`).
     """
+    H, W, k = image.shape
+    for t in prange(order.shape[0]):
+        j = order[t]
+        lo, hi = offsets[j], offsets[j + 1]
+        n = hi - lo
+        poly = _polygon(loops, lo, hi, positions)
+        ys = poly[:, 1].copy()
+        r0, r1 = face_rows(ys, 1.0, max(box[j, 2], 0), min(box[j, 3], H))
+        acc = 0.0
+        if r1 > r0:
+            spans = np.empty(((r1 - r0) * (n // 2 + 1), 3), np.int64)
+            ns = polygon_spans_rows(poly[:, 0].copy(), ys, 1.0, 1.0, r0, r1, W, spans)
+            nodes = loops[lo:hi]
+            tau, nrm, elen = edge_frames(poly)
+            scratch = make_scratch(n)
+            px = np.empty(BATCH)
+            py = np.empty(BATCH)
+            wbuf = np.empty((BATCH, n, 3))
+            vals = np.empty((BATCH, k))
+            m = 0
+            for s in range(ns):
+                if spans[s, 0] % stride == 0:
+                    r = spans[s, 0]
+                    c0 = max(spans[s, 1], box[j, 0])
+                    c0 += (stride - c0 % stride) % stride
+                    for c in range(c0, min(spans[s, 2], box[j, 1]), stride):
+                        if m == BATCH:
+                            acc += _batch_sq_error(poly, tau, nrm, elen, nodes, colors, gradients,
+                                                   image, px, py, m, scratch, wbuf, vals)
+                            m = 0
+                        px[m] = c + 0.5
+                        py[m] = r + 0.5
+                        m += 1
+            if m:
+                acc += _batch_sq_error(poly, tau, nrm, elen, nodes, colors, gradients, image, px,
+                                       py, m, scratch, wbuf, vals)
+        out[j] = acc
+
+
+@njit(cache=True, error_model="numpy", parallel=True)
+def trial_faces(offsets, loops, corner, positions, gap, ok):
+    """``ok[j]``: whether trial face ``loops[offsets[j]:offsets[j + 1]]``, whose corner
+    ``corner[j]`` moved, is admissible (:func:`moved_face_ok`)."""
     for j in prange(offsets.shape[0] - 1):
-        poly = _polygon(loops, offsets[j], offsets[j + 1], positions)
-        ok[j] = moved_face_ok(poly, corner[j], gap)
-        count[j] = _pixel_count(poly, height, width) if ok[j] else 0
+        ok[j] = moved_face_ok(_polygon(loops, offsets[j], offsets[j + 1], positions), corner[j], gap)
 
 
 @njit(cache=True, error_model="numpy")

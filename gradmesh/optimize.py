@@ -12,12 +12,15 @@ incident faces, and those still tile the same region (the star of the
 node), so the change of the total squared error is the change over those
 faces.  Each node tries four moves of its own step length (along the axes
 in even sweeps, along the diagonals in odd ones; border nodes slide along
-their border, the four corners stay), scored exactly over every pixel
-centre by the simplifier's face-scoring kernel; the best move that lowers
-the error is taken, otherwise the step halves.  Nodes are coloured so that
-no two nodes of a colour share a face: one colour's trial faces are scored
-in one kernel call, and since their stars are disjoint the outcome does not
-depend on the order or the thread count.
+their border, the four corners stay).  The trials are first compared
+cheaply, over the pixel centres of the star within a window around the
+node (the same pixels for every trial and for the node where it is); the
+best one, if it is better there than staying, is scored exactly over the
+whole star and taken if that lowers the star's error, otherwise the step
+halves.  Nodes are coloured so that no two nodes of a colour share a face:
+one colour's trial faces are scored in one kernel call, and since their
+stars are disjoint the outcome does not depend on the order or the thread
+count.
 
 Constraints: a trial face must stay simple with positive area, its moved
 edges at least ``gap`` pixels from every other edge of the face.  Then the
@@ -50,8 +53,6 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import _optimize_kernels as K
-from . import _simplify_kernels as SK
-from ._raster_kernels import CMV
 from ._threads import balanced_order
 from .fit import DEFAULT_REG, DEFAULT_SMOOTH_SIGMA, _cmv_mesh_image, fit_mesh
 from .mesh import GradientMesh
@@ -71,6 +72,11 @@ DEFAULT_BUDGET = 1.0
 # ... but at least this many pixel corners (a 1024 x 1024 quad mesh renders
 # 2^22), so on images up to about 512 x 512 every node moves.
 _MIN_WORK = float(2 ** 22)
+# The cheap score of a trial (see _Optimizer.sweep) covers the pixels within
+# _WINDOW * sqrt(smallest incident face area) + _MARGIN of the node (less
+# loses quality: 0.25 and 2 px cost 0.1-0.3 dB on the samples).
+_WINDOW = 1.0
+_MARGIN = 3.0
 # Nodes whose step has shrunk below this (pixels) stop moving.
 MIN_STEP = 1.0 / 32
 # Least distance (pixels) a moved edge keeps from the other edges of its face.
@@ -94,17 +100,24 @@ class Round:
     seconds: float        # time of this round
 
 
-def _face_errors(offsets, loops, positions, colors, gradients, image, counts):
-    """Squared error (8-bit units^2) of each face loop, over all its pixel centres.
+def _face_errors(offsets, loops, positions, colors, gradients, image, work, box, stride=1):
+    """Squared error (8-bit units^2) of each face loop over its pixels in ``box`` on the lattice.
 
-    The one call of the simplifier's scoring kernel: RMS with no pixel cap,
-    turned back into a sum with the faces' pixel counts.
+    ``box`` is one ``(col0, col1, row0, row1)`` row per face (see
+    :func:`gradmesh._optimize_kernels.face_sq_errors`); ``work`` estimates
+    each face's cost, to split the faces between threads.
     """
-    rms = np.empty(offsets.shape[0] - 1)
-    work = np.diff(offsets) * (counts + 1.0)
-    SK.face_costs(offsets, loops, balanced_order(work), positions, colors, gradients, image, CMV,
-                  SK.RMS, 0, rms)
-    return rms * rms * counts * image.shape[2]
+    out = np.empty(offsets.shape[0] - 1)
+    K.face_sq_errors(offsets, loops, balanced_order(work), positions, colors, gradients, image,
+                     np.ascontiguousarray(box, dtype=np.int64), stride, out)
+    return out
+
+
+def _subset(offsets, loops, rows):
+    """Offsets and loops of the faces ``rows`` of a packed face list."""
+    lens = offsets[rows + 1] - offsets[rows]
+    off = np.concatenate([[0], np.cumsum(lens)])
+    return off, loops[np.repeat(offsets[rows] - off[:-1], lens) + np.arange(off[-1])]
 
 
 class _Optimizer:
@@ -133,9 +146,11 @@ class _Optimizer:
         area = np.abs(mesh.face_areas())
         smallest = np.minimum.reduceat(area[self.node_face], self.node_ptr[:-1])
         self.step = step * np.sqrt(smallest)
+        self.reach = _WINDOW * np.sqrt(smallest) + _MARGIN
         self.first_step = self.step.copy()
         # Scoring work of a face ~ its pixels times its corners; a node's
         # trial costs its star's work.
+        self.area = area
         self.face_work = area * self.lengths
         self.node_work = np.add.reduceat(self.face_work[self.node_face], self.node_ptr[:-1])
         self.render_work = float(self.face_work.sum())
@@ -161,11 +176,10 @@ class _Optimizer:
 
     def errors(self, mesh: GradientMesh) -> np.ndarray:
         """Squared error of every face of ``mesh`` (same topology)."""
-        pos = np.ascontiguousarray(mesh.positions)
-        counts = np.empty(mesh.n_faces)
-        K.pixel_counts(self.offsets, self.flat, pos, self.height, self.width, counts)
-        return _face_errors(self.offsets, self.flat, pos, np.ascontiguousarray(mesh.colors),
-                            np.ascontiguousarray(mesh.gradients), self.image, counts)
+        box = np.tile([0, self.width, 0, self.height], (mesh.n_faces, 1))
+        return _face_errors(self.offsets, self.flat, np.ascontiguousarray(mesh.positions),
+                            np.ascontiguousarray(mesh.colors),
+                            np.ascontiguousarray(mesh.gradients), self.image, self.face_work, box)
 
     def directions(self, nodes: np.ndarray, sweep: int):
         """Trial node and offset pairs for ``nodes``: 4 moves if free, 2 along the border."""
@@ -182,61 +196,80 @@ class _Optimizer:
         order = np.argsort(tn, kind="stable")
         return tn[order], td[order]
 
+    def trial_loops(self, tn: np.ndarray):
+        """The faces of trials ``tn`` (trial t moves node ``tn[t]`` to its copy ``N + t``).
+
+        Returns each trial face's face index, moved corner and trial, the
+        first trial face of each trial, and the packed loops (offsets, nodes).
+        """
+        deg = self.node_ptr[tn + 1] - self.node_ptr[tn]
+        first = np.concatenate([[0], np.cumsum(deg)[:-1]])
+        trial_of = np.repeat(np.arange(len(tn)), deg)
+        q = np.repeat(self.node_ptr[tn] - first, deg) + np.arange(len(trial_of))
+        faces = self.node_face[q]
+        corner = self.node_corner[q]
+        toff, loops = _subset(self.offsets, self.flat, faces)
+        loops[toff[:-1] + corner] = len(self.movable) + trial_of
+        return faces, corner, trial_of, first, toff, loops
+
     def sweep(self, pos, colors, gradients, face_err, sweep: int) -> int:
-        """One pass over all colour classes; moves ``pos`` in place, returns the moves taken."""
+        """One pass over all colour classes; moves ``pos`` in place, returns the moves taken.
+
+        A node's move is chosen by the cheap score (the pixels of a window
+        around the node on a lattice, the same pixels for the node where it
+        is and for every trial, so the comparison is consistent), then
+        scored exactly over the whole star and taken only if that lowers the
+        star's error.
+        """
         moves = 0
-        n = len(pos)
         for nodes in self.classes:
             nodes = nodes[self.active[nodes] & (self.step[nodes] >= MIN_STEP)]
             if not nodes.size:
                 continue
             tn, td = self.directions(nodes, sweep)
-            tpos = pos[tn] + self.step[tn, None] * td
-            # Trial faces: every incident face of each trial's node, with the
-            # node replaced by the trial's own copy (index n + t).
-            deg = self.node_ptr[tn + 1] - self.node_ptr[tn]
-            trial_of = np.repeat(np.arange(len(tn)), deg)
-            q = np.repeat(self.node_ptr[tn] - np.concatenate([[0], np.cumsum(deg)[:-1]]), deg)
-            q += np.arange(len(trial_of))
-            faces = self.node_face[q]
-            corner = self.node_corner[q]
-            lens = self.lengths[faces]
-            toff = np.concatenate([[0], np.cumsum(lens)])
-            idx = np.repeat(self.offsets[faces] - toff[:-1], lens) + np.arange(toff[-1])
-            loops = self.flat[idx]
-            loops[toff[:-1] + corner] = n + trial_of
+            nt = len(tn)
+            # The nodes where they are come last, as trials of no move.
+            tn = np.concatenate([tn, nodes])
+            tpos = np.concatenate([pos[tn[:nt]] + self.step[tn[:nt], None] * td, pos[nodes]])
+            faces, corner, trial_of, first, toff, loops = self.trial_loops(tn)
             epos = np.concatenate([pos, tpos])
+            ecolors = np.concatenate([colors, colors[tn]])
+            egradients = np.concatenate([gradients, gradients[tn]])
             ok = np.empty(len(faces), np.bool_)
-            counts = np.empty(len(faces))
-            K.trial_faces(toff, loops, corner, epos, self.gap, self.height, self.width, ok, counts)
-            first = np.concatenate([[0], np.cumsum(deg)[:-1]])
+            K.trial_faces(toff, loops, corner, epos, self.gap, ok)
             trial_ok = np.logical_and.reduceat(ok, first)
-            keep = trial_ok[trial_of]
-            # Score only the faces of admissible trials.
-            kf = np.flatnonzero(keep)
-            klens = lens[kf]
-            koff = np.concatenate([[0], np.cumsum(klens)])
-            kidx = np.repeat(toff[kf] - koff[:-1], klens) + np.arange(koff[-1])
+            trial_ok[nt:] = True
+            # Cheap score of the admissible trials and of the nodes where they are.
+            rows = np.flatnonzero(trial_ok[trial_of])
+            centre = np.rint(pos[tn[trial_of[rows]]] - 0.5).astype(np.int64)
+            half = np.ceil(self.reach[tn[trial_of[rows]]]).astype(np.int64)
+            box = np.stack([centre[:, 0] - half, centre[:, 0] + half + 1,
+                            centre[:, 1] - half, centre[:, 1] + half + 1], axis=1)
+            work = (self.lengths[faces[rows]]
+                    * np.minimum(self.area[faces[rows]], (2.0 * half + 1.0) ** 2))
+            cheap = np.full(len(faces), np.inf)
+            cheap[rows] = _face_errors(*_subset(toff, loops, rows), epos, ecolors, egradients,
+                                       self.image, work, box)
+            cheap = np.add.reduceat(cheap, first)
+            # Best trial per node (trials of a node are contiguous; ties go to the first).
+            rank = np.lexsort((np.arange(nt), cheap[:nt], tn[:nt]))
+            best = rank[np.r_[True, tn[rank[1:]] != tn[rank[:-1]]]]
+            best = best[cheap[best] < cheap[nt + np.searchsorted(nodes, tn[best])]]
+            # Exact score of the chosen trials.
+            rows = np.flatnonzero(np.isin(trial_of, best))
             err = np.full(len(faces), np.inf)
-            if kf.size:
-                err[kf] = _face_errors(koff, loops[kidx], epos,
-                                       np.concatenate([colors, colors[tn]]),
-                                       np.concatenate([gradients, gradients[tn]]),
-                                       self.image, counts[kf])
-            trial_err = np.add.reduceat(err, first)
+            full = np.tile([0, self.width, 0, self.height], (len(rows), 1))
+            err[rows] = _face_errors(*_subset(toff, loops, rows), epos, ecolors, egradients,
+                                     self.image, self.face_work[faces[rows]], full)
+            exact = np.add.reduceat(err, first)
             base = np.add.reduceat(face_err[faces], first)
-            # Best trial per node: trials of a node are contiguous; ties go to the first.
-            rank = np.lexsort((np.arange(len(tn)), trial_err, tn))
-            head = np.r_[True, tn[rank[1:]] != tn[rank[:-1]]]
-            best = rank[head]
-            take = trial_err[best] < base[best] * (1.0 - _REL_TOL)
-            moved = best[take]
+            moved = best[exact[best] < base[best] * (1.0 - _REL_TOL)]
             pos[tn[moved]] = tpos[moved]
             accepted = np.zeros(len(tn), bool)
             accepted[moved] = True
             rows = accepted[trial_of]
             face_err[faces[rows]] = err[rows]
-            self.step[tn[best[~take]]] *= 0.5
+            self.step[np.setdiff1d(nodes, tn[moved])] *= 0.5
             moves += moved.size
         return moves
 

@@ -238,17 +238,32 @@ def test_moved_face_ok_matches_a_brute_force_simplicity_check():
     assert not K.moved_face_ok(fold, 1, 1e-12)
 
 
-def test_pixel_counts_match_the_face_map():
+@pytest.mark.parametrize("stride", [1, 2, 3])
+def test_face_sq_errors_match_a_numpy_reference(stride):
     from gradmesh.raster import pixel_faces
 
     xx, yy = _pixel_grid()
     image = _soft_step(np.hypot(xx - 27.4, yy - 35.1) - 17.3, 0.6)
-    mesh = optimize_positions(fit_regular(image, cell=8), image, rounds=2)
+    image = np.concatenate([image, image[::-1, ::-1]], axis=2)  # two channels
+    base = fit_regular(image, cell=4)
+    mesh = optimize_positions(simplify(base, image, 1.0)[0].mesh, image, rounds=2)
+    assert mesh.n_faces < base.n_faces and not np.array_equal(mesh.positions % 1, 0)
     flat, offsets = mesh.flat_faces()
-    counts = np.empty(mesh.n_faces)
-    K.pixel_counts(offsets, flat, mesh.positions, SIZE, SIZE, counts)
-    expect = np.bincount(pixel_faces(mesh, SIZE, SIZE).ravel(), minlength=mesh.n_faces)
-    assert np.array_equal(counts, expect)
+    rng = np.random.default_rng(3)
+    box = np.sort(rng.integers(-5, SIZE + 5, (mesh.n_faces, 2, 2)), axis=2).reshape(-1, 4)
+    box[:4] = [0, SIZE, 0, SIZE]
+    out = np.full(mesh.n_faces, np.nan)
+    K.face_sq_errors(offsets, flat, rng.permutation(mesh.n_faces), mesh.positions, mesh.colors,
+                     mesh.gradients, image, box, stride, out)
+    # Reference: the renderer's pixels, the face map, masks built with numpy.
+    sq = ((render(mesh) - image) * 255.0) ** 2
+    label = pixel_faces(mesh, SIZE, SIZE)
+    rr, cc = np.mgrid[0:SIZE, 0:SIZE]
+    lattice = (rr % stride == 0) & (cc % stride == 0)
+    expect = np.array([sq[(label == f) & lattice & (cc >= b[0]) & (cc < b[1]) & (rr >= b[2])
+                          & (rr < b[3])].sum() for f, b in enumerate(box)])
+    assert (expect[4:] == 0).any() and (expect[4:] > 0).any()
+    np.testing.assert_allclose(out, expect, rtol=1e-10, atol=1e-9)
 
 
 def test_colouring_separates_nodes_of_a_face():
