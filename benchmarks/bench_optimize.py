@@ -1,29 +1,62 @@
-"""Node position optimisation benchmark: PSNR/SSIM gain at equal node count, and its speed.
+"""Node position optimisation benchmark: PSNR gain at equal node count and time, before/after.
 
-Usage: python benchmarks/bench_optimize.py [--rounds 8] [--large-rounds 6] [--quick]
+Usage: python benchmarks/bench_optimize.py [--rounds 2] [--before main] [--coarse] [--quick]
 
-For every image in samples/, at the default preset (cell 8, threshold 4)
-and a coarser one (cell 16, threshold 8): the simplified and refitted mesh
-(the baseline: same mesh, same node count, no position optimisation)
-against the same mesh after ``--rounds`` rounds of
-:func:`gradmesh.optimize.optimize_positions`.  Then a 1024x1024 photograph
-(scikit-image's astronaut, upscaled) at the default preset: time and PSNR
-after each round, the time to 90% of the final gain.  A render of the same
-mesh is timed in the same run as a gauge of how loaded the machine is.
+For every image in samples/ at the default preset (cell 8, threshold 4;
+``--coarse`` adds cell 16, threshold 8), then for a 1024x1024 photograph
+(scikit-image's astronaut, upscaled; not with ``--quick``): the simplified
+and refitted mesh (the baseline: same node count, no position
+optimisation) against the same mesh after ``--rounds`` rounds (the
+balanced preset's 2) of :func:`gradmesh.optimize.optimize_positions`, as
+of this tree and as of the git revision ``--before`` (imported beside it),
+in the same run: PSNR, rounds kept, wall and CPU seconds of each.  A render
+of the 1024x1024 mesh is timed as a gauge of how loaded the machine is.
 """
 
 from __future__ import annotations
 
 import argparse
 import glob
+import importlib.util
 import os
+import subprocess
 import sys
+import tempfile
 import time
 
 import numpy as np
 
 HERE = os.path.dirname(os.path.abspath(__file__))
+ROOT = os.path.dirname(HERE)
 SETTINGS = [("default", 8.0, 4.0), ("coarse", 16.0, 8.0)]
+
+
+def before_optimizer(rev):
+    """``gradmesh.optimize`` as of git revision ``rev``, imported as ``gradmesh.optimize_before``.
+
+    Its two files are written to a directory named by the commit (so numba's
+    cache of its kernels survives between runs) and loaded inside the
+    ``gradmesh`` package, so their relative imports get the current modules.
+    """
+    sha = subprocess.run(["git", "-C", ROOT, "rev-parse", rev], capture_output=True, text=True,
+                         check=True).stdout.strip()
+    where = os.path.join(tempfile.gettempdir(), f"gradmesh-optimize-{sha[:12]}")
+    os.makedirs(where, exist_ok=True)
+    module = None
+    for name in ("_optimize_kernels", "optimize"):
+        src = subprocess.run(["git", "-C", ROOT, "show", f"{sha}:gradmesh/{name}.py"],
+                             capture_output=True, text=True, check=True).stdout
+        src = src.replace("from . import _optimize_kernels as K",
+                          "from . import _optimize_kernels_before as K")
+        path = os.path.join(where, f"{name}_before.py")
+        if not os.path.exists(path) or open(path).read() != src:
+            with open(path, "w") as f:
+                f.write(src)
+        spec = importlib.util.spec_from_file_location(f"gradmesh.{name}_before", path)
+        module = importlib.util.module_from_spec(spec)
+        sys.modules[spec.name] = module
+        spec.loader.exec_module(module)
+    return module
 
 
 def prepared(pixels, cell, threshold):
@@ -35,102 +68,83 @@ def prepared(pixels, cell, threshold):
     return simplify(mesh, pixels, threshold)[0].mesh if threshold > 0 else mesh
 
 
-def optimise(mesh, pixels, rounds):
-    from gradmesh.optimize import optimize_positions
-
+def optimise(module, mesh, pixels, rounds):
+    """(mesh, rounds kept, wall s, CPU s) of ``module.optimize_positions``."""
     history = []
-    t = time.perf_counter()
-    out = optimize_positions(mesh, pixels, rounds=rounds, callback=history.append)
-    return out, history, time.perf_counter() - t
+    t, c = time.perf_counter(), time.process_time()
+    out = module.optimize_positions(mesh, pixels, rounds=rounds, callback=history.append)
+    return out, history, time.perf_counter() - t, time.process_time() - c
 
 
-def samples(rounds):
-    from gradmesh.io import read_image
-    from gradmesh.metrics import psnr, ssim
+def header(rev):
+    print(f"{'image':>14s} {'setting':>8s} {'nodes':>6s} {'PSNR':>7s} | {'before':>7s} {'gain':>6s} "
+          f"{'kept':>4s} {'wall s':>7s} {'CPU s':>7s} | {'after':>7s} {'gain':>6s} {'kept':>4s} "
+          f"{'wall s':>7s} {'CPU s':>7s}   (before = {rev})")
+
+
+def compare(name, label, mesh, pixels, rounds, old, new):
+    """One row: the baseline, then the optimiser before and after."""
+    from gradmesh.metrics import psnr
     from gradmesh.raster import render
 
-    print(f"\nsamples, {rounds} rounds; baseline = the same simplified, refitted mesh unmoved")
-    print(f"{'sample':>14s} {'setting':>8s} {'nodes':>6s} {'PSNR':>7s} {'opt.':>7s} {'gain':>6s} "
-          f"{'SSIM':>7s} {'opt.':>7s} {'rounds':>6s} {'s':>6s}")
-    gains = {}
-    for path in sorted(glob.glob(os.path.join(HERE, "..", "samples", "*.png"))):
-        name = os.path.basename(path)
-        pixels = read_image(path).pixels
-        for label, cell, threshold in SETTINGS:
-            mesh = prepared(pixels, cell, threshold)
-            out, history, seconds = optimise(mesh, pixels, rounds)
-            a, b = render(mesh), render(out)
-            p0, p1 = psnr(a, pixels), psnr(b, pixels)
-            s0, s1 = ssim(a, pixels), ssim(b, pixels)
-            gains[name, label] = p1 - p0
-            print(f"{name:>14s} {label:>8s} {mesh.n_nodes:6d} {p0:7.2f} {p1:7.2f} {p1 - p0:+6.2f} "
-                  f"{s0:7.4f} {s1:7.4f} {len(history):6d} {seconds:6.2f}", flush=True)
-    return gains
-
-
-def large(rounds):
-    import numba
-
-    sys.path.insert(0, HERE)
-    from bench_simplify import large_image
-
-    from gradmesh.metrics import psnr, ssim
-    from gradmesh.raster import render
-
-    pixels = large_image()
-    t = time.perf_counter()
-    mesh = prepared(pixels, 8.0, 4.0)
-    t_prep = time.perf_counter() - t
-    t = time.perf_counter()
-    base = render(mesh)
-    t_render = time.perf_counter() - t
-    p0 = psnr(base, pixels)
-    print(f"\nastronaut 1024x1024, cell 8, threshold 4: {mesh.n_nodes} nodes, {mesh.n_faces} faces, "
-          f"PSNR {p0:.2f} dB, SSIM {ssim(base, pixels):.4f} (fit+simplify+refit {t_prep:.1f} s)")
-    print(f"numba threads {numba.get_num_threads()}; load gauge: one render of this mesh "
-          f"{t_render:.3f} s (README figure on an idle machine: ~0.15 s)")
-    history = []
-    t0 = time.perf_counter()
-    from gradmesh.optimize import optimize_positions
-
-    out = optimize_positions(mesh, pixels, rounds=rounds, callback=history.append)
-    total = time.perf_counter() - t0
-    print(f"{'round':>5s} {'moves':>6s} {'round s':>8s} {'renders':>8s} {'cum. s':>7s} "
-          f"{'PSNR':>7s} {'gain':>6s}")
-    cum, rows = 0.0, []
-    for h in history:
-        cum += h.seconds
-        p = psnr(render(h.mesh), pixels)
-        rows.append((cum, p - p0))
-        print(f"{h.index:5d} {h.moves:6d} {h.seconds:8.2f} {h.seconds / t_render:8.1f} {cum:7.2f} "
-              f"{p:7.2f} {p - p0:+6.2f}", flush=True)
-    if rows:
-        final = rows[-1][1]
-        reach = next(c for c, g in rows if g >= 0.9 * final)
-        print(f"final gain {final:+.2f} dB, SSIM {ssim(render(out), pixels):.4f}; 90% of it after "
-              f"{reach:.2f} s ({reach / t_render:.0f} renders); longest round "
-              f"{max(h.seconds for h in history):.2f} s "
-              f"({max(h.seconds for h in history) / t_render:.1f} renders); "
-              f"total {total:.2f} s")
+    p0 = psnr(render(mesh), pixels)
+    row = f"{name:>14s} {label:>8s} {mesh.n_nodes:6d} {p0:7.2f}"
+    results = []
+    for module in (old, new):
+        out, history, wall, cpu = optimise(module, mesh, pixels, rounds)
+        p = psnr(render(out), pixels)
+        results.append((out, history))
+        row += f" | {p:7.2f} {p - p0:+6.2f} {len(history):4d} {wall:7.2f} {cpu:7.2f}"
+    print(row, flush=True)
+    return results
 
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--rounds", type=int, default=8)
-    ap.add_argument("--large-rounds", type=int, default=6)
+    ap.add_argument("--rounds", type=int, default=2)
+    ap.add_argument("--before", default="main", help="git revision to compare with (main)")
+    ap.add_argument("--coarse", action="store_true", help="also cell 16, threshold 8")
     ap.add_argument("--quick", action="store_true", help="samples only, no 1024x1024 image")
     a = ap.parse_args()
-    from gradmesh.fit import fit_regular
-    from gradmesh.optimize import optimize_positions
+    import numba
 
+    from gradmesh import optimize
+    from gradmesh.fit import fit_regular
+    from gradmesh.io import read_image
+    from gradmesh.raster import render
+
+    old = before_optimizer(a.before)
     t = time.perf_counter()
     # float32, as read_image gives: the kernels compile per image dtype.
     tiny = np.random.default_rng(0).random((32, 32, 1)).astype(np.float32)
-    optimize_positions(fit_regular(tiny, cell=8), tiny, rounds=1)
-    print(f"numba compile or cache load of the optimiser's kernels: {time.perf_counter() - t:.2f} s")
-    samples(a.rounds)
-    if not a.quick:
-        large(a.large_rounds)
+    for module in (old, optimize):
+        module.optimize_positions(fit_regular(tiny, cell=8), tiny, rounds=1)
+    print(f"numba compile or cache load of both optimisers' kernels: "
+          f"{time.perf_counter() - t:.2f} s; {numba.get_num_threads()} threads; "
+          f"{a.rounds} rounds")
+    header(a.before)
+    settings = SETTINGS if a.coarse else SETTINGS[:1]
+    for path in sorted(glob.glob(os.path.join(ROOT, "samples", "*.png"))):
+        pixels = read_image(path).pixels
+        for label, cell, threshold in settings:
+            compare(os.path.basename(path), label, prepared(pixels, cell, threshold), pixels,
+                    a.rounds, old, optimize)
+    if a.quick:
+        return
+    sys.path.insert(0, HERE)
+    from bench_simplify import large_image
+
+    pixels = large_image()
+    mesh = prepared(pixels, 8.0, 4.0)
+    t = time.perf_counter()
+    render(mesh)
+    print(f"load gauge: one render of the 1024x1024 mesh {time.perf_counter() - t:.3f} s "
+          f"(README figure on an idle machine: ~0.15 s)")
+    (_, before), (_, after) = compare("astronaut 1024", "default", mesh, pixels, a.rounds, old,
+                                      optimize)
+    for label, history in (("before", before), ("after", after)):
+        print(f"  {label}: " + "; ".join(f"round {h.index}: {h.moves} moves, RMS {h.error:.3f}, "
+                                          f"{h.seconds:.2f} s" for h in history))
 
 
 if __name__ == "__main__":

@@ -107,14 +107,14 @@ def _batch_sq_error(poly, tau, nrm, elen, nodes, colors, gradients, image, px, p
 
 
 @njit(cache=True, error_model="numpy", parallel=True)
-def face_sq_errors(offsets, loops, order, positions, colors, gradients, image, box, stride, out):
+def face_sq_errors(offsets, loops, order, positions, colors, gradients, image, box, out):
     """Squared error (8-bit units^2) of each face's CMV interpolant, over part of its pixels.
 
     ``loops[offsets[j]:offsets[j + 1]]`` is face j (positive area); ``out[j]``
     sums ``(255 (value - image))^2`` over the channels and the pixel centres
     of face j (the scanline rule of the renderer) at rows ``box[j, 2] <= r <
-    box[j, 3]`` and columns ``box[j, 0] <= c < box[j, 1]`` that are both
-    multiples of ``stride``.  Pixels are summed in raster order, so the result
+    box[j, 3]`` and columns ``box[j, 0] <= c < box[j, 1]``.  Pixels are summed
+    in raster order, so the result
     does not depend on ``order`` (a permutation of the faces that only splits
     the work between threads, see :func:`gradmesh._threads.balanced_order`).
     """
@@ -139,18 +139,14 @@ def face_sq_errors(offsets, loops, order, positions, colors, gradients, image, b
             vals = np.empty((BATCH, k))
             m = 0
             for s in range(ns):
-                if spans[s, 0] % stride == 0:
-                    r = spans[s, 0]
-                    c0 = max(spans[s, 1], box[j, 0])
-                    c0 += (stride - c0 % stride) % stride
-                    for c in range(c0, min(spans[s, 2], box[j, 1]), stride):
-                        if m == BATCH:
-                            acc += _batch_sq_error(poly, tau, nrm, elen, nodes, colors, gradients,
-                                                   image, px, py, m, scratch, wbuf, vals)
-                            m = 0
-                        px[m] = c + 0.5
-                        py[m] = r + 0.5
-                        m += 1
+                for c in range(max(spans[s, 1], box[j, 0]), min(spans[s, 2], box[j, 1])):
+                    if m == BATCH:
+                        acc += _batch_sq_error(poly, tau, nrm, elen, nodes, colors, gradients,
+                                               image, px, py, m, scratch, wbuf, vals)
+                        m = 0
+                    px[m] = c + 0.5
+                    py[m] = spans[s, 0] + 0.5
+                    m += 1
             if m:
                 acc += _batch_sq_error(poly, tau, nrm, elen, nodes, colors, gradients, image, px,
                                        py, m, scratch, wbuf, vals)

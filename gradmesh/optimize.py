@@ -35,11 +35,15 @@ a node among the huge many-cornered faces of smooth regions is not
 rescored at the cost of those faces.  A node whose step has shrunk below
 ``MIN_STEP`` drops out.
 
-A round = ``sweeps`` sweeps over the chosen nodes, then the refit; the round is
-kept only if the full squared error after the refit is lower than before it
-(the refit minimizes the error plus a tiny Tikhonov term, so this is
-checked, not assumed), otherwise the optimisation stops with the previous
-mesh.  The error therefore never rises from round to round.
+A round = ``sweeps`` sweeps over the chosen nodes, then the refit.  Every
+move lowered its star's error at fixed node data, so the moved mesh with
+the data as they were is better than the round's start, by an amount the
+per-face errors give exactly (no render); the refit is kept only if the
+full squared error after it is lower still (the refit minimizes the error
+plus a tiny Tikhonov term, so this is checked, not assumed).  The error
+therefore never rises from round to round.  A round whose moves gain less
+than ``_MIN_GAIN`` of the error is the last and skips the refit: a refit
+and its render cost about a fit, too much for so little.
 """
 
 from __future__ import annotations
@@ -77,6 +81,11 @@ _MIN_WORK = float(2 ** 22)
 # loses quality: 0.25 and 2 px cost 0.1-0.3 dB on the samples).
 _WINDOW = 1.0
 _MARGIN = 3.0
+# A round whose moves lower the squared error by less than this fraction
+# (before the refit) is the last, and skips the refit and its render: on a
+# smooth 4000x3000 photograph two rounds bought 0.007 RMS for two fits'
+# time.
+_MIN_GAIN = 0.005
 # Nodes whose step has shrunk below this (pixels) stop moving.
 MIN_STEP = 1.0 / 32
 # Least distance (pixels) a moved edge keeps from the other edges of its face.
@@ -94,14 +103,14 @@ class Round:
     """What one accepted round did (passed to the ``callback``)."""
 
     index: int            # 1-based
-    mesh: GradientMesh    # positions moved and node data refitted
-    error: float          # RMS over pixels and channels, 8-bit units, after the refit
+    mesh: GradientMesh    # positions moved, node data refitted (unless that did not pay)
+    error: float          # RMS over pixels and channels, 8-bit units, of ``mesh``
     moves: int            # node moves taken in this round
     seconds: float        # time of this round
 
 
-def _face_errors(offsets, loops, positions, colors, gradients, image, work, box, stride=1):
-    """Squared error (8-bit units^2) of each face loop over its pixels in ``box`` on the lattice.
+def _face_errors(offsets, loops, positions, colors, gradients, image, work, box):
+    """Squared error (8-bit units^2) of each face loop over its pixels in ``box``.
 
     ``box`` is one ``(col0, col1, row0, row1)`` row per face (see
     :func:`gradmesh._optimize_kernels.face_sq_errors`); ``work`` estimates
@@ -109,7 +118,7 @@ def _face_errors(offsets, loops, positions, colors, gradients, image, work, box,
     """
     out = np.empty(offsets.shape[0] - 1)
     K.face_sq_errors(offsets, loops, balanced_order(work), positions, colors, gradients, image,
-                     np.ascontiguousarray(box, dtype=np.int64), stride, out)
+                     np.ascontiguousarray(box, dtype=np.int64), out)
     return out
 
 
@@ -302,7 +311,8 @@ def optimize_positions(mesh: GradientMesh, image, rounds: int = DEFAULT_ROUNDS, 
     image : ndarray, float, shape (mesh.height, mesh.width, mesh.n_channels)
         The image, finite values (float32 is scored as is, others as float64).
     rounds : int, optional
-        Rounds of node moves, each followed by a refit (>= 0; 0 returns a copy).
+        Rounds of node moves, each followed by a refit (>= 0; 0 returns a copy);
+        fewer if a round moves no node or gains too little to pay for a refit.
     sweeps : int, optional
         Passes over all nodes per round (>= 1).
     step : float, optional
@@ -327,9 +337,10 @@ def optimize_positions(mesh: GradientMesh, image, rounds: int = DEFAULT_ROUNDS, 
     -------
     GradientMesh
         Same topology; interior nodes moved, border nodes moved along their
-        border, corners in place, colours and gradients refitted (unless no
-        round was accepted: then a copy of ``mesh``).  Its error is at most
-        the input mesh's.
+        border, corners in place, colours and gradients refitted (unless the
+        last round's refit did not lower the error: then they are those of
+        the round before; a copy of ``mesh`` if no node moved).  Its error
+        is at most the input mesh's.
 
     Raises
     ------
@@ -369,13 +380,18 @@ def optimize_positions(mesh: GradientMesh, image, rounds: int = DEFAULT_ROUNDS, 
                 moves += opt.sweep(pos, colors, gradients, work_err, r * sweeps + s)
             if moves == 0:
                 break
-            trial = best.copy()
-            trial.positions = pos
-            trial = fit_mesh(trial, img, reg=reg, smooth_sigma=smooth_sigma)  # validates
-            trial_err = opt.errors(trial)
-            if not trial_err.sum() < error:
-                break
-            best, face_err, error = trial, trial_err, float(trial_err.sum())
+            # Every move lowered its star's error, so the moved mesh with the
+            # node data as they were is better, by exactly this much.
+            moved = best.copy()
+            moved.positions = pos
+            moved_error = float(work_err.sum())
+            last = error - moved_error < _MIN_GAIN * error
+            best, face_err, error = moved, work_err, moved_error
+            if not last:
+                trial = fit_mesh(moved, img, reg=reg, smooth_sigma=smooth_sigma)  # validates
+                trial_err = opt.errors(trial)
+                if trial_err.sum() < moved_error:
+                    best, face_err, error = trial, trial_err, float(trial_err.sum())
             # Nodes that stopped get another, smaller chance on the new data.
             opt.step = np.maximum(opt.step, np.minimum(opt.first_step, 4 * MIN_STEP))
             if bar is not None:
@@ -383,6 +399,8 @@ def optimize_positions(mesh: GradientMesh, image, rounds: int = DEFAULT_ROUNDS, 
             if callback is not None:
                 callback(Round(r + 1, best, math.sqrt(error / img.size), moves,
                                time.perf_counter() - t0))
+            if last:
+                break
     finally:
         if bar is not None:
             bar.close()

@@ -238,8 +238,7 @@ def test_moved_face_ok_matches_a_brute_force_simplicity_check():
     assert not K.moved_face_ok(fold, 1, 1e-12)
 
 
-@pytest.mark.parametrize("stride", [1, 2, 3])
-def test_face_sq_errors_match_a_numpy_reference(stride):
+def test_face_sq_errors_match_a_numpy_reference():
     from gradmesh.raster import pixel_faces
 
     xx, yy = _pixel_grid()
@@ -254,13 +253,12 @@ def test_face_sq_errors_match_a_numpy_reference(stride):
     box[:4] = [0, SIZE, 0, SIZE]
     out = np.full(mesh.n_faces, np.nan)
     K.face_sq_errors(offsets, flat, rng.permutation(mesh.n_faces), mesh.positions, mesh.colors,
-                     mesh.gradients, image, box, stride, out)
+                     mesh.gradients, image, box, out)
     # Reference: the renderer's pixels, the face map, masks built with numpy.
     sq = ((render(mesh) - image) * 255.0) ** 2
     label = pixel_faces(mesh, SIZE, SIZE)
     rr, cc = np.mgrid[0:SIZE, 0:SIZE]
-    lattice = (rr % stride == 0) & (cc % stride == 0)
-    expect = np.array([sq[(label == f) & lattice & (cc >= b[0]) & (cc < b[1]) & (rr >= b[2])
+    expect = np.array([sq[(label == f) & (cc >= b[0]) & (cc < b[1]) & (rr >= b[2])
                           & (rr < b[3])].sum() for f, b in enumerate(box)])
     assert (expect[4:] == 0).any() and (expect[4:] > 0).any()
     np.testing.assert_allclose(out, expect, rtol=1e-10, atol=1e-9)
