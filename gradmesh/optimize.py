@@ -65,14 +65,17 @@ __all__ = ["optimize_positions", "Round", "DEFAULT_ROUNDS", "DEFAULT_SWEEPS", "D
            "DEFAULT_BUDGET"]
 
 DEFAULT_ROUNDS = 4
-DEFAULT_SWEEPS = 2
+DEFAULT_SWEEPS = 3
 # First step of a node, as a fraction of the square root of its smallest
 # incident face's area (a quarter cell on a regular mesh).
 DEFAULT_STEP = 0.25
 # Scoring work of a round's trial sweep, in renders of the image (see
 # _Optimizer.select): where the error is per unit of work (nodes among small,
-# badly fitted faces) the search goes first.
-DEFAULT_BUDGET = 1.0
+# badly fitted faces) the search goes first.  More sweeps over fewer nodes
+# pay better than the reverse (1024^2 photograph, 2 rounds: budget 1 with 2
+# sweeps +2.08 dB; the floor below, 1/3 render, with 3 sweeps +2.13 dB in
+# 15% less time).
+DEFAULT_BUDGET = 0.25
 # ... but at least this many pixel corners (a 1024 x 1024 quad mesh renders
 # 2^22), so on images up to about 512 x 512 every node moves.
 _MIN_WORK = float(2 ** 22)
@@ -82,9 +85,10 @@ _MIN_WORK = float(2 ** 22)
 _WINDOW = 1.0
 _MARGIN = 3.0
 # A round whose moves lower the squared error by less than this fraction
-# (before the refit) is the last, and skips the refit and its render: on a
-# smooth 4000x3000 photograph two rounds bought 0.007 RMS for two fits'
-# time.
+# (before the refit) is the last, and skips the refit and its render; a
+# sweep gaining less than its share of it (_MIN_GAIN / sweeps) ends the
+# round's sweeps.  On a smooth 4000x3000 photograph two rounds had bought
+# 0.007 RMS for 98 s.
 _MIN_GAIN = 0.005
 # Nodes whose step has shrunk below this (pixels) stop moving.
 MIN_STEP = 1.0 / 32
@@ -377,7 +381,10 @@ def optimize_positions(mesh: GradientMesh, image, rounds: int = DEFAULT_ROUNDS, 
             moves = 0
             opt.select(face_err, budget)
             for s in range(sweeps):
+                start = work_err.sum()
                 moves += opt.sweep(pos, colors, gradients, work_err, r * sweeps + s)
+                if start - work_err.sum() < _MIN_GAIN / sweeps * error:
+                    break  # the next sweep would gain even less
             if moves == 0:
                 break
             # Every move lowered its star's error, so the moved mesh with the
