@@ -29,7 +29,7 @@ the star's), so the mesh keeps tiling the image with no T-junction.
 
 Each round picks the nodes to move: by decreasing star error per unit of
 scoring work (a face's work is its pixels times its corners), as many as fit
-in a work budget of a few renders per trial sweep.  So the search goes
+in a work budget of a fraction of a render per trial sweep.  So the search goes
 where the error is dense and the faces small, along the image's edges, and
 a node among the huge many-cornered faces of smooth regions is not
 rescored at the cost of those faces.  A node whose step has shrunk below
@@ -65,20 +65,21 @@ __all__ = ["optimize_positions", "Round", "DEFAULT_ROUNDS", "DEFAULT_SWEEPS", "D
            "DEFAULT_BUDGET"]
 
 DEFAULT_ROUNDS = 4
-DEFAULT_SWEEPS = 3
+DEFAULT_SWEEPS = 4
 # First step of a node, as a fraction of the square root of its smallest
 # incident face's area (a quarter cell on a regular mesh).
 DEFAULT_STEP = 0.25
 # Scoring work of a round's trial sweep, in renders of the image (see
 # _Optimizer.select): where the error is per unit of work (nodes among small,
 # badly fitted faces) the search goes first.  More sweeps over fewer nodes
-# pay better than the reverse (1024^2 photograph, 2 rounds: budget 1 with 2
-# sweeps +2.08 dB; the floor below, 1/3 render, with 3 sweeps +2.13 dB in
-# 15% less time).
+# pay better than the reverse (2 rounds on a 1024^2 photograph: budget 1
+# with 2 sweeps +2.08 dB, budget 0.25 with 4 sweeps +2.13 dB in 3/4 of the
+# time; on the 256^2 samples all nodes in 2 sweeps vs a quarter of the star
+# work in 4 sweeps: +1.38 vs +1.61 and +1.69 vs +2.04 dB in 2/3 of the time).
 DEFAULT_BUDGET = 0.25
-# ... but at least this many pixel corners (a 1024 x 1024 quad mesh renders
-# 2^22), so on images up to about 512 x 512 every node moves.
-_MIN_WORK = float(2 ** 22)
+# ... but at least this many pixel corners (a 512 x 512 quad mesh renders
+# 2^20), so that small images are not starved.
+_MIN_WORK = float(2 ** 20)
 # The cheap score of a trial (see _Optimizer.sweep) covers the pixels within
 # _WINDOW * sqrt(smallest incident face area) + _MARGIN of the node (less
 # loses quality: 0.25 and 2 px cost 0.1-0.3 dB on the samples).
@@ -327,7 +328,7 @@ def optimize_positions(mesh: GradientMesh, image, rounds: int = DEFAULT_ROUNDS, 
         edges of its face.
     budget : float, optional
         Work (> 0) of one trial sweep, in renders of the image (at least
-        that of rendering a 1024 x 1024 quad mesh): each round moves the
+        that of rendering a 512 x 512 quad mesh): each round moves the
         nodes with the most star error per unit of scoring work that fit in
         it.  ``inf`` moves every node.
     reg, smooth_sigma : float, optional

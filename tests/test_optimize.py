@@ -113,6 +113,29 @@ def test_error_never_rises_and_every_round_validates():
     assert np.abs(out.positions - mesh.positions).max() > 1.0
 
 
+def test_round_gaining_too_little_keeps_its_moves_without_a_refit(monkeypatch):
+    import gradmesh.optimize as opt
+
+    xx, yy = _pixel_grid()
+    image = _soft_step(np.hypot(xx - 27.4, yy - 35.1) - 17.3, 0.6)
+    mesh = fit_regular(image, cell=8)
+
+    def no_refit(*args, **kwargs):
+        raise AssertionError("refitted")
+
+    monkeypatch.setattr(opt, "_MIN_GAIN", 1.0)  # every round gains too little
+    monkeypatch.setattr(opt, "fit_mesh", no_refit)
+    history = []
+    out = optimize_positions(mesh, image, rounds=3, callback=history.append)
+    assert len(history) == 1 and out is history[0].mesh and history[0].moves > 0
+    assert np.array_equal(out.colors, mesh.colors) and np.array_equal(out.gradients, mesh.gradients)
+    assert not np.array_equal(out.positions, mesh.positions)
+    GradientMesh.from_dict(out.to_dict())
+    # Its error, accounted face by face at fixed node data, is the render's, and lower.
+    assert history[0].error == pytest.approx(rms255(render(out), image), rel=1e-9)
+    assert history[0].error < rms255(render(mesh), image)
+
+
 def test_simplified_mesh_with_many_cornered_faces():
     xx, yy = _pixel_grid()
     image = _soft_step(np.hypot(xx - 30.2, yy - 33.7) - 14.6, 0.5)
