@@ -15,7 +15,11 @@ from gradmesh.pipeline import write_render as _write_render
 # README: node optimisation gains 1.5-3.5 dB at the same node count, and a
 # finer start simplified harder gains up to 4 dB per node where the
 # simplifier's time allows it (small images).
-PRESETS = {"fast": (16.0, 8.0, 0), "balanced": (8.0, 4.0, 2), "quality": (4.0, 16.0, 4)}
+# (cell, threshold, optimisation rounds, most start nodes): the cell grows on
+# large images so the start has at most that many nodes (the simplifier's
+# time follows the start's size); see the README's preset table.
+PRESETS = {"fast": (16.0, 8.0, 0, None), "balanced": (4.0, 8.0, 2, 20_000),
+           "quality": (4.0, 4.0, 4, 80_000)}
 
 
 def _size(path: str) -> str:
@@ -109,9 +113,14 @@ def vectorize_options(args, render: str | None, mesh_format: str | None = None):
     (``json`` or ``gmz``; default ``args.format``)."""
     from gradmesh.pipeline import VectorizeOptions
 
-    cell, threshold, optimize = PRESETS[args.preset]
+    cell, threshold, optimize, start_nodes = PRESETS[args.preset]
+    if args.max_start_nodes is not None:
+        start_nodes = args.max_start_nodes
+    elif args.cell is not None or args.grid is not None:
+        start_nodes = None  # the size asked for, as asked
     return VectorizeOptions(
         cell=args.cell if args.cell is not None else cell,
+        max_start_nodes=start_nodes,
         threshold=args.threshold if args.threshold is not None else threshold,
         optimize=args.optimize if args.optimize is not None else optimize,
         grid=args.grid, refit=not args.no_refit, render=render, bits=args.bits,
@@ -168,6 +177,7 @@ def rasterize(args) -> None:
 
 
 def export(args) -> None:
+    from gradmesh.export import DEFAULT_TOLERANCE
     from gradmesh.export import export as write_vector
     from gradmesh.mesh import load_mesh
 
@@ -179,9 +189,10 @@ def export(args) -> None:
 
         raise UsageError(f"{args.mesh}: export needs a gray or RGB mesh, this one has channels "
                          f"{', '.join(mesh.channels)}")
-    stats = write_vector(mesh, args.output, tolerance=args.tolerance, dpi=args.dpi)
+    tolerance = DEFAULT_TOLERANCE if args.tolerance is None else args.tolerance
+    stats = write_vector(mesh, args.output, tolerance=tolerance, dpi=args.dpi)
     print(f"{args.mesh}: {mesh.n_nodes} nodes, {mesh.n_faces} faces, {mesh.width}x{mesh.height}")
-    print(f"{stats['triangles']} triangles within {args.tolerance:g}/255 of the mesh "
+    print(f"{stats['triangles']} triangles within {tolerance:g}/255 of the mesh "
           f"({stats['triangles'] / mesh.n_faces:.1f} per face)")
     print(f"wrote {args.output} ({stats['bytes']} bytes, {stats['bytes'] / mesh.n_faces:.0f} "
           f"bytes/face), time {time.perf_counter() - t0:.2f} s")
@@ -234,7 +245,9 @@ def simplify_sweep(args) -> None:
     _compile_note("_fit_kernels", "_raster_kernels", "_simplify_kernels", "coords/_cmv_kernels")
     snaps = simplify_refit(mesh, image, [t * scale for t in args.thresholds],
                            not args.no_refit, metric=args.metric, schedule=args.schedule,
-                           **({} if args.cap is None else {"cap": args.cap}))
+                           **{k: v for k, v in (("cap", args.cap),
+                                                ("max_corners", args.max_corners))
+                              if v is not None})
     for t, s in zip(args.thresholds, snaps):
         s.threshold = t  # reported in the image's units
     # Everything is computed before anything is written, and written to a

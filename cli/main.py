@@ -124,6 +124,9 @@ def add_vectorize_options(p) -> None:
                       help="regular grid cell size in pixels, 2..4096 (preset default)")
     size.add_argument("--grid", type=grid_spec, default=None, metavar="ROWSxCOLS",
                       help="regular grid of ROWS x COLS cells")
+    p.add_argument("--max-start-nodes", type=number(int, 4, 10 ** 9), default=None, metavar="N",
+                   help="grow the cell where needed so the regular start has at most N nodes "
+                        "(default: the preset's, none with --cell or --grid)")
     p.add_argument("--bits", type=int, choices=(8, 16, 32), default=None,
                    help="render bit depth, 32 = float (default: the input's, as far as the "
                         "format allows)")
@@ -197,10 +200,13 @@ def build_parser() -> Parser:
                         "of the image's range")
     s.add_argument("--schedule", choices=("interleaved", "sequential"), default="interleaved",
                    help="one queue for removal and straightening (default) or removal first")
-    # The default is gradmesh.simplify.DEFAULT_CAP (not imported here: it
-    # would load numba for --help; a test keeps the two in step).
+    # The defaults are gradmesh.simplify.DEFAULT_CAP and DEFAULT_MAX_CORNERS
+    # (not imported here: it would load numba for --help; a test keeps them in
+    # step).
     s.add_argument("--cap", type=number(int, 0, 10 ** 7), default=None,
                    help="pixel sample cap per scored face, 0 = all (default 96)")
+    s.add_argument("--max-corners", type=number(int, 3, 1000), default=None, metavar="N",
+                   help="most corners of a merged face, 3..1000 (default 16)")
     s.add_argument("--no-refit", action="store_true", help="do not refit node data per result")
     s.add_argument("--render", action="store_true", help="also write DIR/render_tT.png per threshold")
     s.add_argument("--format", choices=("json", "gmz"), default="json",
@@ -249,8 +255,8 @@ def build_parser() -> Parser:
     e.add_argument("mesh", help="input mesh (.json or .gmz), gray or RGB")
     e.add_argument("-o", "--output", required=True,
                    help="output .pdf (portable) or .svg (Inkscape; browsers do not draw it)")
-    e.add_argument("--tolerance", type=number(float, 0.01, 255.0), default=0.5,
-                   help="largest colour error of the shading, 8-bit units, 0.01..255 (default 0.5)")
+    e.add_argument("--tolerance", type=number(float, 0.01, 255.0), default=None,
+                   help="largest colour error of the shading, 8-bit units, 0.01..255 (default 2)")
     e.add_argument("--dpi", type=number(float, 1.0, 10000.0), default=72.0,
                    help="PDF page size: image pixels per inch, 1..10000 (default 72: 1 px = 1 pt)")
     e.set_defaults(func=commands.export)

@@ -291,6 +291,8 @@ def test_simplify_optimize_keeps_both_curves(tmp_path, capsys, edge_image):
     (["vectorize", "{img}", "-o", "{d}/m.json", "--cell", "nan"], "--cell"),
     (["vectorize", "{img}", "-o", "{d}/m.json", "--grid", "0x3"], "--grid"),
     (["vectorize", "{img}", "-o", "{d}/m.json", "--threshold", "-1"], "--threshold"),
+    (["vectorize", "{img}", "-o", "{d}/m.json", "--max-start-nodes", "3"], "--max-start-nodes"),
+    (["batch", "{img}", "-o", "{d}/b", "--max-start-nodes", "1e5"], "--max-start-nodes"),
     (["vectorize", "{img}", "-o", "{d}/nodir/m.json"], "does not exist"),
     (["rasterize", "{d}/nothing.json", "-o", "{d}/o.png"], "nothing.json"),
     (["rasterize", "{bad}", "-o", "{d}/o.png"], "bad.json"),
@@ -316,6 +318,8 @@ def test_simplify_optimize_keeps_both_curves(tmp_path, capsys, edge_image):
      "--thresholds"),
     (["simplify", "{mesh}", "--image", "{img}", "--thresholds", "1", "--out-dir", "{d}/s",
       "--cap", "-1"], "--cap"),
+    (["simplify", "{mesh}", "--image", "{img}", "--thresholds", "1", "--out-dir", "{d}/s",
+      "--max-corners", "2"], "--max-corners"),
     (["simplify", "{mesh}", "--image", "{img}", "--thresholds", "1", "--out-dir", "{d}/s",
       "--metric", "mean"], "--metric"),
     (["simplify", "{mesh}", "--image", "{img}", "--thresholds", "1", "--out-dir", "{d}/s",
@@ -403,14 +407,28 @@ def test_sweep_interrupted_while_writing_leaves_no_files(tmp_path, capsys, photo
     assert not out.exists() or os.listdir(out) == []
 
 
-def test_simplify_help_states_the_library_sample_cap(capsys):
-    from gradmesh.simplify import DEFAULT_CAP
+def test_simplify_help_states_the_library_defaults(capsys):
+    from gradmesh.simplify import DEFAULT_CAP, DEFAULT_MAX_CORNERS
 
     with pytest.raises(SystemExit) as exc:
         main(["simplify", "--help"])
     assert exc.value.code == 0
     help_text = " ".join(capsys.readouterr().out.split())
     assert f"0 = all (default {DEFAULT_CAP})" in help_text
+    assert f"3..1000 (default {DEFAULT_MAX_CORNERS})" in help_text
+
+
+def test_simplify_max_corners_caps_every_face(tmp_path, capsys, fitted_mesh, photo_image):
+    out = tmp_path / "s"
+    code, _, _ = run(["simplify", fitted_mesh, "--image", photo_image, "--thresholds", "10",
+                      "--out-dir", str(out), "--max-corners", "5"], capsys)
+    assert code == 0
+    faces = GradientMesh.from_json(str(out / "mesh_t10.json")).faces
+    assert max(len(f) for f in faces) <= 5
+    code, _, _ = run(["simplify", fitted_mesh, "--image", photo_image, "--thresholds", "10",
+                      "--out-dir", str(out)], capsys)
+    assert code == 0
+    assert max(len(f) for f in GradientMesh.from_json(str(out / "mesh_t10.json")).faces) > 5
 
 
 def test_gmz_through_every_command(tmp_path, capsys, small_image):
@@ -441,3 +459,21 @@ def test_export_rejects_alpha_mesh(tmp_path, capsys):
     code, _, err = run(["export", str(mp), "-o", str(tmp_path / "o.pdf")], capsys)
     assert_one_line_error(code, err, "gray or RGB")
     assert sorted(os.listdir(tmp_path)) == ["m.json"]
+
+
+def test_max_start_nodes_grows_the_cell_and_says_so(tmp_path, capsys, small_image):
+    # 48x40 at cell 2: 25 x 21 = 525 nodes.  The smallest cell with at most
+    # 100 is just above 40/8.5 = 4.71: round(40/c) = 8 rows, round(48/c) = 10
+    # columns, 9 x 11 = 99 nodes.
+    out = tmp_path / "m.json"
+    code, stdout, _ = run(["vectorize", small_image, "-o", str(out), "--cell", "2",
+                           "--threshold", "0", "--max-start-nodes", "100"], capsys)
+    assert code == 0
+    mesh = GradientMesh.from_json(str(out))
+    assert mesh.n_nodes <= 100
+    assert mesh.n_nodes == 99
+    assert "at most 100 start nodes" in stdout
+    code, stdout, _ = run(["vectorize", small_image, "-o", str(out), "--cell", "2",
+                           "--threshold", "0"], capsys)
+    assert code == 0 and GradientMesh.from_json(str(out)).n_nodes == 25 * 21
+    assert "start nodes" not in stdout
