@@ -1,13 +1,14 @@
 """Node position optimisation benchmark: PSNR gain at equal node count and time, before/after.
 
-Usage: python benchmarks/bench_optimize.py [--rounds 2] [--before main] [--coarse] [--quick]
+Usage: python benchmarks/bench_optimize.py [--before main] [--cell8] [--quick]
 
-For every image in samples/ at the default preset (cell 8, threshold 4;
-``--coarse`` adds cell 16, threshold 8), then for a 1024x1024 photograph
-(scikit-image's astronaut, upscaled; not with ``--quick``): the simplified
-and refitted mesh (the baseline: same node count, no position
-optimisation) against the same mesh after ``--rounds`` rounds (the
-balanced preset's 2) of :func:`gradmesh.optimize.optimize_positions`, as
+For every image in samples/ at the default preset (``balanced`` in
+``cli.commands.PRESETS``; ``--cell8`` adds cell 8, threshold 4, the
+preset before it changed), then for a 1024x1024 photograph (scikit-image's
+astronaut, upscaled; not with ``--quick``): the simplified and refitted
+mesh (the baseline: same node count, no position optimisation) against the
+same mesh after the preset's rounds of
+:func:`gradmesh.optimize.optimize_positions`, as
 of this tree and as of the git revision ``--before`` (imported beside it),
 in the same run: PSNR, rounds kept, wall and CPU seconds of each.  A render
 of the 1024x1024 mesh is timed as a gauge of how loaded the machine is.
@@ -28,7 +29,6 @@ import numpy as np
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.dirname(HERE)
-SETTINGS = [("default", 8.0, 4.0), ("coarse", 16.0, 8.0)]
 
 
 def before_optimizer(rev):
@@ -59,11 +59,23 @@ def before_optimizer(rev):
     return module
 
 
-def prepared(pixels, cell, threshold):
+def settings(cell8):
+    """(label, cell, threshold, most start nodes, rounds) of the settings to run."""
+    sys.path.insert(0, ROOT)
+    from cli.commands import PRESETS
+
+    cell, threshold, rounds, start = PRESETS["balanced"]
+    return [("balanced", cell, threshold, start, rounds)] + (
+        [("cell8 t4", 8.0, 4.0, None, rounds)] if cell8 else [])
+
+
+def prepared(pixels, cell, threshold, start):
     """The pipeline's mesh without optimisation: regular fit, simplify, refit."""
-    from gradmesh.fit import fit_regular
+    from gradmesh.fit import cell_for_nodes, fit_regular
     from gradmesh.simplify import simplify
 
+    if start is not None:
+        cell = cell_for_nodes(pixels.shape[0], pixels.shape[1], cell, start)
     mesh = fit_regular(pixels, cell=cell)
     return simplify(mesh, pixels, threshold)[0].mesh if threshold > 0 else mesh
 
@@ -101,9 +113,8 @@ def compare(name, label, mesh, pixels, rounds, old, new):
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--rounds", type=int, default=2)
     ap.add_argument("--before", default="main", help="git revision to compare with (main)")
-    ap.add_argument("--coarse", action="store_true", help="also cell 16, threshold 8")
+    ap.add_argument("--cell8", action="store_true", help="also cell 8, threshold 4")
     ap.add_argument("--quick", action="store_true", help="samples only, no 1024x1024 image")
     a = ap.parse_args()
     import numba
@@ -120,27 +131,27 @@ def main():
     for module in (old, optimize):
         module.optimize_positions(fit_regular(tiny, cell=8), tiny, rounds=1)
     print(f"numba compile or cache load of both optimisers' kernels: "
-          f"{time.perf_counter() - t:.2f} s; {numba.get_num_threads()} threads; "
-          f"{a.rounds} rounds")
+          f"{time.perf_counter() - t:.2f} s; {numba.get_num_threads()} threads")
     header(a.before)
-    settings = SETTINGS if a.coarse else SETTINGS[:1]
+    runs = settings(a.cell8)
     for path in sorted(glob.glob(os.path.join(ROOT, "samples", "*.png"))):
         pixels = read_image(path).pixels
-        for label, cell, threshold in settings:
-            compare(os.path.basename(path), label, prepared(pixels, cell, threshold), pixels,
-                    a.rounds, old, optimize)
+        for label, cell, threshold, start, rounds in runs:
+            compare(os.path.basename(path), label, prepared(pixels, cell, threshold, start),
+                    pixels, rounds, old, optimize)
     if a.quick:
         return
     sys.path.insert(0, HERE)
     from bench_simplify import large_image
 
     pixels = large_image()
-    mesh = prepared(pixels, 8.0, 4.0)
+    label, cell, threshold, start, rounds = runs[0]
+    mesh = prepared(pixels, cell, threshold, start)
     t = time.perf_counter()
     render(mesh)
     print(f"load gauge: one render of the 1024x1024 mesh {time.perf_counter() - t:.3f} s "
           f"(README figure on an idle machine: ~0.15 s)")
-    (_, before), (_, after) = compare("astronaut 1024", "default", mesh, pixels, a.rounds, old,
+    (_, before), (_, after) = compare("astronaut 1024", label, mesh, pixels, rounds, old,
                                       optimize)
     for label, history in (("before", before), ("after", after)):
         print(f"  {label}: " + "; ".join(f"round {h.index}: {h.moves} moves, RMS {h.error:.3f}, "

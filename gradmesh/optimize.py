@@ -72,14 +72,16 @@ DEFAULT_STEP = 0.25
 # Scoring work of a round's trial sweep, in renders of the image (see
 # _Optimizer.select): where the error is per unit of work (nodes among small,
 # badly fitted faces) the search goes first.  More sweeps over fewer nodes
-# pay better than the reverse (2 rounds on a 1024^2 photograph: budget 1
-# with 2 sweeps +2.08 dB, budget 0.25 with 4 sweeps +2.13 dB in 3/4 of the
-# time; on the 256^2 samples all nodes in 2 sweeps vs a quarter of the star
-# work in 4 sweeps: +1.38 vs +1.61 and +1.69 vs +2.04 dB in 2/3 of the time).
+# pay better than the reverse (2 rounds on a 1024^2 photograph from cell 8:
+# budget 1 with 2 sweeps +2.08 dB, budget 0.25 with 4 sweeps +2.12 dB in
+# 3/4 of the time; benchmarks/bench_optimize.py).
 DEFAULT_BUDGET = 0.25
-# ... but at least this many pixel corners (a 512 x 512 quad mesh renders
-# 2^20), so that small images are not starved.
-_MIN_WORK = float(2 ** 20)
+# ... but at least this many pixel corners (a quad mesh's render of 2^19
+# pixels, about 724 x 724), so that small images are not starved: on the
+# 256^2 samples at the balanced preset, 2^20 lost up to 0.24 dB against all
+# nodes in 2 sweeps, 2^21 matches it in less time, 2^22 gains 0.15-0.3 dB
+# more in 1.5x the time.
+_MIN_WORK = float(2 ** 21)
 # The cheap score of a trial (see _Optimizer.sweep) covers the pixels within
 # _WINDOW * sqrt(smallest incident face area) + _MARGIN of the node (less
 # loses quality: 0.25 and 2 px cost 0.1-0.3 dB on the samples).
@@ -328,7 +330,7 @@ def optimize_positions(mesh: GradientMesh, image, rounds: int = DEFAULT_ROUNDS, 
         edges of its face.
     budget : float, optional
         Work (> 0) of one trial sweep, in renders of the image (at least
-        that of rendering a 512 x 512 quad mesh): each round moves the
+        that of rendering a 724 x 724 quad mesh): each round moves the
         nodes with the most star error per unit of scoring work that fit in
         it.  ``inf`` moves every node.
     reg, smooth_sigma : float, optional
