@@ -231,13 +231,16 @@ class _Optimizer:
     def sweep(self, pos, colors, gradients, face_err, sweep: int) -> int:
         """One pass over all colour classes; moves ``pos`` in place, returns the moves taken.
 
-        A node's move is chosen by the cheap score (the pixels of a window
-        around the node on a lattice, the same pixels for the node where it
-        is and for every trial, so the comparison is consistent), then
-        scored exactly over the whole star and taken only if that lowers the
-        star's error.
+        A node's trials are scored over the pixels of its star in a window
+        around it (the same pixels for every trial and for the node where
+        it is, so they compare consistently); the best trial, if better
+        there than staying, is scored exactly over the whole star and taken
+        if that lowers the star's error.  A star inside its window is scored
+        exactly at once: no score of the node where it is (its face errors
+        are known) and no second pass.
         """
         moves = 0
+        full = np.array([0, self.width, 0, self.height])
         for nodes in self.classes:
             nodes = nodes[self.active[nodes] & (self.step[nodes] >= MIN_STEP)]
             if not nodes.size:
@@ -255,30 +258,41 @@ class _Optimizer:
             K.trial_faces(toff, loops, corner, epos, self.gap, ok)
             trial_ok = np.logical_and.reduceat(ok, first)
             trial_ok[nt:] = True
-            # Cheap score of the admissible trials and of the nodes where they are.
-            rows = np.flatnonzero(trial_ok[trial_of])
-            centre = np.rint(pos[tn[trial_of[rows]]] - 0.5).astype(np.int64)
-            half = np.ceil(self.reach[tn[trial_of[rows]]]).astype(np.int64)
-            box = np.stack([centre[:, 0] - half, centre[:, 0] + half + 1,
-                            centre[:, 1] - half, centre[:, 1] + half + 1], axis=1)
-            work = (self.lengths[faces[rows]]
-                    * np.minimum(self.area[faces[rows]], (2.0 * half + 1.0) ** 2))
-            cheap = np.full(len(faces), np.inf)
-            cheap[rows] = _face_errors(*_subset(toff, loops, rows), epos, ecolors, egradients,
-                                       self.image, work, box)
-            cheap = np.add.reduceat(cheap, first)
-            # Best trial per node (trials of a node are contiguous; ties go to the first).
-            rank = np.lexsort((np.arange(nt), cheap[:nt], tn[:nt]))
-            best = rank[np.r_[True, tn[rank[1:]] != tn[rank[:-1]]]]
-            best = best[cheap[best] < cheap[nt + np.searchsorted(nodes, tn[best])]]
-            # Exact score of the chosen trials.
-            rows = np.flatnonzero(np.isin(trial_of, best))
-            err = np.full(len(faces), np.inf)
-            full = np.tile([0, self.width, 0, self.height], (len(rows), 1))
-            err[rows] = _face_errors(*_subset(toff, loops, rows), epos, ecolors, egradients,
-                                     self.image, self.face_work[faces[rows]], full)
-            exact = np.add.reduceat(err, first)
+            # Each node's window, or the whole image where it holds the star's pixels.
+            centre = np.rint(pos[nodes] - 0.5).astype(np.int64)
+            half = np.ceil(self.reach[nodes]).astype(np.int64)
+            box = np.concatenate([centre - half[:, None], centre + half[:, None] + 1],
+                                 axis=1)[:, [0, 2, 1, 3]]
+            star = epos[loops[toff[first[nt]]:]]
+            cut = toff[first[nt:]] - toff[first[nt]]
+            low = np.floor(np.minimum.reduceat(star, cut) - 0.5)
+            high = np.ceil(np.maximum.reduceat(star, cut) - 0.5) + 1
+            whole = ((box[:, [0, 2]] <= low) & (box[:, [1, 3]] >= high)).all(axis=1)
+            box[whole] = full
+            node_of = np.searchsorted(nodes, tn)  # trial -> its node's index in nodes
             base = np.add.reduceat(face_err[faces], first)
+            # Score the admissible trials, and the nodes in place where not known.
+            scored = trial_ok.copy()
+            scored[nt:] = ~whole
+            rows = np.flatnonzero(scored[trial_of])
+            half_of = half[node_of[trial_of[rows]]]
+            work = self.lengths[faces[rows]] * np.minimum(self.area[faces[rows]],
+                                                          (2.0 * half_of + 1.0) ** 2)
+            err = np.full(len(faces), np.inf)
+            err[rows] = _face_errors(*_subset(toff, loops, rows), epos, ecolors, egradients,
+                                     self.image, work, box[node_of[trial_of[rows]]])
+            score = np.add.reduceat(err, first)
+            score[nt:][whole] = base[nt:][whole]
+            # Best trial per node (trials of a node are contiguous; ties go to the first).
+            rank = np.lexsort((np.arange(nt), score[:nt], tn[:nt]))
+            best = rank[np.r_[True, tn[rank[1:]] != tn[rank[:-1]]]]
+            best = best[score[best] < score[nt + node_of[best]]]
+            # Exact score of the chosen trials of windowed nodes.
+            rows = np.flatnonzero(np.isin(trial_of, best[~whole[node_of[best]]]))
+            err[rows] = _face_errors(*_subset(toff, loops, rows), epos, ecolors, egradients,
+                                     self.image, self.face_work[faces[rows]],
+                                     np.tile(full, (len(rows), 1)))
+            exact = np.add.reduceat(err, first)
             moved = best[exact[best] < base[best] * (1.0 - _REL_TOL)]
             pos[tn[moved]] = tpos[moved]
             accepted = np.zeros(len(tn), bool)
