@@ -136,6 +136,39 @@ def test_round_gaining_too_little_keeps_its_moves_without_a_refit(monkeypatch):
     assert history[0].error < rms255(render(mesh), image)
 
 
+def test_every_move_lowers_its_star_error_even_with_tiny_windows(monkeypatch):
+    import gradmesh.optimize as opt
+
+    # A 3x3-pixel window makes the first-stage score a poor guide: the exact
+    # check must still reject every move that does not lower its star's error.
+    monkeypatch.setattr(opt, "_WINDOW", 0.0)
+    monkeypatch.setattr(opt, "_MARGIN", 1.0)
+    xx, yy = _pixel_grid()
+    rng = np.random.default_rng(5)
+    image = _soft_step(np.hypot(xx - 30.2, yy - 33.7) - 14.6, 0.5)
+    image = image + 0.1 * (yy / SIZE)[:, :, None] + 0.02 * rng.standard_normal(image.shape)
+    mesh = simplify(fit_regular(image, cell=4), image, 2.0)[0].mesh
+    img = opt._cmv_mesh_image(mesh, image, "test")
+    o = opt._Optimizer(mesh, img, opt.DEFAULT_STEP, opt.GAP)
+    face_err = o.errors(mesh)
+    start = face_err.sum()
+    o.select(face_err, np.inf)
+    pos = mesh.positions.copy()
+    moves = 0
+    for sweep in range(2):
+        for nodes in list(o.classes):  # one colour at a time: stars disjoint
+            o.classes = [nodes]
+            before, was = face_err.copy(), pos.copy()
+            moves += o.sweep(pos, mesh.colors, mesh.gradients, face_err, sweep)
+            for v in nodes[(pos[nodes] != was[nodes]).any(axis=1)]:
+                star = o.node_face[o.node_ptr[v]:o.node_ptr[v + 1]]
+                assert face_err[star].sum() < before[star].sum()
+    moved = mesh.copy()
+    moved.positions = pos
+    assert moves > 10 and face_err.sum() < start
+    np.testing.assert_array_equal(face_err, o.errors(moved))  # the bookkeeping is exact
+
+
 def test_simplified_mesh_with_many_cornered_faces():
     xx, yy = _pixel_grid()
     image = _soft_step(np.hypot(xx - 30.2, yy - 33.7) - 14.6, 0.5)
