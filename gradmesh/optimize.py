@@ -12,12 +12,15 @@ incident faces, and those still tile the same region (the star of the
 node), so the change of the total squared error is the change over those
 faces.  Each node tries four moves of its own step length (along the axes
 in even sweeps, along the diagonals in odd ones; border nodes slide along
-their border, the four corners stay), scored exactly over every pixel
-centre by the simplifier's face-scoring kernel; the best move that lowers
-the error is taken, otherwise the step halves.  Nodes are coloured so that
-no two nodes of a colour share a face: one colour's trial faces are scored
-in one kernel call, and since their stars are disjoint the outcome does not
-depend on the order or the thread count.
+their border, the four corners stay).  The trials are first compared
+cheaply, over the pixel centres of the star within a window around the
+node (the same pixels for every trial and for the node where it is); the
+best one, if it is better there than staying, is scored exactly over the
+whole star and taken if that lowers the star's error, otherwise the step
+halves.  Nodes are coloured so that no two nodes of a colour share a face:
+one colour's trial faces are scored in one kernel call, and since their
+stars are disjoint the outcome does not depend on the order or the thread
+count.
 
 Constraints: a trial face must stay simple with positive area, its moved
 edges at least ``gap`` pixels from every other edge of the face.  Then the
@@ -26,17 +29,21 @@ the star's), so the mesh keeps tiling the image with no T-junction.
 
 Each round picks the nodes to move: by decreasing star error per unit of
 scoring work (a face's work is its pixels times its corners), as many as fit
-in a work budget of a few renders per trial sweep.  So the search goes
+in a work budget of a fraction of a render per trial sweep.  So the search goes
 where the error is dense and the faces small, along the image's edges, and
 a node among the huge many-cornered faces of smooth regions is not
 rescored at the cost of those faces.  A node whose step has shrunk below
 ``MIN_STEP`` drops out.
 
-A round = ``sweeps`` sweeps over the chosen nodes, then the refit; the round is
-kept only if the full squared error after the refit is lower than before it
-(the refit minimizes the error plus a tiny Tikhonov term, so this is
-checked, not assumed), otherwise the optimisation stops with the previous
-mesh.  The error therefore never rises from round to round.
+A round = ``sweeps`` sweeps over the chosen nodes, then the refit.  Every
+move lowered its star's error at fixed node data, so the moved mesh with
+the data as they were is better than the round's start, by an amount the
+per-face errors give exactly (no render); the refit is kept only if the
+full squared error after it is lower still (the refit minimizes the error
+plus a tiny Tikhonov term, so this is checked, not assumed).  The error
+therefore never rises from round to round.  A round whose moves gain less
+than ``_MIN_GAIN`` of the error is the last and skips the refit: a refit
+and its render cost about a fit, too much for so little.
 """
 
 from __future__ import annotations
@@ -50,8 +57,6 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import _optimize_kernels as K
-from . import _simplify_kernels as SK
-from ._raster_kernels import CMV
 from ._threads import balanced_order
 from .fit import DEFAULT_REG, DEFAULT_SMOOTH_SIGMA, _cmv_mesh_image, fit_mesh
 from .mesh import GradientMesh
@@ -60,17 +65,34 @@ __all__ = ["optimize_positions", "Round", "DEFAULT_ROUNDS", "DEFAULT_SWEEPS", "D
            "DEFAULT_BUDGET"]
 
 DEFAULT_ROUNDS = 4
-DEFAULT_SWEEPS = 2
+DEFAULT_SWEEPS = 4
 # First step of a node, as a fraction of the square root of its smallest
 # incident face's area (a quarter cell on a regular mesh).
 DEFAULT_STEP = 0.25
 # Scoring work of a round's trial sweep, in renders of the image (see
 # _Optimizer.select): where the error is per unit of work (nodes among small,
-# badly fitted faces) the search goes first.
-DEFAULT_BUDGET = 1.0
-# ... but at least this many pixel corners (a 1024 x 1024 quad mesh renders
-# 2^22), so on images up to about 512 x 512 every node moves.
-_MIN_WORK = float(2 ** 22)
+# badly fitted faces) the search goes first.  More sweeps over fewer nodes
+# pay better than the reverse (2 rounds on a 1024^2 photograph from cell 8:
+# budget 1 with 2 sweeps +2.08 dB, budget 0.25 with 4 sweeps +2.12 dB in
+# 3/4 of the time; benchmarks/bench_optimize.py).
+DEFAULT_BUDGET = 0.25
+# ... but at least this many pixel corners (a quad mesh's render of 2^19
+# pixels, about 724 x 724), so that small images are not starved: on the
+# 256^2 samples at the balanced preset, 2^20 lost up to 0.24 dB against all
+# nodes in 2 sweeps, 2^21 matches it in less time, 2^22 gains 0.15-0.3 dB
+# more in 1.5x the time.
+_MIN_WORK = float(2 ** 21)
+# The cheap score of a trial (see _Optimizer.sweep) covers the pixels within
+# _WINDOW * sqrt(smallest incident face area) + _MARGIN of the node (less
+# loses quality: 0.25 and 2 px cost 0.1-0.3 dB on the samples).
+_WINDOW = 1.0
+_MARGIN = 3.0
+# A round whose moves lower the squared error by less than this fraction
+# (before the refit) is the last, and skips the refit and its render; a
+# sweep gaining less than its share of it (_MIN_GAIN / sweeps) ends the
+# round's sweeps.  On a smooth 4000x3000 photograph two rounds had bought
+# 0.007 RMS for 98 s.
+_MIN_GAIN = 0.005
 # Nodes whose step has shrunk below this (pixels) stop moving.
 MIN_STEP = 1.0 / 32
 # Least distance (pixels) a moved edge keeps from the other edges of its face.
@@ -88,23 +110,30 @@ class Round:
     """What one accepted round did (passed to the ``callback``)."""
 
     index: int            # 1-based
-    mesh: GradientMesh    # positions moved and node data refitted
-    error: float          # RMS over pixels and channels, 8-bit units, after the refit
+    mesh: GradientMesh    # positions moved, node data refitted (unless that did not pay)
+    error: float          # RMS over pixels and channels, 8-bit units, of ``mesh``
     moves: int            # node moves taken in this round
     seconds: float        # time of this round
 
 
-def _face_errors(offsets, loops, positions, colors, gradients, image, counts):
-    """Squared error (8-bit units^2) of each face loop, over all its pixel centres.
+def _face_errors(offsets, loops, positions, colors, gradients, image, work, box):
+    """Squared error (8-bit units^2) of each face loop over its pixels in ``box``.
 
-    The one call of the simplifier's scoring kernel: RMS with no pixel cap,
-    turned back into a sum with the faces' pixel counts.
+    ``box`` is one ``(col0, col1, row0, row1)`` row per face (see
+    :func:`gradmesh._optimize_kernels.face_sq_errors`); ``work`` estimates
+    each face's cost, to split the faces between threads.
     """
-    rms = np.empty(offsets.shape[0] - 1)
-    work = np.diff(offsets) * (counts + 1.0)
-    SK.face_costs(offsets, loops, balanced_order(work), positions, colors, gradients, image, CMV,
-                  SK.RMS, 0, rms)
-    return rms * rms * counts * image.shape[2]
+    out = np.empty(offsets.shape[0] - 1)
+    K.face_sq_errors(offsets, loops, balanced_order(work), positions, colors, gradients, image,
+                     np.ascontiguousarray(box, dtype=np.int64), out)
+    return out
+
+
+def _subset(offsets, loops, rows):
+    """Offsets and loops of the faces ``rows`` of a packed face list."""
+    lens = offsets[rows + 1] - offsets[rows]
+    off = np.concatenate([[0], np.cumsum(lens)])
+    return off, loops[np.repeat(offsets[rows] - off[:-1], lens) + np.arange(off[-1])]
 
 
 class _Optimizer:
@@ -133,9 +162,11 @@ class _Optimizer:
         area = np.abs(mesh.face_areas())
         smallest = np.minimum.reduceat(area[self.node_face], self.node_ptr[:-1])
         self.step = step * np.sqrt(smallest)
+        self.reach = _WINDOW * np.sqrt(smallest) + _MARGIN
         self.first_step = self.step.copy()
         # Scoring work of a face ~ its pixels times its corners; a node's
         # trial costs its star's work.
+        self.area = area
         self.face_work = area * self.lengths
         self.node_work = np.add.reduceat(self.face_work[self.node_face], self.node_ptr[:-1])
         self.render_work = float(self.face_work.sum())
@@ -161,11 +192,10 @@ class _Optimizer:
 
     def errors(self, mesh: GradientMesh) -> np.ndarray:
         """Squared error of every face of ``mesh`` (same topology)."""
-        pos = np.ascontiguousarray(mesh.positions)
-        counts = np.empty(mesh.n_faces)
-        K.pixel_counts(self.offsets, self.flat, pos, self.height, self.width, counts)
-        return _face_errors(self.offsets, self.flat, pos, np.ascontiguousarray(mesh.colors),
-                            np.ascontiguousarray(mesh.gradients), self.image, counts)
+        box = np.tile([0, self.width, 0, self.height], (mesh.n_faces, 1))
+        return _face_errors(self.offsets, self.flat, np.ascontiguousarray(mesh.positions),
+                            np.ascontiguousarray(mesh.colors),
+                            np.ascontiguousarray(mesh.gradients), self.image, self.face_work, box)
 
     def directions(self, nodes: np.ndarray, sweep: int):
         """Trial node and offset pairs for ``nodes``: 4 moves if free, 2 along the border."""
@@ -182,61 +212,94 @@ class _Optimizer:
         order = np.argsort(tn, kind="stable")
         return tn[order], td[order]
 
+    def trial_loops(self, tn: np.ndarray):
+        """The faces of trials ``tn`` (trial t moves node ``tn[t]`` to its copy ``N + t``).
+
+        Returns each trial face's face index, moved corner and trial, the
+        first trial face of each trial, and the packed loops (offsets, nodes).
+        """
+        deg = self.node_ptr[tn + 1] - self.node_ptr[tn]
+        first = np.concatenate([[0], np.cumsum(deg)[:-1]])
+        trial_of = np.repeat(np.arange(len(tn)), deg)
+        q = np.repeat(self.node_ptr[tn] - first, deg) + np.arange(len(trial_of))
+        faces = self.node_face[q]
+        corner = self.node_corner[q]
+        toff, loops = _subset(self.offsets, self.flat, faces)
+        loops[toff[:-1] + corner] = len(self.movable) + trial_of
+        return faces, corner, trial_of, first, toff, loops
+
     def sweep(self, pos, colors, gradients, face_err, sweep: int) -> int:
-        """One pass over all colour classes; moves ``pos`` in place, returns the moves taken."""
+        """One pass over all colour classes; moves ``pos`` in place, returns the moves taken.
+
+        A node's trials are scored over the pixels of its star in a window
+        around it (the same pixels for every trial and for the node where
+        it is, so they compare consistently); the best trial, if better
+        there than staying, is scored exactly over the whole star and taken
+        if that lowers the star's error.  A star inside its window is scored
+        exactly at once: no score of the node where it is (its face errors
+        are known) and no second pass.
+        """
         moves = 0
-        n = len(pos)
+        full = np.array([0, self.width, 0, self.height])
         for nodes in self.classes:
             nodes = nodes[self.active[nodes] & (self.step[nodes] >= MIN_STEP)]
             if not nodes.size:
                 continue
             tn, td = self.directions(nodes, sweep)
-            tpos = pos[tn] + self.step[tn, None] * td
-            # Trial faces: every incident face of each trial's node, with the
-            # node replaced by the trial's own copy (index n + t).
-            deg = self.node_ptr[tn + 1] - self.node_ptr[tn]
-            trial_of = np.repeat(np.arange(len(tn)), deg)
-            q = np.repeat(self.node_ptr[tn] - np.concatenate([[0], np.cumsum(deg)[:-1]]), deg)
-            q += np.arange(len(trial_of))
-            faces = self.node_face[q]
-            corner = self.node_corner[q]
-            lens = self.lengths[faces]
-            toff = np.concatenate([[0], np.cumsum(lens)])
-            idx = np.repeat(self.offsets[faces] - toff[:-1], lens) + np.arange(toff[-1])
-            loops = self.flat[idx]
-            loops[toff[:-1] + corner] = n + trial_of
+            nt = len(tn)
+            # The nodes where they are come last, as trials of no move.
+            tn = np.concatenate([tn, nodes])
+            tpos = np.concatenate([pos[tn[:nt]] + self.step[tn[:nt], None] * td, pos[nodes]])
+            faces, corner, trial_of, first, toff, loops = self.trial_loops(tn)
             epos = np.concatenate([pos, tpos])
+            ecolors = np.concatenate([colors, colors[tn]])
+            egradients = np.concatenate([gradients, gradients[tn]])
             ok = np.empty(len(faces), np.bool_)
-            counts = np.empty(len(faces))
-            K.trial_faces(toff, loops, corner, epos, self.gap, self.height, self.width, ok, counts)
-            first = np.concatenate([[0], np.cumsum(deg)[:-1]])
+            K.trial_faces(toff, loops, corner, epos, self.gap, ok)
             trial_ok = np.logical_and.reduceat(ok, first)
-            keep = trial_ok[trial_of]
-            # Score only the faces of admissible trials.
-            kf = np.flatnonzero(keep)
-            klens = lens[kf]
-            koff = np.concatenate([[0], np.cumsum(klens)])
-            kidx = np.repeat(toff[kf] - koff[:-1], klens) + np.arange(koff[-1])
-            err = np.full(len(faces), np.inf)
-            if kf.size:
-                err[kf] = _face_errors(koff, loops[kidx], epos,
-                                       np.concatenate([colors, colors[tn]]),
-                                       np.concatenate([gradients, gradients[tn]]),
-                                       self.image, counts[kf])
-            trial_err = np.add.reduceat(err, first)
+            trial_ok[nt:] = True
+            # Each node's window, or the whole image where it holds the star's pixels.
+            centre = np.rint(pos[nodes] - 0.5).astype(np.int64)
+            half = np.ceil(self.reach[nodes]).astype(np.int64)
+            box = np.concatenate([centre - half[:, None], centre + half[:, None] + 1],
+                                 axis=1)[:, [0, 2, 1, 3]]
+            star = epos[loops[toff[first[nt]]:]]
+            cut = toff[first[nt:]] - toff[first[nt]]
+            low = np.floor(np.minimum.reduceat(star, cut) - 0.5)
+            high = np.ceil(np.maximum.reduceat(star, cut) - 0.5) + 1
+            whole = ((box[:, [0, 2]] <= low) & (box[:, [1, 3]] >= high)).all(axis=1)
+            box[whole] = full
+            node_of = np.searchsorted(nodes, tn)  # trial -> its node's index in nodes
             base = np.add.reduceat(face_err[faces], first)
-            # Best trial per node: trials of a node are contiguous; ties go to the first.
-            rank = np.lexsort((np.arange(len(tn)), trial_err, tn))
-            head = np.r_[True, tn[rank[1:]] != tn[rank[:-1]]]
-            best = rank[head]
-            take = trial_err[best] < base[best] * (1.0 - _REL_TOL)
-            moved = best[take]
+            # Score the admissible trials, and the nodes in place where not known.
+            scored = trial_ok.copy()
+            scored[nt:] = ~whole
+            rows = np.flatnonzero(scored[trial_of])
+            half_of = half[node_of[trial_of[rows]]]
+            work = self.lengths[faces[rows]] * np.minimum(self.area[faces[rows]],
+                                                          (2.0 * half_of + 1.0) ** 2)
+            err = np.full(len(faces), np.inf)
+            err[rows] = _face_errors(*_subset(toff, loops, rows), epos, ecolors, egradients,
+                                     self.image, work, box[node_of[trial_of[rows]]])
+            score = np.add.reduceat(err, first)
+            score[nt:][whole] = base[nt:][whole]
+            # Best trial per node (trials of a node are contiguous; ties go to the first).
+            rank = np.lexsort((np.arange(nt), score[:nt], tn[:nt]))
+            best = rank[np.r_[True, tn[rank[1:]] != tn[rank[:-1]]]]
+            best = best[score[best] < score[nt + node_of[best]]]
+            # Exact score of the chosen trials of windowed nodes.
+            rows = np.flatnonzero(np.isin(trial_of, best[~whole[node_of[best]]]))
+            err[rows] = _face_errors(*_subset(toff, loops, rows), epos, ecolors, egradients,
+                                     self.image, self.face_work[faces[rows]],
+                                     np.tile(full, (len(rows), 1)))
+            exact = np.add.reduceat(err, first)
+            moved = best[exact[best] < base[best] * (1.0 - _REL_TOL)]
             pos[tn[moved]] = tpos[moved]
             accepted = np.zeros(len(tn), bool)
             accepted[moved] = True
             rows = accepted[trial_of]
             face_err[faces[rows]] = err[rows]
-            self.step[tn[best[~take]]] *= 0.5
+            self.step[np.setdiff1d(nodes, tn[moved])] *= 0.5
             moves += moved.size
         return moves
 
@@ -269,7 +332,8 @@ def optimize_positions(mesh: GradientMesh, image, rounds: int = DEFAULT_ROUNDS, 
     image : ndarray, float, shape (mesh.height, mesh.width, mesh.n_channels)
         The image, finite values (float32 is scored as is, others as float64).
     rounds : int, optional
-        Rounds of node moves, each followed by a refit (>= 0; 0 returns a copy).
+        Rounds of node moves, each followed by a refit (>= 0; 0 returns a copy);
+        fewer if a round moves no node or gains too little to pay for a refit.
     sweeps : int, optional
         Passes over all nodes per round (>= 1).
     step : float, optional
@@ -280,7 +344,7 @@ def optimize_positions(mesh: GradientMesh, image, rounds: int = DEFAULT_ROUNDS, 
         edges of its face.
     budget : float, optional
         Work (> 0) of one trial sweep, in renders of the image (at least
-        that of rendering a 1024 x 1024 quad mesh): each round moves the
+        that of rendering a 724 x 724 quad mesh): each round moves the
         nodes with the most star error per unit of scoring work that fit in
         it.  ``inf`` moves every node.
     reg, smooth_sigma : float, optional
@@ -294,9 +358,10 @@ def optimize_positions(mesh: GradientMesh, image, rounds: int = DEFAULT_ROUNDS, 
     -------
     GradientMesh
         Same topology; interior nodes moved, border nodes moved along their
-        border, corners in place, colours and gradients refitted (unless no
-        round was accepted: then a copy of ``mesh``).  Its error is at most
-        the input mesh's.
+        border, corners in place, colours and gradients refitted (unless the
+        last round's refit did not lower the error: then they are those of
+        the round before; a copy of ``mesh`` if no node moved).  Its error
+        is at most the input mesh's.
 
     Raises
     ------
@@ -333,16 +398,24 @@ def optimize_positions(mesh: GradientMesh, image, rounds: int = DEFAULT_ROUNDS, 
             moves = 0
             opt.select(face_err, budget)
             for s in range(sweeps):
+                start = work_err.sum()
                 moves += opt.sweep(pos, colors, gradients, work_err, r * sweeps + s)
+                if start - work_err.sum() < _MIN_GAIN / sweeps * error:
+                    break  # the next sweep would gain even less
             if moves == 0:
                 break
-            trial = best.copy()
-            trial.positions = pos
-            trial = fit_mesh(trial, img, reg=reg, smooth_sigma=smooth_sigma)  # validates
-            trial_err = opt.errors(trial)
-            if not trial_err.sum() < error:
-                break
-            best, face_err, error = trial, trial_err, float(trial_err.sum())
+            # Every move lowered its star's error, so the moved mesh with the
+            # node data as they were is better, by exactly this much.
+            moved = best.copy()
+            moved.positions = pos
+            moved_error = float(work_err.sum())
+            last = error - moved_error < _MIN_GAIN * error
+            best, face_err, error = moved, work_err, moved_error
+            if not last:
+                trial = fit_mesh(moved, img, reg=reg, smooth_sigma=smooth_sigma)  # validates
+                trial_err = opt.errors(trial)
+                if trial_err.sum() < moved_error:
+                    best, face_err, error = trial, trial_err, float(trial_err.sum())
             # Nodes that stopped get another, smaller chance on the new data.
             opt.step = np.maximum(opt.step, np.minimum(opt.first_step, 4 * MIN_STEP))
             if bar is not None:
@@ -350,6 +423,8 @@ def optimize_positions(mesh: GradientMesh, image, rounds: int = DEFAULT_ROUNDS, 
             if callback is not None:
                 callback(Round(r + 1, best, math.sqrt(error / img.size), moves,
                                time.perf_counter() - t0))
+            if last:
+                break
     finally:
         if bar is not None:
             bar.close()

@@ -113,6 +113,62 @@ def test_error_never_rises_and_every_round_validates():
     assert np.abs(out.positions - mesh.positions).max() > 1.0
 
 
+def test_round_gaining_too_little_keeps_its_moves_without_a_refit(monkeypatch):
+    import gradmesh.optimize as opt
+
+    xx, yy = _pixel_grid()
+    image = _soft_step(np.hypot(xx - 27.4, yy - 35.1) - 17.3, 0.6)
+    mesh = fit_regular(image, cell=8)
+
+    def no_refit(*args, **kwargs):
+        raise AssertionError("refitted")
+
+    monkeypatch.setattr(opt, "_MIN_GAIN", 1.0)  # every round gains too little
+    monkeypatch.setattr(opt, "fit_mesh", no_refit)
+    history = []
+    out = optimize_positions(mesh, image, rounds=3, callback=history.append)
+    assert len(history) == 1 and out is history[0].mesh and history[0].moves > 0
+    assert np.array_equal(out.colors, mesh.colors) and np.array_equal(out.gradients, mesh.gradients)
+    assert not np.array_equal(out.positions, mesh.positions)
+    GradientMesh.from_dict(out.to_dict())
+    # Its error, accounted face by face at fixed node data, is the render's, and lower.
+    assert history[0].error == pytest.approx(rms255(render(out), image), rel=1e-9)
+    assert history[0].error < rms255(render(mesh), image)
+
+
+def test_every_move_lowers_its_star_error_even_with_tiny_windows(monkeypatch):
+    import gradmesh.optimize as opt
+
+    # A 3x3-pixel window makes the first-stage score a poor guide: the exact
+    # check must still reject every move that does not lower its star's error.
+    monkeypatch.setattr(opt, "_WINDOW", 0.0)
+    monkeypatch.setattr(opt, "_MARGIN", 1.0)
+    xx, yy = _pixel_grid()
+    rng = np.random.default_rng(5)
+    image = _soft_step(np.hypot(xx - 30.2, yy - 33.7) - 14.6, 0.5)
+    image = image + 0.1 * (yy / SIZE)[:, :, None] + 0.02 * rng.standard_normal(image.shape)
+    mesh = simplify(fit_regular(image, cell=4), image, 2.0)[0].mesh
+    img = opt._cmv_mesh_image(mesh, image, "test")
+    o = opt._Optimizer(mesh, img, opt.DEFAULT_STEP, opt.GAP)
+    face_err = o.errors(mesh)
+    start = face_err.sum()
+    o.select(face_err, np.inf)
+    pos = mesh.positions.copy()
+    moves = 0
+    for sweep in range(2):
+        for nodes in list(o.classes):  # one colour at a time: stars disjoint
+            o.classes = [nodes]
+            before, was = face_err.copy(), pos.copy()
+            moves += o.sweep(pos, mesh.colors, mesh.gradients, face_err, sweep)
+            for v in nodes[(pos[nodes] != was[nodes]).any(axis=1)]:
+                star = o.node_face[o.node_ptr[v]:o.node_ptr[v + 1]]
+                assert face_err[star].sum() < before[star].sum()
+    moved = mesh.copy()
+    moved.positions = pos
+    assert moves > 10 and face_err.sum() < start
+    np.testing.assert_array_equal(face_err, o.errors(moved))  # the bookkeeping is exact
+
+
 def test_simplified_mesh_with_many_cornered_faces():
     xx, yy = _pixel_grid()
     image = _soft_step(np.hypot(xx - 30.2, yy - 33.7) - 14.6, 0.5)
@@ -238,17 +294,30 @@ def test_moved_face_ok_matches_a_brute_force_simplicity_check():
     assert not K.moved_face_ok(fold, 1, 1e-12)
 
 
-def test_pixel_counts_match_the_face_map():
+def test_face_sq_errors_match_a_numpy_reference():
     from gradmesh.raster import pixel_faces
 
     xx, yy = _pixel_grid()
     image = _soft_step(np.hypot(xx - 27.4, yy - 35.1) - 17.3, 0.6)
-    mesh = optimize_positions(fit_regular(image, cell=8), image, rounds=2)
+    image = np.concatenate([image, image[::-1, ::-1]], axis=2)  # two channels
+    base = fit_regular(image, cell=4)
+    mesh = optimize_positions(simplify(base, image, 1.0)[0].mesh, image, rounds=2)
+    assert mesh.n_faces < base.n_faces and not np.array_equal(mesh.positions % 1, 0)
     flat, offsets = mesh.flat_faces()
-    counts = np.empty(mesh.n_faces)
-    K.pixel_counts(offsets, flat, mesh.positions, SIZE, SIZE, counts)
-    expect = np.bincount(pixel_faces(mesh, SIZE, SIZE).ravel(), minlength=mesh.n_faces)
-    assert np.array_equal(counts, expect)
+    rng = np.random.default_rng(3)
+    box = np.sort(rng.integers(-5, SIZE + 5, (mesh.n_faces, 2, 2)), axis=2).reshape(-1, 4)
+    box[:4] = [0, SIZE, 0, SIZE]
+    out = np.full(mesh.n_faces, np.nan)
+    K.face_sq_errors(offsets, flat, rng.permutation(mesh.n_faces), mesh.positions, mesh.colors,
+                     mesh.gradients, image, box, out)
+    # Reference: the renderer's pixels, the face map, masks built with numpy.
+    sq = ((render(mesh) - image) * 255.0) ** 2
+    label = pixel_faces(mesh, SIZE, SIZE)
+    rr, cc = np.mgrid[0:SIZE, 0:SIZE]
+    expect = np.array([sq[(label == f) & (cc >= b[0]) & (cc < b[1]) & (rr >= b[2])
+                          & (rr < b[3])].sum() for f, b in enumerate(box)])
+    assert (expect[4:] == 0).any() and (expect[4:] > 0).any()
+    np.testing.assert_allclose(out, expect, rtol=1e-10, atol=1e-9)
 
 
 def test_colouring_separates_nodes_of_a_face():
