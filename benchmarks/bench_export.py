@@ -17,8 +17,8 @@ figures follow the preset when it changes), then:
 - with ``--sweep`` the same for tolerances 0.5, 1, 2 and 4;
 - the export time of a 1024x1024 default-preset mesh (``--large``, with the
   preset's position optimisation), CPU and wall seconds; with ``--before``
-  also the export as it was before the single-pass refinement
-  (``_export_before.py``) in the same run.
+  also ``write_pdf`` as of commit ``BEFORE`` (before the single-pass
+  refinement; ``_revision.py``) in the same run.
 
 Run: ``python benchmarks/bench_export.py [--large [--before]] [--sweep] [--poppler]
 [--inkscape]``.
@@ -45,7 +45,6 @@ from numba import njit, prange  # noqa: E402
 from cli.commands import PRESETS  # noqa: E402
 from gradmesh import gmz  # noqa: E402
 from gradmesh.export import DEFAULT_TOLERANCE, tessellate, write_pdf, write_svg  # noqa: E402
-from gradmesh.export.pdf import shading_streams  # noqa: E402
 from gradmesh.fit import cell_for_nodes, fit_regular  # noqa: E402
 from gradmesh.io import read_image  # noqa: E402
 from gradmesh.metrics import psnr  # noqa: E402
@@ -55,6 +54,8 @@ from gradmesh.simplify import simplify  # noqa: E402
 SAMPLES = ["astronaut", "camera", "chelsea", "coffee", "smooth"]
 PHOTOS = SAMPLES[:4]
 PRESET = "balanced"   # the vectorize default
+# The export before the single-pass refinement (main when the work began).
+BEFORE = "ceab79d"
 # pdftoppm and Inkscape are run on files of at most this many triangles
 # (an SVG holds about 400 bytes per triangle).
 TOOL_LIMIT = 50_000
@@ -225,23 +226,20 @@ def large(tmp, before):
           f"{PRESETS[PRESET][2]} optimisation rounds {sec:.1f} s), "
           f"gmz {len(gmz.encode(m)) / m.n_nodes:.2f} B/node; export target <= 5 s")
     if before:
-        from _export_before import old_streams, old_tessellate
+        from _revision import modules_before
 
-        same = all(np.array_equal(a, b) for a, b in zip(old_tessellate(m, DEFAULT_TOLERANCE),
-                                                        tessellate(m, DEFAULT_TOLERANCE)))
-        print(f"  pieces identical before/after at tolerance {DEFAULT_TOLERANCE:g}: {same}")
+        old = modules_before(BEFORE, "export", ["_kernels", "tessellate", "pdf"])
+        same = all(np.array_equal(a, b) for a, b in zip(
+            old["tessellate"].tessellate(m, DEFAULT_TOLERANCE), tessellate(m, DEFAULT_TOLERANCE)))
+        print(f"  pieces identical before ({BEFORE}) and after at tolerance "
+              f"{DEFAULT_TOLERANCE:g}: {same}")
     path = os.path.join(tmp, "large.pdf")
     for tol in (0.5, 1.0, 2.0, 4.0):
         line = f"  tolerance {tol:g}:"
         if before:
-            (z, n), cpu, wall = timed(lambda: old_streams(m, tol))
-            line += (f" before: streams {cpu:.2f} CPU-s {wall:.2f} wall-s "
-                     f"({sum(map(len, z)) / 1e6:.1f} MB);")
-            del z
-            (z, n), cpu, wall = timed(lambda: shading_streams(m, tol))
-            line += (f" after: streams {cpu:.2f} CPU-s {wall:.2f} wall-s "
-                     f"({sum(map(len, z)) / 1e6:.1f} MB);")
-            del z
+            st, cpu, wall = timed(lambda: old["pdf"].write_pdf(m, path, tolerance=tol))
+            line += (f" before: write_pdf {cpu:.2f} CPU-s {wall:.2f} wall-s "
+                     f"({st['bytes'] / 1e6:.1f} MB);")
         st, cpu, wall = timed(lambda: write_pdf(m, path, tolerance=tol))
         print(f"{line} write_pdf {st['triangles']} triangles, {st['bytes'] / 1e6:.1f} MB "
               f"({st['bytes'] / m.n_faces:.0f} B/face), {cpu:.2f} CPU-s, {wall:.2f} wall-s",

@@ -18,11 +18,8 @@ from __future__ import annotations
 
 import argparse
 import glob
-import importlib.util
 import os
-import subprocess
 import sys
-import tempfile
 import time
 
 import numpy as np
@@ -32,31 +29,10 @@ ROOT = os.path.dirname(HERE)
 
 
 def before_optimizer(rev):
-    """``gradmesh.optimize`` as of git revision ``rev``, imported as ``gradmesh.optimize_before``.
+    """``gradmesh.optimize`` as of git revision ``rev`` (see ``_revision.py``)."""
+    from _revision import modules_before
 
-    Its two files are written to a directory named by the commit (so numba's
-    cache of its kernels survives between runs) and loaded inside the
-    ``gradmesh`` package, so their relative imports get the current modules.
-    """
-    sha = subprocess.run(["git", "-C", ROOT, "rev-parse", rev], capture_output=True, text=True,
-                         check=True).stdout.strip()
-    where = os.path.join(tempfile.gettempdir(), f"gradmesh-optimize-{sha[:12]}")
-    os.makedirs(where, exist_ok=True)
-    module = None
-    for name in ("_optimize_kernels", "optimize"):
-        src = subprocess.run(["git", "-C", ROOT, "show", f"{sha}:gradmesh/{name}.py"],
-                             capture_output=True, text=True, check=True).stdout
-        src = src.replace("from . import _optimize_kernels as K",
-                          "from . import _optimize_kernels_before as K")
-        path = os.path.join(where, f"{name}_before.py")
-        if not os.path.exists(path) or open(path).read() != src:
-            with open(path, "w") as f:
-                f.write(src)
-        spec = importlib.util.spec_from_file_location(f"gradmesh.{name}_before", path)
-        module = importlib.util.module_from_spec(spec)
-        sys.modules[spec.name] = module
-        spec.loader.exec_module(module)
-    return module
+    return modules_before(rev, "", ["_optimize_kernels", "optimize"])["optimize"]
 
 
 def settings(cell8):

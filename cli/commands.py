@@ -11,13 +11,10 @@ import time
 from gradmesh.pipeline import write_render as _write_render
 
 # Preset: (start cell size, simplification threshold in 8-bit RMS units,
-# rounds of node position optimisation); chosen from the measurements in the
-# README: node optimisation gains 1.5-3.5 dB at the same node count, and a
-# finer start simplified harder gains up to 4 dB per node where the
-# simplifier's time allows it (small images).
-# (cell, threshold, optimisation rounds, most start nodes): the cell grows on
-# large images so the start has at most that many nodes (the simplifier's
-# time follows the start's size); see the README's preset table.
+# rounds of node position optimisation, most start nodes).  A fine start
+# simplified harder gives more PSNR per node, and the simplifier's time
+# follows the start's size, so on large images the cell grows until the start
+# has at most that many nodes.  Chosen from the README's preset tables.
 PRESETS = {"fast": (16.0, 8.0, 0, None), "balanced": (4.0, 8.0, 2, 20_000),
            "quality": (4.0, 4.0, 4, 80_000)}
 

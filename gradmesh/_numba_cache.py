@@ -12,7 +12,6 @@ pipeline, validation) keep the cache: recompiling costs minutes here.
 
 from __future__ import annotations
 
-import ast
 import glob
 import hashlib
 import os
@@ -25,62 +24,67 @@ STAMP = "gradmesh-kernels.sha256"
 _COMPILED = re.compile(r"^\s*@(numba\.)?(njit|jit|vectorize|guvectorize|stencil|cfunc)\b", re.M)
 
 
-def _package_imports(path: str, package_dir: str) -> set[str]:
-    """Paths of the package modules that the module at ``path`` imports."""
-    with open(path, "rb") as f:
-        tree = ast.parse(f.read(), path)
+# ``from X import names`` at the start of a line (names may be a
+# parenthesised list over several lines).  Text, not a parse: an import
+# quoted in a docstring only adds a file to the hash.
+_IMPORT = re.compile(r"^[ \t]*from[ \t]+(\.*)([\w.]*)[ \t]+import[ \t]+(\([^)]*\)|[^\n#]*)", re.M)
+
+
+def _package_imports(path: str, text: str, package_dir: str) -> set[str]:
+    """Paths of the package modules that the module at ``path`` (source ``text``) imports."""
     here = os.path.dirname(path)
     found = set()
-    for node in ast.walk(tree):
-        if not isinstance(node, ast.ImportFrom):
-            continue
-        if node.level:
+    for dots, module, names in _IMPORT.findall(text):
+        if dots:
             base = here
-            for _ in range(node.level - 1):
+            for _ in range(len(dots) - 1):
                 base = os.path.dirname(base)
-        elif node.module and node.module.split(".")[0] == os.path.basename(package_dir):
-            base, node.module = package_dir, ".".join(node.module.split(".")[1:]) or None
+        elif module.split(".")[0] == os.path.basename(package_dir):
+            base, module = package_dir, ".".join(module.split(".")[1:])
         else:
             continue
-        stem = os.path.join(base, *(node.module or "").split(".")) if node.module else base
+        stem = os.path.join(base, *module.split(".")) if module else base
         # ``from .mod import f`` names a module; ``from . import mod`` names
         # submodules of a package.
-        if node.module:
-            candidates = [stem + ".py", os.path.join(stem, "__init__.py")]
-        else:
-            candidates = []
-        candidates += [os.path.join(stem, a.name + ".py") for a in node.names]
+        candidates = [stem + ".py", os.path.join(stem, "__init__.py")] if module else []
+        for name in names.strip("()").split(","):
+            if name.split():
+                candidates.append(os.path.join(stem, name.split()[0] + ".py"))
         found.update(c for c in candidates if os.path.isfile(c))
     return found
 
 
-def kernel_sources(package_dir: str) -> list[str]:
-    """The sources compiled kernels can depend on, sorted: modules with a
-    numba-compiled function, closed under package imports."""
-    sources = glob.glob(os.path.join(package_dir, "**", "*.py"), recursive=True)
-    todo = []
-    for path in sources:
+def _kernel_texts(package_dir: str) -> dict[str, str]:
+    """``{path: source}`` of the sources compiled kernels can depend on:
+    modules with a numba-compiled function, closed under package imports."""
+    texts = {}
+    for path in glob.glob(os.path.join(package_dir, "**", "*.py"), recursive=True):
         with open(path, encoding="utf-8") as f:
-            if _COMPILED.search(f.read()):
-                todo.append(path)
-    seen = set()
+            texts[path] = f.read()
+    todo = [p for p, t in texts.items() if _COMPILED.search(t)]
+    seen = {}
     while todo:
         path = todo.pop()
         if path in seen or os.path.basename(path) == os.path.basename(__file__):
             continue
-        seen.add(path)
-        todo.extend(_package_imports(path, package_dir) - seen)
-    return sorted(seen)
+        seen[path] = texts[path]
+        todo.extend(_package_imports(path, texts[path], package_dir) - seen.keys())
+    return seen
+
+
+def kernel_sources(package_dir: str) -> list[str]:
+    """The sources compiled kernels can depend on, sorted (see :func:`refresh`)."""
+    return sorted(_kernel_texts(package_dir))
 
 
 def refresh(package_dir: str) -> None:
     """Delete stale ``.nbi``/``.nbc`` files under ``package_dir`` if any kernel
     source (see :func:`kernel_sources`) changed."""
-    sources = kernel_sources(package_dir)
+    texts = _kernel_texts(package_dir)
+    sources = sorted(texts)
     h = hashlib.sha256()
     for path in sources:
-        with open(path, "rb") as f:
-            h.update(os.path.relpath(path, package_dir).encode() + b"\0" + f.read())
+        h.update(os.path.relpath(path, package_dir).encode() + b"\0" + texts[path].encode())
     digest = h.hexdigest()
     for cache in {os.path.join(os.path.dirname(p), "__pycache__") for p in sources}:
         stamp = os.path.join(cache, STAMP)

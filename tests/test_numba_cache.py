@@ -15,7 +15,7 @@ def _package(tmp_path):
     root = tmp_path / "pkg"
     _write(str(root / "__init__.py"), "from . import front\n")
     _write(str(root / "_kernels.py"),
-           "from numba import njit\nfrom ._shared import K\nfrom .sub import _helper\n\n"
+           "from numba import njit\nfrom ._shared import K\nfrom .sub import (\n    _helper,\n)\n\n"
            "@njit(cache=True)\ndef f(x):\n    return x * K\n")
     _write(str(root / "_shared.py"), "K = 2\n")
     _write(str(root / "sub" / "__init__.py"), "")
