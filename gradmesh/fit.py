@@ -52,12 +52,15 @@ from ._threads import balanced_order
 from .io import CHANNEL_NAMES
 from .mesh import GradientMesh
 
-__all__ = ["fit_regular", "fit_mesh", "grid_shape", "cell_for_nodes", "DEFAULT_CELL", "DEFAULT_REG",
+__all__ = ["fit_regular", "fit_quadtree", "fit_mesh", "grid_shape", "cell_for_nodes", "DEFAULT_CELL", "DEFAULT_REG",
            "DEFAULT_SMOOTH_SIGMA"]
 
 DEFAULT_CELL = 16
 DEFAULT_REG = 1e-4
 DEFAULT_SMOOTH_SIGMA = 1.0
+# Quadtree start (fit_quadtree): levels below the coarse grid, split bound.
+DEFAULT_LEVELS = 3
+DEFAULT_QUADTREE_TOL = 4.0
 # Weight floor, relative to the mean diagonal of the same kind of unknown
 # (value, d/dx or d/dy), for unknowns no pixel depends on: any positive
 # value makes them well posed, and their rows are decoupled anyway.
@@ -72,10 +75,12 @@ _TEMPLATE_MEMORY = 1.0
 _MIN_TEMPLATE_ROWS = 1 << 16
 # Conjugate gradients: relative residual per channel, the iterations after
 # which the direct solver takes over, and the node count from which CG is
-# used at all (below it SuperLU is faster: measured 2x on 16641 nodes).
+# used at all.  Measured with the Schwarz preconditioner (fit of astronaut):
+# SuperLU is faster up to about 2000 nodes (1089: 0.030 against 0.039 s),
+# CG from there (4225: 0.14 against 0.077 s; 16641: 1.06 against 0.33 s).
 _CG_RTOL = 1e-11
 _CG_MAXITER = 2000
-_CG_MIN_NODES = 50_000
+_CG_MIN_NODES = 2_000
 
 Progress = Callable[[str, float], None]
 
@@ -247,6 +252,91 @@ def fit_regular(pixels, cell: float = DEFAULT_CELL, grid: tuple[int, int] | None
     reg, smooth_sigma = _check_weights(reg, smooth_sigma)
     mesh = GradientMesh.regular(width, height, rows, cols, names)
     return _fit(mesh, img, reg, smooth_sigma, progress, _template_equations)
+
+
+def fit_quadtree(pixels, cell: float = DEFAULT_CELL, tol: float = DEFAULT_QUADTREE_TOL,
+                 levels: int = DEFAULT_LEVELS, max_nodes: int | None = None,
+                 reg: float = DEFAULT_REG, smooth_sigma: float = DEFAULT_SMOOTH_SIGMA,
+                 channels: Sequence[str] | None = None,
+                 progress: Progress | None = None) -> GradientMesh:
+    """Fit a quadtree gradient mesh: cells of ``cell`` pixels only where needed.
+
+    The image is covered by a coarse grid of about ``cell * 2**levels``
+    pixels, and cells are split in four while a cubic polynomial fits
+    their pixels worse than ``tol``, down to about ``cell`` pixels; see
+    :mod:`gradmesh.quadtree`.  Then the mesh is fitted as by
+    :func:`fit_mesh`.
+
+    Parameters
+    ----------
+    pixels : ndarray, float, shape (H, W, k)
+        The image, finite values.
+    cell : float, optional
+        Finest cell size in pixels, >= 2.
+    tol : float, optional
+        Split bound: RMS distance from a cubic, in 1/255 of the value range
+        (the simplifier's unit), >= 0.  0 splits every cell (the regular
+        mesh at ``cell``, fitted through the general path).
+    levels : int, optional
+        Levels between the coarse and the finest cells, 0..8; fewer if the
+        image is smaller than ``cell * 2**levels``.
+    max_nodes : int, optional
+        Raise ``tol`` (by bisection) until the mesh has at most this many
+        nodes; the coarse grid is the limit.
+    reg, smooth_sigma, channels, progress
+        As for :func:`fit_regular`.
+
+    Returns
+    -------
+    GradientMesh
+        Nodes on the lattice of the finest cells (``rows x cols`` cells over
+        the image, ``rows = rows0 * 2**levels``), faces with 4 to 8 corners.
+
+    Raises
+    ------
+    ValueError
+        For bad pixels, ``cell``, ``tol``, ``levels``, ``max_nodes``,
+        ``reg``, ``smooth_sigma`` or ``channels``.
+    """
+    from . import quadtree as Q
+
+    img = _as_image(pixels)
+    height, width, k = img.shape
+    names = _channel_names(channels, k)
+    if (isinstance(cell, bool) or not isinstance(cell, numbers.Real)
+            or not math.isfinite(cell) or cell < 2):
+        raise ValueError(f"cell must be a finite number of pixels >= 2, got {cell!r}")
+    if (isinstance(tol, bool) or not isinstance(tol, numbers.Real)
+            or not math.isfinite(tol) or tol < 0):
+        raise ValueError(f"tol must be a finite number >= 0, got {tol!r}")
+    if isinstance(levels, bool) or not isinstance(levels, numbers.Integral) or not 0 <= levels <= 8:
+        raise ValueError(f"levels must be an integer in 0..8, got {levels!r}")
+    if max_nodes is not None and (isinstance(max_nodes, bool)
+                                  or not isinstance(max_nodes, numbers.Integral)
+                                  or max_nodes < 4):
+        raise ValueError(f"max_nodes must be an integer >= 4, got {max_nodes!r}")
+    reg, smooth_sigma = _check_weights(reg, smooth_sigma)
+    levels = int(levels)
+    while levels > 0 and min(height, width) < cell * 2 ** levels:
+        levels -= 1
+    rows0, cols0 = grid_shape(height, width, cell * 2 ** levels)
+    # Residuals of every level's cells, in the unit of tol.
+    pyramid = [255.0 * Q.cubic_residuals(img, rows0 << lv, cols0 << lv) for lv in range(levels)]
+    depth = Q.leaf_depths(pyramid, tol, levels)
+    if max_nodes is not None:
+        def nodes(t):
+            return int(Q.lattice_nodes(Q.leaf_depths(pyramid, t, levels), levels)[1].sum())
+        top = max([float(p.max()) for p in pyramid], default=0.0)
+        if nodes(tol) > max_nodes and top > tol:
+            lo, hi = tol, top  # nodes(lo) > max_nodes >= nodes(hi)
+            for _ in range(40):
+                mid = math.sqrt(lo * hi) if lo > 0 else hi / 1024.0
+                lo, hi = (mid, hi) if nodes(mid) > max_nodes else (lo, mid)
+                if hi - lo <= 1e-6 * hi:
+                    break
+            depth = Q.leaf_depths(pyramid, hi, levels)
+    mesh = Q.quadtree_mesh(width, height, depth, levels, names)
+    return _fit(mesh, img, reg, smooth_sigma, progress, _face_equations)
 
 
 def fit_mesh(mesh: GradientMesh, pixels, reg: float = DEFAULT_REG,
