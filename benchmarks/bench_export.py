@@ -45,7 +45,7 @@ from numba import njit, prange  # noqa: E402
 from cli.commands import PRESETS  # noqa: E402
 from gradmesh import gmz  # noqa: E402
 from gradmesh.export import DEFAULT_TOLERANCE, tessellate, write_pdf, write_svg  # noqa: E402
-from gradmesh.fit import cell_for_nodes, fit_regular  # noqa: E402
+from gradmesh.pipeline import VectorizeOptions, start_mesh  # noqa: E402
 from gradmesh.io import read_image  # noqa: E402
 from gradmesh.metrics import psnr  # noqa: E402
 from gradmesh.raster import render  # noqa: E402
@@ -65,10 +65,9 @@ def default_mesh(pixels, channels):
     """What ``vectorize`` writes at the preset: start budget, simplification, optimisation."""
     from gradmesh.optimize import optimize_positions
 
-    cell, threshold, rounds, budget = PRESETS[PRESET]
-    if budget is not None:
-        cell = cell_for_nodes(pixels.shape[0], pixels.shape[1], cell, budget)
-    mesh = fit_regular(pixels, cell=cell, channels=channels)
+    cell, threshold, rounds, budget, start = PRESETS[PRESET]
+    options = VectorizeOptions(cell, threshold, max_start_nodes=budget, start=start)
+    mesh = start_mesh(pixels, options, channels=channels)[0]
     mesh = simplify(mesh, pixels, threshold)[0].mesh
     return optimize_positions(mesh, pixels, rounds=rounds) if rounds else mesh
 

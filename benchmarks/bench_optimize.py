@@ -36,24 +36,24 @@ def before_optimizer(rev):
 
 
 def settings(cell8):
-    """(label, cell, threshold, most start nodes, rounds) of the settings to run."""
+    """(label, start options, rounds) of the settings to run."""
     sys.path.insert(0, ROOT)
     from cli.commands import PRESETS
+    from gradmesh.pipeline import VectorizeOptions
 
-    cell, threshold, rounds, start = PRESETS["balanced"]
-    return [("balanced", cell, threshold, start, rounds)] + (
-        [("cell8 t4", 8.0, 4.0, None, rounds)] if cell8 else [])
+    cell, threshold, rounds, budget, start = PRESETS["balanced"]
+    return [("balanced", VectorizeOptions(cell, threshold, max_start_nodes=budget, start=start),
+             rounds)] + ([("cell8 t4", VectorizeOptions(8.0, 4.0), rounds)] if cell8 else [])
 
 
-def prepared(pixels, cell, threshold, start):
-    """The pipeline's mesh without optimisation: regular fit, simplify, refit."""
-    from gradmesh.fit import cell_for_nodes, fit_regular
+def prepared(pixels, options):
+    """The pipeline's mesh without optimisation: start fit, simplify, refit."""
+    from gradmesh.pipeline import start_mesh
     from gradmesh.simplify import simplify
 
-    if start is not None:
-        cell = cell_for_nodes(pixels.shape[0], pixels.shape[1], cell, start)
-    mesh = fit_regular(pixels, cell=cell)
-    return simplify(mesh, pixels, threshold)[0].mesh if threshold > 0 else mesh
+    mesh = start_mesh(pixels, options)[0]
+    return (simplify(mesh, pixels, options.threshold)[0].mesh if options.threshold > 0
+            else mesh)
 
 
 def optimise(module, mesh, pixels, rounds):
@@ -112,17 +112,17 @@ def main():
     runs = settings(a.cell8)
     for path in sorted(glob.glob(os.path.join(ROOT, "samples", "*.png"))):
         pixels = read_image(path).pixels
-        for label, cell, threshold, start, rounds in runs:
-            compare(os.path.basename(path), label, prepared(pixels, cell, threshold, start),
-                    pixels, rounds, old, optimize)
+        for label, options, rounds in runs:
+            compare(os.path.basename(path), label, prepared(pixels, options), pixels, rounds,
+                    old, optimize)
     if a.quick:
         return
     sys.path.insert(0, HERE)
     from bench_simplify import large_image
 
     pixels = large_image()
-    label, cell, threshold, start, rounds = runs[0]
-    mesh = prepared(pixels, cell, threshold, start)
+    label, options, rounds = runs[0]
+    mesh = prepared(pixels, options)
     t = time.perf_counter()
     render(mesh)
     print(f"load gauge: one render of the 1024x1024 mesh {time.perf_counter() - t:.3f} s "

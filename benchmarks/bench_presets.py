@@ -46,33 +46,47 @@ def at_nodes(points, n):
     return None
 
 
+START = None  # --start
+
+
 def preset_row(preset, name, img, nb, pb, t_base):
     """The preset on one image, and its rate-distortion curve at ``nb`` nodes."""
     from cli.commands import PRESETS
-    from gradmesh.fit import cell_for_nodes, fit_regular
     from gradmesh.metrics import psnr
     from gradmesh.optimize import optimize_positions
+    from gradmesh.pipeline import VectorizeOptions, start_mesh
     from gradmesh.raster import render
     from gradmesh.simplify import simplify
 
-    cell, t, rounds, budget = PRESETS[preset]
-    h, w = img.shape[:2]
-    if budget is not None:
-        cell = cell_for_nodes(h, w, cell, budget)
+    cell, t, rounds, budget, start = PRESETS[preset]
+    if START is not None:
+        start = START
     ts = sorted({t / 2, t, t * 1.5, t * 2, t * 3, t * 4, t * 6})
-    t0 = time.perf_counter()
-    mesh = fit_regular(img, cell=cell)
-    t_fit = time.perf_counter() - t0
+
+    def snapshots(thresholds):
+        """(snapshot, seconds of its start fit) per threshold: one sweep from a
+        regular start, one start per threshold for a quadtree (its split bound
+        is the threshold, as in ``vectorize --threshold``)."""
+        runs = [thresholds] if start == "grid" else [[x] for x in thresholds]
+        for run in runs:
+            t0 = time.perf_counter()
+            options = VectorizeOptions(cell, run[0], max_start_nodes=budget, start=start)
+            mesh, used = start_mesh(img, options)
+            t_fit = time.perf_counter() - t0
+            for s in simplify(mesh, img, run):
+                yield s, t_fit, used
+
     pts, own = [], None
-    for s in simplify(mesh, img, ts):
+    for s, t_fit, used in snapshots(ts):
         t1 = time.perf_counter()
         m = optimize_positions(s.mesh, img, rounds=rounds) if rounds else s.mesh
         p = psnr(render(m), img)
         pts.append((m.n_nodes, p))
         if s.threshold == t:
             own = (m.n_nodes, p, t_fit + s.seconds + time.perf_counter() - t1)
+            own_cell = used
         print(f"  preset curve: t {s.threshold:g}: {m.n_nodes} nodes {p:.2f} dB")
-    return [name, nb, pb, t_base, cell, *own, at_nodes(pts, nb)]
+    return [name, nb, pb, t_base, own_cell, *own, at_nodes(pts, nb)]
 
 
 def main():
@@ -88,7 +102,11 @@ def main():
     ap.add_argument("--samples", default="astronaut,camera,chelsea,coffee")
     ap.add_argument("--preset", default="balanced")
     ap.add_argument("--no-table", action="store_true", help="only the preset comparison")
+    ap.add_argument("--start", choices=("grid", "quadtree"), default=None,
+                    help="the preset's start mesh instead of its own")
     a = ap.parse_args()
+    global START
+    START = a.start
     starts = [float(x) for x in a.starts.split(",")]
     ts = [float(x) for x in a.thresholds.split(",")]
     warm = read_image(os.path.join(HERE, "..", "samples", "smooth.png")).pixels[:48, :48]

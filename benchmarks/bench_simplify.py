@@ -1,6 +1,7 @@
 """Simplification benchmark: rate-distortion of adaptive vs regular meshes.
 
 Usage: python benchmarks/bench_simplify.py [--cell 8] [--thresholds 1,2,4,8] [--quick | --large-only]
+                                           [--start grid|quadtree]
 
 For every image in samples/ (from cell 8, and from cell 2 with one more
 threshold) and a 1024x1024 photograph (scikit-image's
@@ -39,17 +40,21 @@ def large_image():
     return np.clip(img.astype(np.float32) / 255.0, 0, 1)
 
 
-def run(name, pixels, cell, thresholds, extras):
-    from gradmesh.fit import fit_mesh, fit_regular
+def run(name, pixels, cell, thresholds, extras, start="grid"):
+    from gradmesh.fit import fit_mesh, fit_quadtree, fit_regular
     from gradmesh.metrics import baseline_raster, psnr
     from gradmesh.raster import render
     from gradmesh.simplify import simplify
 
     t = time.perf_counter()
-    base = fit_regular(pixels, cell=cell)
+    if start == "quadtree":
+        # Split bound: the sweep's first threshold, so every snapshot may use the finest cells.
+        base = fit_quadtree(pixels, cell=cell, tol=thresholds[0])
+    else:
+        base = fit_regular(pixels, cell=cell)
     t_fit = time.perf_counter() - t
     h, w, k = pixels.shape
-    print(f"\n{name}: {w}x{h}x{k}, regular cell {cell:g}: {base.n_nodes} nodes, "
+    print(f"\n{name}: {w}x{h}x{k}, {start} cell {cell:g}: {base.n_nodes} nodes, "
           f"PSNR {psnr(render(base), pixels):.2f} dB, fit {t_fit:.2f} s")
     t, c = time.perf_counter(), time.process_time()
     raw = simplify(base, pixels, thresholds, refit=False)
@@ -85,6 +90,8 @@ def main():
     ap.add_argument("--thresholds", default="1,2,4,8")
     ap.add_argument("--quick", action="store_true", help="samples only, no 1024x1024 image")
     ap.add_argument("--large-only", action="store_true", help="only the 1024x1024 image")
+    ap.add_argument("--start", choices=("grid", "quadtree"), default="grid",
+                    help="start mesh (quadtree: split bound = the first threshold)")
     a = ap.parse_args()
     ts = [float(x) for x in a.thresholds.split(",")]
 
@@ -95,15 +102,16 @@ def main():
         a.cell, ts[:1], False)
     for path in [] if a.large_only else sorted(glob.glob(os.path.join(HERE, "..", "samples",
                                                                        "*.png"))):
-        run(os.path.basename(path), read_image(path).pixels, a.cell, ts, True)
+        run(os.path.basename(path), read_image(path).pixels, a.cell, ts, True, a.start)
         # The small samples are coarse at cell 8 (a 256 px image at cell 2
         # is what the 1024 px one is at cell 8); a finer start shows what
         # adaptivity buys there.
-        run(os.path.basename(path), read_image(path).pixels, a.cell / 4, ts + [2 * ts[-1]], False)
+        run(os.path.basename(path), read_image(path).pixels, a.cell / 4, ts + [2 * ts[-1]], False,
+            a.start)
     if not a.quick:
         import resource
 
-        run("astronaut 1024x1024", large_image(), a.cell, ts, False)
+        run("astronaut 1024x1024", large_image(), a.cell, ts, False, a.start)
         print(f"peak resident memory of the process: "
               f"{resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MB")
 

@@ -11,12 +11,14 @@ import time
 from gradmesh.pipeline import write_render as _write_render
 
 # Preset: (start cell size, simplification threshold in 8-bit RMS units,
-# rounds of node position optimisation, most start nodes).  A fine start
-# simplified harder gives more PSNR per node, and the simplifier's time
-# follows the start's size, so on large images the cell grows until the start
-# has at most that many nodes.  Chosen from the README's preset tables.
-PRESETS = {"fast": (16.0, 8.0, 0, None), "balanced": (4.0, 8.0, 2, 20_000),
-           "quality": (4.0, 4.0, 4, 80_000)}
+# rounds of node position optimisation, most start nodes, start mesh).  A
+# fine start simplified harder gives more PSNR per node, and the
+# simplifier's time follows the start's size, so on large images the start
+# is held to that many nodes: a quadtree start spends them only where a
+# cubic misses the image, a regular one grows its cell.  Chosen from the
+# README's preset tables.
+PRESETS = {"fast": (16.0, 8.0, 0, None, "grid"), "balanced": (4.0, 8.0, 2, 20_000, "quadtree"),
+           "quality": (4.0, 4.0, 4, 80_000, "grid")}
 
 
 def _size(path: str) -> str:
@@ -110,14 +112,21 @@ def vectorize_options(args, render: str | None, mesh_format: str | None = None):
     (``json`` or ``gmz``; default ``args.format``)."""
     from gradmesh.pipeline import VectorizeOptions
 
-    cell, threshold, optimize, start_nodes = PRESETS[args.preset]
+    cell, threshold, optimize, start_nodes, start = PRESETS[args.preset]
+    if args.grid is not None and args.start == "quadtree":
+        raise _usage("--grid sets a regular start; it cannot be combined with --start quadtree")
+    if args.start is not None:
+        start = args.start
+    elif args.cell is not None or args.grid is not None:
+        start = "grid"  # the regular grid asked for, as asked
     if args.max_start_nodes is not None:
         start_nodes = args.max_start_nodes
     elif args.cell is not None or args.grid is not None:
-        start_nodes = None  # the size asked for, as asked
+        start_nodes = None
     return VectorizeOptions(
         cell=args.cell if args.cell is not None else cell,
         max_start_nodes=start_nodes,
+        start=start,
         threshold=args.threshold if args.threshold is not None else threshold,
         optimize=args.optimize if args.optimize is not None else optimize,
         grid=args.grid, refit=not args.no_refit, render=render, bits=args.bits,

@@ -121,12 +121,17 @@ def add_vectorize_options(p) -> None:
                    help="cell size and threshold defaults (default balanced)")
     size = p.add_mutually_exclusive_group()
     size.add_argument("--cell", type=number(float, 2.0, 4096.0), default=None,
-                      help="regular grid cell size in pixels, 2..4096 (preset default)")
+                      help="start cell size in pixels, 2..4096 (preset default): the grid's, or "
+                           "the quadtree's finest")
     size.add_argument("--grid", type=grid_spec, default=None, metavar="ROWSxCOLS",
                       help="regular grid of ROWS x COLS cells")
+    p.add_argument("--start", choices=("grid", "quadtree"), default=None,
+                   help="start mesh: the regular grid at --cell, or a quadtree with cells that "
+                        "small only where a cubic misses the image by more than the threshold "
+                        "(default: the preset's; grid with --cell or --grid)")
     p.add_argument("--max-start-nodes", type=number(int, 4, 10 ** 9), default=None, metavar="N",
-                   help="grow the cell where needed so the regular start has at most N nodes "
-                        "(default: the preset's, none with --cell or --grid)")
+                   help="at most N start nodes: a grid start grows its cell, a quadtree start "
+                        "splits less (default: the preset's, none with --cell or --grid)")
     p.add_argument("--bits", type=int, choices=(8, 16, 32), default=None,
                    help="render bit depth, 32 = float (default: the input's, as far as the "
                         "format allows)")

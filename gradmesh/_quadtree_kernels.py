@@ -35,6 +35,46 @@ def _span(lo, hi):
     return int(np.ceil(lo - 0.5)), int(np.ceil(hi - 0.5))
 
 
+@njit(cache=True, error_model="numpy")
+def _solve_spd(gram, rhs):
+    """Solve ``gram x = rhs`` (upper triangle of ``gram`` given) by Cholesky,
+    with ``1e-12`` of the largest diagonal added to the diagonal.
+
+    The shift keeps a rank-deficient basis (a cell a pixel or two high has
+    too few rows for a cubic in v) solvable, with a fit as good as the
+    least-squares one to O(shift); the residual is stationary at the
+    optimum, so it moves by far less.  (numpy's lstsq per cell was 4x
+    slower over the whole pass.)"""
+    n = gram.shape[0]
+    shift = 0.0
+    for a in range(n):
+        shift = max(shift, gram[a, a])
+    shift *= 1e-12
+    low = np.zeros((n, n))
+    for a in range(n):
+        for b in range(a + 1):
+            acc = gram[b, a] + (shift if a == b else 0.0)
+            for c in range(b):
+                acc -= low[a, c] * low[b, c]
+            if a == b:
+                low[a, a] = np.sqrt(acc) if acc > 0.0 else np.sqrt(shift) + 1e-300
+            else:
+                low[a, b] = acc / low[b, b]
+    x = rhs.copy()
+    for ch in range(x.shape[1]):
+        for a in range(n):
+            acc = x[a, ch]
+            for c in range(a):
+                acc -= low[a, c] * x[c, ch]
+            x[a, ch] = acc / low[a, a]
+        for a in range(n - 1, -1, -1):
+            acc = x[a, ch]
+            for c in range(a + 1, n):
+                acc -= low[c, a] * x[c, ch]
+            x[a, ch] = acc / low[a, a]
+    return x
+
+
 @njit(cache=True, error_model="numpy", parallel=True)
 def cubic_residuals(img, rows, cols, out):
     """``out[i, j]``: root mean square residual of the least-squares cubic of
@@ -72,12 +112,7 @@ def cubic_residuals(img, rows, cols, out):
                         gram[a, b] += pa * phi[b]
                     for ch in range(k):
                         rhs[a, ch] += pa * img[r, c, ch]
-        for a in range(N_TERMS):
-            for b in range(a):
-                gram[a, b] = gram[b, a]
-        # lstsq: a cell only a pixel or two high has a rank-deficient
-        # cubic basis; the minimum-norm fit is still the best one.
-        coef = np.linalg.lstsq(gram, rhs, 1e-12)[0]
+        coef = _solve_spd(gram, rhs)
         ssr = 0.0
         for r in range(r0, r1):
             v = (r + 0.5 - yc) / hy

@@ -29,7 +29,6 @@ import os
 from collections.abc import Sequence
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from ._atomic import atomic_write
 from ._text import quote
@@ -559,6 +558,8 @@ class GradientMesh:
         """
         if not a.size:
             return
+        from scipy.spatial import cKDTree  # only here; 0.2 s to import
+
         pa, pb = self.positions[a], self.positions[b]
         length = np.linalg.norm(pb - pa, axis=1)
         tree = cKDTree(self.positions)

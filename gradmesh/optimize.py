@@ -114,6 +114,7 @@ class Round:
     error: float          # RMS over pixels and channels, 8-bit units, of ``mesh``
     moves: int            # node moves taken in this round
     seconds: float        # time of this round
+    before: float         # RMS error, as ``error``, of the mesh the round started from
 
 
 def _face_errors(offsets, loops, positions, colors, gradients, image, work, box):
@@ -391,6 +392,7 @@ def optimize_positions(mesh: GradientMesh, image, rounds: int = DEFAULT_ROUNDS, 
     try:
         for r in range(rounds):
             t0 = time.perf_counter()
+            error_before = error
             pos = best.positions.copy()
             colors = np.ascontiguousarray(best.colors)
             gradients = np.ascontiguousarray(best.gradients)
@@ -422,7 +424,7 @@ def optimize_positions(mesh: GradientMesh, image, rounds: int = DEFAULT_ROUNDS, 
                 bar.update(1)
             if callback is not None:
                 callback(Round(r + 1, best, math.sqrt(error / img.size), moves,
-                               time.perf_counter() - t0))
+                               time.perf_counter() - t0, math.sqrt(error_before / img.size)))
             if last:
                 break
     finally:

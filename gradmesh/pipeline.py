@@ -35,7 +35,11 @@ from dataclasses import dataclass
 
 from ._atomic import atomic_write
 
-__all__ = ["VectorizeOptions", "Vectorized", "vectorize_image", "write_outputs", "write_render"]
+__all__ = ["START_KINDS", "VectorizeOptions", "Vectorized", "start_mesh", "vectorize_image",
+           "write_outputs", "write_render"]
+
+
+START_KINDS = ("grid", "quadtree")
 
 
 @dataclass(frozen=True)
@@ -70,9 +74,15 @@ class VectorizeOptions:
         Rounds of node position optimisation after simplifying (0 = none;
         see :func:`gradmesh.optimize.optimize_positions`).
     max_start_nodes : int or None
-        With ``grid`` unset: grow ``cell`` where needed so the regular start
-        has at most this many nodes (see :func:`gradmesh.fit.cell_for_nodes`);
+        With ``grid`` unset: at most this many start nodes.  A regular start
+        grows ``cell`` (see :func:`gradmesh.fit.cell_for_nodes`), a quadtree
+        start raises its split bound (see :func:`gradmesh.fit.fit_quadtree`);
         None: ``cell`` as given.
+    start : {"grid", "quadtree"}
+        The start mesh: the regular grid at ``cell``, or a quadtree with cells
+        of ``cell`` pixels only where a cubic misses the image by more than
+        ``threshold`` (:func:`gradmesh.fit.fit_quadtree`; ignored with
+        ``grid``).
     """
 
     cell: float
@@ -86,6 +96,7 @@ class VectorizeOptions:
     optimize: int = 0
     max_memory: int | None = None
     max_start_nodes: int | None = None
+    start: str = "grid"
 
     @property
     def mesh_suffix(self) -> str:
@@ -108,6 +119,8 @@ class VectorizeOptions:
         if self.max_start_nodes is not None and not (
                 isinstance(self.max_start_nodes, int) and self.max_start_nodes >= 4):
             raise ValueError(f"max_start_nodes must be an integer >= 4, got {self.max_start_nodes}")
+        if self.start not in START_KINDS:
+            raise ValueError(f"start must be one of {', '.join(START_KINDS)}, got {self.start!r}")
         if self.mesh_format not in ("json", "gmz"):
             raise ValueError(f"mesh format must be json or gmz, got {self.mesh_format!r}")
 
@@ -266,6 +279,58 @@ def _file_bytes(write: Callable[[str], None], suffix: str) -> bytes:
             return f.read()
 
 
+def start_mesh(pixels, options: VectorizeOptions, scale: float = 1.0, channels=None,
+               progress=None):
+    """The fitted start mesh of ``options`` (before simplification), and its cell.
+
+    Parameters
+    ----------
+    pixels : (H, W, k) float ndarray
+    options : VectorizeOptions
+        ``cell``, ``grid``, ``max_start_nodes``, ``start``, ``threshold``
+        (the quadtree's split bound) and ``max_memory`` are used.
+    scale : float, optional
+        The image's value range (:func:`value_scale`): thresholds are in
+        1/255 of it.
+    channels, progress
+        As for :func:`gradmesh.fit.fit_regular`.
+
+    Returns
+    -------
+    (GradientMesh, float)
+        The mesh, and the cell size used: ``options.cell`` grown to the
+        start budget for a regular start.
+
+    Raises
+    ------
+    ValueError
+        As :func:`gradmesh.fit.fit_regular`, or if the fit's estimated memory
+        exceeds ``options.max_memory``.
+    """
+    from ._memory import check, fit_bytes
+    from .fit import cell_for_nodes, fit_quadtree, fit_regular, grid_shape
+
+    h, w, k = pixels.shape
+    cell = options.cell
+    quadtree = options.start == "quadtree" and options.grid is None
+    if options.grid is None and options.max_start_nodes is not None and not quadtree:
+        cell = cell_for_nodes(h, w, cell, options.max_start_nodes)
+    rows, cols = grid_shape(h, w, cell, options.grid)
+    nodes = (rows + 1) * (cols + 1)
+    if quadtree and options.max_start_nodes is not None:
+        nodes = min(nodes, options.max_start_nodes)
+    check(fit_bytes(h, w, k, nodes), options.max_memory,
+          f"fitting {nodes} nodes to a {w}x{h} image")
+    if quadtree:
+        mesh = fit_quadtree(pixels, cell=cell, tol=options.threshold * scale,
+                            max_nodes=options.max_start_nodes, channels=channels,
+                            progress=progress)
+    else:
+        mesh = fit_regular(pixels, cell=cell, grid=options.grid, channels=channels,
+                           progress=progress)
+    return mesh, cell
+
+
 def vectorize_image(path: str | os.PathLike, options: VectorizeOptions, *,
                     log: Callable[[str], None] | None = None,
                     progress: bool = False) -> Vectorized:
@@ -292,7 +357,6 @@ def vectorize_image(path: str | os.PathLike, options: VectorizeOptions, *,
         One line naming the problem, for an unreadable image (see
         :func:`gradmesh.io.read_image`) or a grid that does not fit it.
     """
-    from .fit import fit_regular
     from .io import read_image
     from .metrics import baseline_raster, psnr
     from .raster import render
@@ -303,43 +367,35 @@ def vectorize_image(path: str | os.PathLike, options: VectorizeOptions, *,
     h, w, k = image.pixels.shape
     scale = value_scale(image)
     log(describe(image, scale))
-    from ._memory import check, fit_bytes
-    from .fit import cell_for_nodes, grid_shape
-
-    cell = options.cell
-    if options.grid is None and options.max_start_nodes is not None:
-        cell = cell_for_nodes(h, w, cell, options.max_start_nodes)
-    rows, cols = grid_shape(h, w, cell, options.grid)
-    nodes = (rows + 1) * (cols + 1)
-    check(fit_bytes(h, w, k, nodes), options.max_memory,
-          f"fitting {nodes} nodes to a {w}x{h} image")
     bar = StageBar("fit") if progress else None
     try:
-        mesh = fit_regular(image.pixels, cell=cell, grid=options.grid,
-                           channels=image.channels, progress=bar)
+        mesh, cell = start_mesh(image.pixels, options, scale, image.channels, bar)
     finally:
         if bar is not None:
             bar.close()
-    grown = (f", cell {cell:g} (not {options.cell:g}: at most {options.max_start_nodes} "
-             "start nodes)" if cell != options.cell else "")
-    log(f"regular mesh: {mesh.n_nodes} nodes, {mesh.n_faces} faces{grown} "
-        f"({time.perf_counter() - t0:.2f} s)")
+    if options.start == "quadtree" and options.grid is None:
+        log(f"quadtree mesh: {mesh.n_nodes} nodes, {mesh.n_faces} faces, cells of {cell:g} "
+            f"pixels where a cubic misses by more than the threshold "
+            f"({time.perf_counter() - t0:.2f} s)")
+    else:
+        grown = (f", cell {cell:g} (not {options.cell:g}: at most {options.max_start_nodes} "
+                 "start nodes)" if cell != options.cell else "")
+        log(f"regular mesh: {mesh.n_nodes} nodes, {mesh.n_faces} faces{grown} "
+            f"({time.perf_counter() - t0:.2f} s)")
     if options.threshold > 0:
         mesh = simplify_refit(mesh, image, options.threshold * scale, options.refit,
                               progress=progress)[0].mesh
     if options.optimize:
-        from .metrics import rms255
         from .optimize import optimize_positions
 
         t = time.perf_counter()
-        before = rms255(render(mesh), image.pixels)
         done = []
         mesh = optimize_positions(mesh, image.pixels, rounds=options.optimize,
                                   callback=done.append, progress=progress)
-        after = done[-1].error if done else before
+        change = (f"RMS error {done[0].before:.3f} -> {done[-1].error:.3f}" if done
+                  else "no move lowered the error")
         log(f"optimised node positions: {len(done)} of {options.optimize} rounds kept, "
-            f"{sum(r.moves for r in done)} moves, RMS error {before:.3f} -> {after:.3f} "
-            f"({time.perf_counter() - t:.2f} s)")
+            f"{sum(r.moves for r in done)} moves, {change} ({time.perf_counter() - t:.2f} s)")
     img = render(mesh)
     if options.mesh_format == "gmz":
         from . import gmz

@@ -11,7 +11,7 @@ import pytest
 
 from cli.main import main
 from gradmesh import gmz
-from gradmesh.fit import fit_mesh, fit_regular
+from gradmesh.fit import fit_mesh, fit_quadtree, fit_regular
 from gradmesh.io import read_image, write_image
 from gradmesh.mesh import GradientMesh
 from gradmesh.raster import render
@@ -292,6 +292,7 @@ def test_simplify_optimize_keeps_both_curves(tmp_path, capsys, edge_image):
     (["vectorize", "{img}", "-o", "{d}/m.json", "--grid", "0x3"], "--grid"),
     (["vectorize", "{img}", "-o", "{d}/m.json", "--threshold", "-1"], "--threshold"),
     (["vectorize", "{img}", "-o", "{d}/m.json", "--max-start-nodes", "3"], "--max-start-nodes"),
+    (["vectorize", "{img}", "-o", "{d}/m.json", "--start", "tree"], "--start"),
     (["batch", "{img}", "-o", "{d}/b", "--max-start-nodes", "1e5"], "--max-start-nodes"),
     (["vectorize", "{img}", "-o", "{d}/nodir/m.json"], "does not exist"),
     (["rasterize", "{d}/nothing.json", "-o", "{d}/o.png"], "nothing.json"),
@@ -477,3 +478,33 @@ def test_max_start_nodes_grows_the_cell_and_says_so(tmp_path, capsys, small_imag
                            "--threshold", "0"], capsys)
     assert code == 0 and GradientMesh.from_json(str(out)).n_nodes == 25 * 21
     assert "start nodes" not in stdout
+
+
+def test_quadtree_start_is_the_library_fit_and_is_said(tmp_path, capsys, small_image):
+    out = tmp_path / "m.json"
+    code, stdout, _ = run(["vectorize", small_image, "-o", str(out), "--cell", "2",
+                           "--start", "quadtree", "--threshold", "0"], capsys)
+    assert code == 0 and "quadtree mesh" in stdout
+    pixels = read_image(small_image).pixels
+    mesh = GradientMesh.from_json(str(out))
+    expected = fit_quadtree(pixels, cell=2, tol=0.0)
+    assert [list(f) for f in mesh.faces] == [list(f) for f in expected.faces]
+    assert mesh.colors.tobytes() == expected.colors.tobytes()
+
+
+def test_default_preset_starts_from_a_quadtree_and_cell_alone_from_a_grid(
+        tmp_path, capsys, small_image):
+    out = tmp_path / "m.json"
+    code, stdout, _ = run(["vectorize", small_image, "-o", str(out), "--optimize", "0"],
+                          capsys)
+    assert code == 0 and "quadtree mesh" in stdout and "regular mesh" not in stdout
+    code, stdout, _ = run(["vectorize", small_image, "-o", str(out), "--optimize", "0",
+                           "--cell", "4"], capsys)
+    assert code == 0 and "regular mesh" in stdout
+
+
+def test_quadtree_start_with_a_grid_is_refused(tmp_path, capsys, small_image):
+    code, _, err = run(["vectorize", small_image, "-o", str(tmp_path / "m.json"),
+                        "--start", "quadtree", "--grid", "4x4"], capsys)
+    assert code == 2 and "--start quadtree" in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "m.json").exists()

@@ -98,6 +98,8 @@ def test_error_never_rises_and_every_round_validates():
     errors = [rms255(render(mesh), image)] + [h.error for h in history]
     assert len(history) >= 3
     assert all(b < a for a, b in zip(errors, errors[1:]))
+    # Each round's starting error is the render's of the mesh it started from.
+    assert [h.before for h in history] == pytest.approx(errors[:-1], rel=1e-9)
     corner = np.isin(mesh.positions[:, 0], (0, SIZE)) & np.isin(mesh.positions[:, 1], (0, SIZE))
     on_x = np.isin(mesh.positions[:, 0], (0, SIZE))
     on_y = np.isin(mesh.positions[:, 1], (0, SIZE))

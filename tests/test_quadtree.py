@@ -35,7 +35,8 @@ def numpy_residual(img, rows, cols, i, j):
 
 
 @pytest.mark.parametrize("shape,grid", [((37, 29, 3), (3, 4)), ((64, 64, 1), (8, 8)),
-                                        ((20, 33, 2), (5, 2))])
+                                        ((20, 33, 2), (5, 2)),
+                                        ((40, 64, 3), (20, 4))])  # 2 rows: rank-deficient
 def test_cubic_residuals_match_numpy(shape, grid):
     img = np.random.default_rng(3).random(shape)
     got = Q.cubic_residuals(img, *grid)
@@ -50,7 +51,8 @@ def test_cubic_residual_vanishes_on_cubics_and_measures_noise():
     x, y = xx / 80, yy / 96
     cubic = (0.3 + 0.2 * x - 0.4 * y + 0.5 * x * y - 0.3 * x ** 3 + 0.2 * x * y * y
              + 0.1 * y ** 3)[..., None]
-    assert Q.cubic_residuals(cubic, 3, 4).max() < 1e-12
+    # The solver's diagonal shift (1e-12 of the largest) biases the fit by about that.
+    assert Q.cubic_residuals(cubic, 3, 4).max() < 1e-11
     noisy = cubic + rng.normal(scale=0.01, size=cubic.shape)
     # Unbiased: the residual of pure noise is its standard deviation.
     np.testing.assert_allclose(Q.cubic_residuals(noisy, 1, 1), 0.01, rtol=0.05)
@@ -225,3 +227,20 @@ def test_small_image_uses_fewer_levels():
     m = fit_quadtree(np.random.default_rng(8).random((10, 12, 1)), cell=2, tol=0, levels=4,
                      channels=("Y",))
     assert isinstance(m, GradientMesh) and m.n_faces == 4 * 8  # levels 2: 1 x 2 coarse cells of 8 px, split twice
+
+
+def test_pipeline_start_mesh_kinds():
+    from gradmesh.pipeline import VectorizeOptions, start_mesh
+
+    img = np.random.default_rng(9).random((64, 80, 3)).astype(np.float32)
+    with pytest.raises(ValueError, match="start"):
+        VectorizeOptions(4.0, 8.0, start="tree")
+    q, cell = start_mesh(img, VectorizeOptions(4.0, 8.0, max_start_nodes=120, start="quadtree"))
+    want = fit_quadtree(img, cell=4.0, tol=8.0, max_nodes=120)
+    assert cell == 4.0 and q.n_nodes <= 120
+    assert q.colors.tobytes() == want.colors.tobytes()
+    # A grid overrides the quadtree; a grid start grows its cell to the budget.
+    g, _ = start_mesh(img, VectorizeOptions(4.0, 8.0, grid=(3, 5), start="quadtree"))
+    assert g.n_nodes == 4 * 6
+    g, cell = start_mesh(img, VectorizeOptions(4.0, 8.0, max_start_nodes=120))
+    assert cell > 4.0 and g.n_nodes <= 120

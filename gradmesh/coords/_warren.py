@@ -15,10 +15,7 @@ from itertools import combinations
 from typing import NamedTuple
 
 import numpy as np
-from scipy.optimize import linprog
 from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import connected_components
-from scipy.spatial import Delaunay, cKDTree
 
 from . import _warren_kernels as K
 from ._validate import as_points, as_polygon, unreverse
@@ -84,6 +81,10 @@ def _halfspaces(normals, offsets):
 
 def _interior_point(n, c):
     """Chebyshev centre and inradius of ``{n x <= c}``; raises if empty or unbounded."""
+    # Imported here: scipy.optimize costs 0.3 s at import, and every user of
+    # gradmesh.coords would pay it.
+    from scipy.optimize import linprog
+
     f, d = n.shape
     scale = float(np.abs(c).max()) or 1.0     # keep the LP tolerances relative
     res = linprog(np.r_[np.zeros(d), -1.0], A_ub=np.c_[n, np.ones(f)], b_ub=c / scale,
@@ -127,6 +128,9 @@ def _vertices(n, c):
     cand = cand[feasible]
     if len(cand) == 0:
         return cand, 0.0
+    from scipy.sparse.csgraph import connected_components
+    from scipy.spatial import cKDTree
+
     radius = float(size[feasible].max())
     pairs = cKDTree(cand).query_pairs(_VERTEX_TOL * radius, p=np.inf, output_type="ndarray")
     graph = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])),
@@ -164,6 +168,8 @@ def _dual_facet_simplices(normals, offsets, vertex):
     shows every triangulation gives the same weight).  Returns ``(s, d)``
     indices into the ``k`` facets.
     """
+    from scipy.spatial import Delaunay
+
     polar = normals / offsets[:, None]
     basis = np.linalg.svd(vertex[None, :])[2][1:]      # orthonormal, perpendicular to vertex
     return Delaunay(polar @ basis.T).simplices
