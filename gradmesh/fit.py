@@ -322,10 +322,11 @@ def fit_quadtree(pixels, cell: float = DEFAULT_CELL, tol: float = DEFAULT_QUADTR
     rows0, cols0 = grid_shape(height, width, cell * 2 ** levels)
     # Residuals of every level's cells, in the unit of tol.
     pyramid = [255.0 * Q.cubic_residuals(img, rows0 << lv, cols0 << lv) for lv in range(levels)]
-    depth = Q.leaf_depths(pyramid, tol, levels)
+    depth = Q.leaf_depths(pyramid, tol, levels, (rows0, cols0))
     if max_nodes is not None:
         def nodes(t):
-            return int(Q.lattice_nodes(Q.leaf_depths(pyramid, t, levels), levels)[1].sum())
+            depth = Q.leaf_depths(pyramid, t, levels, (rows0, cols0))
+            return int(Q.lattice_nodes(depth, levels)[1].sum())
         top = max([float(p.max()) for p in pyramid], default=0.0)
         if nodes(tol) > max_nodes and top > tol:
             lo, hi = tol, top  # nodes(lo) > max_nodes >= nodes(hi)
@@ -334,7 +335,7 @@ def fit_quadtree(pixels, cell: float = DEFAULT_CELL, tol: float = DEFAULT_QUADTR
                 lo, hi = (mid, hi) if nodes(mid) > max_nodes else (lo, mid)
                 if hi - lo <= 1e-6 * hi:
                     break
-            depth = Q.leaf_depths(pyramid, hi, levels)
+            depth = Q.leaf_depths(pyramid, hi, levels, (rows0, cols0))
     mesh = Q.quadtree_mesh(width, height, depth, levels, names)
     return _fit(mesh, img, reg, smooth_sigma, progress, _face_equations)
 

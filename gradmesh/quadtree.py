@@ -66,7 +66,8 @@ def _expand(mask: np.ndarray, level: int, levels: int) -> np.ndarray:
     return np.repeat(np.repeat(mask, s, axis=0), s, axis=1)
 
 
-def leaf_depths(residuals: Sequence[np.ndarray], tol: float, levels: int) -> np.ndarray:
+def leaf_depths(residuals: Sequence[np.ndarray], tol: float, levels: int,
+                coarse: tuple[int, int]) -> np.ndarray:
     """Depth of the leaf holding each fine cell, after splitting and 2:1 balance.
 
     Parameters
@@ -78,6 +79,8 @@ def leaf_depths(residuals: Sequence[np.ndarray], tol: float, levels: int) -> np.
         A cell of level ``l < levels`` is split while its residual exceeds it.
     levels : int
         Depth of the finest cells.
+    coarse : (int, int)
+        ``(rows0, cols0)``, the coarse grid.
 
     Returns
     -------
@@ -86,7 +89,7 @@ def leaf_depths(residuals: Sequence[np.ndarray], tol: float, levels: int) -> np.
         blocks of ``2**(levels - depth)`` fine cells a side, and edge
         neighbours differ by at most one level.
     """
-    rows0, cols0 = residuals[0].shape
+    rows0, cols0 = coarse
     depth = np.zeros((rows0 << levels, cols0 << levels), np.int8)
     for level in range(levels):
         leaf = _blocks(depth, level, levels)[:, 0, :, 0] == level

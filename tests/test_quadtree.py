@@ -116,7 +116,7 @@ def test_leaf_depths_match_recursive_reference(seed):
     # Sparse large residuals: deep isolated leaves, which balance must ripple out.
     res = [np.where(rng.random((rows0 << lv, cols0 << lv)) < 0.3, 10.0, 0.0)
            for lv in range(levels)]
-    got = Q.leaf_depths(res, 1.0, levels)
+    got = Q.leaf_depths(res, 1.0, levels, (rows0, cols0))
     np.testing.assert_array_equal(got, reference_depths(res, 1.0, levels))
     # Balance, checked directly.
     assert np.abs(np.diff(got.astype(int), axis=0)).max(initial=0) <= 1
@@ -127,7 +127,7 @@ def quadtree_case(seed=0, levels=3, shape=(70, 90)):
     rng = np.random.default_rng(seed)
     rows0, cols0 = 2, 3
     res = [rng.random((rows0 << lv, cols0 << lv)) for lv in range(levels)]
-    depth = Q.leaf_depths(res, 0.6, levels)
+    depth = Q.leaf_depths(res, 0.6, levels, (rows0, cols0))
     return Q.quadtree_mesh(shape[1], shape[0], depth, levels, CH), depth
 
 
@@ -221,6 +221,14 @@ def test_fit_quadtree_respects_the_node_budget():
 def test_fit_quadtree_rejects_bad_arguments(kwargs, match):
     with pytest.raises(ValueError, match=match):
         fit_quadtree(np.zeros((32, 32, 3)), **kwargs)
+
+
+@pytest.mark.parametrize("h,w", [(1, 1), (2, 3), (3, 9)])
+def test_tiny_images_get_one_level(h, w):
+    m = fit_quadtree(np.full((h, w, 1), 0.5), cell=2, tol=1.0, channels=("Y",),
+                     max_nodes=4)
+    assert m.n_faces >= 1 and np.isfinite(m.colors).all()
+    np.testing.assert_allclose(render(m), 0.5, atol=1e-6)
 
 
 def test_small_image_uses_fewer_levels():
