@@ -143,8 +143,7 @@ def main() -> None:
         t0 = time.perf_counter()
         with local_cluster(args.workers) as cluster, Client(cluster) as client:
             start = time.perf_counter() - t0
-            cell, threshold = PRESETS[args.preset][:2]
-            wall, ms = overhead(src, tmp / "lib", VectorizeOptions(cell, threshold),
+            wall, ms = overhead(src, tmp / "lib", VectorizeOptions(**PRESETS[args.preset]),
                                 args.workers, client)
             print(f"local cluster start-up {start:.2f} s; the 16 images on it: {wall:.2f} s "
                   f"({len(images) / wall:.2f} img/s), overhead {ms:.0f} ms per image")

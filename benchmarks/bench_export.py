@@ -65,11 +65,11 @@ def default_mesh(pixels, channels):
     """What ``vectorize`` writes at the preset: start budget, simplification, optimisation."""
     from gradmesh.optimize import optimize_positions
 
-    cell, threshold, rounds, budget, start = PRESETS[PRESET]
-    options = VectorizeOptions(cell, threshold, max_start_nodes=budget, start=start)
+    options = VectorizeOptions(**PRESETS[PRESET])
     mesh = start_mesh(pixels, options, channels=channels)[0]
-    mesh = simplify(mesh, pixels, threshold)[0].mesh
-    return optimize_positions(mesh, pixels, rounds=rounds) if rounds else mesh
+    mesh = simplify(mesh, pixels, options.threshold, metric=options.metric)[0].mesh
+    return (optimize_positions(mesh, pixels, rounds=options.optimize) if options.optimize
+            else mesh)
 
 
 def ours(mesh, scale):
@@ -143,8 +143,8 @@ def mupdf(path, scale, k):
 
 
 def gmz_table(meshes, images):
-    print(f"gmz at preset {PRESET!r} (cell {PRESETS[PRESET][0]:g}, threshold "
-          f"{PRESETS[PRESET][1]:g}); bytes per node")
+    print(f"gmz at preset {PRESET!r} (cell {PRESETS[PRESET]['cell']:g}, threshold "
+          f"{PRESETS[PRESET]['threshold']:g}); bytes per node")
     print(f"{'sample':>10s} {'nodes':>6s} {'json':>7s} {'json.gz':>7s} {'exact':>7s} {'gmz':>6s} "
           f"{'gmz B':>7s} {'PSNR dB':>8s} {'dPSNR dB':>9s} {'max diff':>9s} {'encode s':>8s} "
           f"{'decode s':>8s}")
@@ -222,7 +222,7 @@ def large(tmp, before):
     px = large_image()
     m, _, sec = timed(lambda: default_mesh(px, ("R", "G", "B")))
     print(f"1024x1024 {PRESET}: {m.n_nodes} nodes, {m.n_faces} faces (fit, simplify and "
-          f"{PRESETS[PRESET][2]} optimisation rounds {sec:.1f} s), "
+          f"{PRESETS[PRESET]['optimize']} optimisation rounds {sec:.1f} s), "
           f"gmz {len(gmz.encode(m)) / m.n_nodes:.2f} B/node; export target <= 5 s")
     if before:
         from _revision import modules_before

@@ -41,9 +41,9 @@ def settings(cell8):
     from cli.commands import PRESETS
     from gradmesh.pipeline import VectorizeOptions
 
-    cell, threshold, rounds, budget, start = PRESETS["balanced"]
-    return [("balanced", VectorizeOptions(cell, threshold, max_start_nodes=budget, start=start),
-             rounds)] + ([("cell8 t4", VectorizeOptions(8.0, 4.0), rounds)] if cell8 else [])
+    balanced = VectorizeOptions(**PRESETS["balanced"])
+    return [("balanced", balanced, balanced.optimize)] + (
+        [("cell8 t4", VectorizeOptions(8.0, 4.0), balanced.optimize)] if cell8 else [])
 
 
 def prepared(pixels, options):
@@ -52,8 +52,8 @@ def prepared(pixels, options):
     from gradmesh.simplify import simplify
 
     mesh = start_mesh(pixels, options)[0]
-    return (simplify(mesh, pixels, options.threshold)[0].mesh if options.threshold > 0
-            else mesh)
+    return (simplify(mesh, pixels, options.threshold, metric=options.metric)[0].mesh
+            if options.threshold > 0 else mesh)
 
 
 def optimise(module, mesh, pixels, rounds):

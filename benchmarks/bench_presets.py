@@ -2,6 +2,7 @@
 
 Usage: python benchmarks/bench_presets.py [--starts 8,4,3] [--thresholds 2,4,8,12,16,24,32]
                                           [--preset balanced] [--no-table]
+                                          [--start grid|quadtree] [--metric rms|area] [--threshold T]
 
 For every bundled photograph and every start cell, one sweep over the
 thresholds (refit per threshold); prints nodes, PSNR, SSIM and the time of
@@ -19,7 +20,6 @@ snapshot optimised) at the baseline's node count.
 from __future__ import annotations
 
 import argparse
-import glob
 import os
 import time
 
@@ -46,7 +46,7 @@ def at_nodes(points, n):
     return None
 
 
-START = None  # --start
+OVERRIDES = {}  # preset fields from the command line
 
 
 def preset_row(preset, name, img, nb, pb, t_base):
@@ -58,9 +58,9 @@ def preset_row(preset, name, img, nb, pb, t_base):
     from gradmesh.raster import render
     from gradmesh.simplify import simplify
 
-    cell, t, rounds, budget, start = PRESETS[preset]
-    if START is not None:
-        start = START
+    opts = dict(PRESETS[preset])
+    opts.update(OVERRIDES)
+    t, rounds, start = opts["threshold"], opts["optimize"], opts["start"]
     ts = sorted({t / 2, t, t * 1.5, t * 2, t * 3, t * 4, t * 6})
 
     def snapshots(thresholds):
@@ -70,10 +70,10 @@ def preset_row(preset, name, img, nb, pb, t_base):
         runs = [thresholds] if start == "grid" else [[x] for x in thresholds]
         for run in runs:
             t0 = time.perf_counter()
-            options = VectorizeOptions(cell, run[0], max_start_nodes=budget, start=start)
+            options = VectorizeOptions(**{**opts, "threshold": run[0]})
             mesh, used = start_mesh(img, options)
             t_fit = time.perf_counter() - t0
-            for s in simplify(mesh, img, run):
+            for s in simplify(mesh, img, run, metric=options.metric):
                 yield s, t_fit, used
 
     pts, own = [], None
@@ -104,9 +104,13 @@ def main():
     ap.add_argument("--no-table", action="store_true", help="only the preset comparison")
     ap.add_argument("--start", choices=("grid", "quadtree"), default=None,
                     help="the preset's start mesh instead of its own")
+    ap.add_argument("--metric", choices=("rms", "area"), default=None,
+                    help="the preset's simplifier metric instead of its own")
+    ap.add_argument("--threshold", type=float, default=None,
+                    help="the preset's threshold instead of its own")
     a = ap.parse_args()
-    global START
-    START = a.start
+    OVERRIDES.update({k: v for k, v in (("start", a.start), ("metric", a.metric),
+                                        ("threshold", a.threshold)) if v is not None})
     starts = [float(x) for x in a.starts.split(",")]
     ts = [float(x) for x in a.thresholds.split(",")]
     warm = read_image(os.path.join(HERE, "..", "samples", "smooth.png")).pixels[:48, :48]

@@ -10,15 +10,21 @@ import time
 
 from gradmesh.pipeline import write_render as _write_render
 
-# Preset: (start cell size, simplification threshold in 8-bit RMS units,
-# rounds of node position optimisation, most start nodes, start mesh).  A
+# Presets: gradmesh.pipeline.VectorizeOptions fields (start cell, threshold,
+# optimisation rounds, most start nodes, start mesh, simplifier metric).  A
 # fine start simplified harder gives more PSNR per node, and the
 # simplifier's time follows the start's size, so on large images the start
 # is held to that many nodes: a quadtree start spends them only where a
 # cubic misses the image, a regular one grows its cell.  Chosen from the
 # README's preset tables.
-PRESETS = {"fast": (16.0, 8.0, 0, None, "grid"), "balanced": (4.0, 8.0, 2, 20_000, "quadtree"),
-           "quality": (4.0, 4.0, 4, 80_000, "grid")}
+PRESETS = {
+    "fast": dict(cell=16.0, threshold=8.0, optimize=0, max_start_nodes=None, start="grid",
+                 metric="rms"),
+    "balanced": dict(cell=4.0, threshold=8.0, optimize=2, max_start_nodes=20_000,
+                     start="quadtree", metric="area"),
+    "quality": dict(cell=4.0, threshold=4.0, optimize=4, max_start_nodes=80_000, start="grid",
+                    metric="rms"),
+}
 
 
 def _size(path: str) -> str:
@@ -112,7 +118,8 @@ def vectorize_options(args, render: str | None, mesh_format: str | None = None):
     (``json`` or ``gmz``; default ``args.format``)."""
     from gradmesh.pipeline import VectorizeOptions
 
-    cell, threshold, optimize, start_nodes, start = PRESETS[args.preset]
+    preset = PRESETS[args.preset]
+    start_nodes, start = preset["max_start_nodes"], preset["start"]
     if args.grid is not None and args.start == "quadtree":
         raise _usage("--grid sets a regular start; it cannot be combined with --start quadtree")
     if args.start is not None:
@@ -124,11 +131,12 @@ def vectorize_options(args, render: str | None, mesh_format: str | None = None):
     elif args.cell is not None or args.grid is not None:
         start_nodes = None
     return VectorizeOptions(
-        cell=args.cell if args.cell is not None else cell,
+        cell=args.cell if args.cell is not None else preset["cell"],
         max_start_nodes=start_nodes,
         start=start,
-        threshold=args.threshold if args.threshold is not None else threshold,
-        optimize=args.optimize if args.optimize is not None else optimize,
+        metric=args.metric or preset["metric"],
+        threshold=args.threshold if args.threshold is not None else preset["threshold"],
+        optimize=args.optimize if args.optimize is not None else preset["optimize"],
         grid=args.grid, refit=not args.no_refit, render=render, bits=args.bits,
         max_memory=getattr(args, "max_memory", None),
         mesh_format=mesh_format or getattr(args, "format", "json"),

@@ -9,7 +9,11 @@ from ._threads import deal
 from .coords._cmv_kernels import edge_frames
 from .coords._polygon_kernels import wachspress_corners
 
-RMS, MAX, P95 = 0, 1, 2
+RMS, MAX, P95, AREA = 0, 1, 2, 3
+# AREA: the RMS times sqrt(face pixels / (image pixels / AREA_SHARE)), i.e.
+# the square root of the face's squared error per channel per 1/AREA_SHARE of
+# the image: a face of that share scores its RMS, larger faces more.
+AREA_SHARE = 1024.0
 # Samples per phase of a face's error (the batched CMV kernel's width).
 PHASE = 32
 
@@ -33,13 +37,15 @@ def face_costs_bounded(offsets, loops, order, positions, colors, gradients, imag
     are thinned to ``cap`` evenly spaced ones in raster order: a deterministic
     sample stratified over the face's rows.  ``out[j]`` gets the RMS over
     pixels and channels, the maximum, or the 95th percentile of the absolute
-    channel errors; 0 for a face that covers no pixel centre.  Faces are
+    channel errors, or (AREA) the RMS times ``sqrt(cnt / (H W / AREA_SHARE))``
+    for the face's ``cnt`` pixel centres; 0 for a face that covers no pixel
+    centre.  Faces are
     visited in ``order`` (a permutation: see
     :func:`gradmesh._threads.balanced_order`).
 
     The samples are visited in ``g`` interleaved phases of at most ``PHASE``
     (phase p takes samples p, p + g, ...), each spread over the whole face.
-    An RMS or max error that provably exceeds ``bound`` after a phase stops
+    An RMS, area or max error that provably exceeds ``bound`` after a phase stops
     there: ``out[j]`` is then the error so far (the squared errors of the
     rest would be added to the same sum), a lower bound above ``bound``, and
     ``exact[j]`` is False.  The result does not depend on the bound
@@ -73,6 +79,10 @@ def face_costs_bounded(offsets, loops, order, positions, colors, gradients, imag
         acc = 0.0
         worst = 0.0
         budget = bound * bound * (take * k)
+        # The area cost's square is acc / (take k) * cnt / share.
+        share = H * W / AREA_SHARE
+        if metric == AREA:
+            budget *= share / cnt
         g = (take + PHASE - 1) // PHASE
         done = 0
         for ph in range(g):
@@ -96,11 +106,14 @@ def face_costs_bounded(offsets, loops, order, positions, colors, gradients, imag
                     if metric == P95:
                         errs[(done + s) * k + ch] = d
             done += m
-            if ph + 1 < g and ((metric == RMS and acc > budget) or (metric == MAX and worst > bound)):
+            if ph + 1 < g and (((metric == RMS or metric == AREA) and acc > budget)
+                               or (metric == MAX and worst > bound)):
                 exact[j] = False
                 break
         if metric == RMS:
             out[j] = np.sqrt(acc / (take * k))
+        elif metric == AREA:
+            out[j] = np.sqrt(acc / (take * k) * (cnt / share))
         elif metric == MAX:
             out[j] = worst
         else:

@@ -78,6 +78,8 @@ class VectorizeOptions:
         grows ``cell`` (see :func:`gradmesh.fit.cell_for_nodes`), a quadtree
         start raises its split bound (see :func:`gradmesh.fit.fit_quadtree`);
         None: ``cell`` as given.
+    metric : {"rms", "area", "max", "p95"}
+        The simplifier's cost (see :mod:`gradmesh.simplify`).
     start : {"grid", "quadtree"}
         The start mesh: the regular grid at ``cell``, or a quadtree with cells
         of ``cell`` pixels only where a cubic misses the image by more than
@@ -97,6 +99,7 @@ class VectorizeOptions:
     max_memory: int | None = None
     max_start_nodes: int | None = None
     start: str = "grid"
+    metric: str = "rms"
 
     @property
     def mesh_suffix(self) -> str:
@@ -119,6 +122,10 @@ class VectorizeOptions:
         if self.max_start_nodes is not None and not (
                 isinstance(self.max_start_nodes, int) and self.max_start_nodes >= 4):
             raise ValueError(f"max_start_nodes must be an integer >= 4, got {self.max_start_nodes}")
+        from .simplify import METRICS
+
+        if self.metric not in METRICS:
+            raise ValueError(f"metric must be one of {', '.join(METRICS)}, got {self.metric!r}")
         if self.start not in START_KINDS:
             raise ValueError(f"start must be one of {', '.join(START_KINDS)}, got {self.start!r}")
         if self.mesh_format not in ("json", "gmz"):
@@ -384,7 +391,7 @@ def vectorize_image(path: str | os.PathLike, options: VectorizeOptions, *,
             f"({time.perf_counter() - t0:.2f} s)")
     if options.threshold > 0:
         mesh = simplify_refit(mesh, image, options.threshold * scale, options.refit,
-                              progress=progress)[0].mesh
+                              progress=progress, metric=options.metric)[0].mesh
     if options.optimize:
         from .optimize import optimize_positions
 

@@ -18,7 +18,11 @@ runs once: the state is snapshot each time the cheapest cost first exceeds
 a threshold, which is exactly where a single run at that threshold stops.
 
 Costs are in 8-bit units (0-255 scale) of the image values: RMS over the
-face's pixels and channels (default), the maximum, or the 95th percentile.
+face's pixels and channels (default), the same weighted by the square root
+of the face's share of the image (``"area"``: a face of 1/1024 of the image
+scores its RMS, one of 4/1024 twice its RMS; the root of the face's total
+squared error, so large faces must be more accurate), the maximum, or the
+95th percentile.
 Faces covering more than ``cap`` pixel centres are scored on ``cap`` evenly
 spaced pixels in raster order (default 96); no face gets more than
 ``max_corners`` corners (default 16).
@@ -37,7 +41,7 @@ from ._raster_kernels import CMV, MV, WACHSPRESS
 from .mesh import GradientMesh
 
 REMOVE, STRAIGHTEN = K.REMOVE, K.STRAIGHTEN
-METRICS = {"rms": K.RMS, "max": K.MAX, "p95": K.P95}
+METRICS = {"rms": K.RMS, "area": K.AREA, "max": K.MAX, "p95": K.P95}
 KINDS = {"cmv": CMV, "mv": MV, "wachspress": WACHSPRESS}
 SCHEDULES = ("interleaved", "sequential")
 DEFAULT_CAP = 96
@@ -112,7 +116,7 @@ class Simplifier:
         gradients are used unchanged while scoring.
     image : (H, W, k) array_like
         The image the mesh approximates, same size and channel count.
-    metric : {"rms", "max", "p95"}
+    metric : {"rms", "area", "max", "p95"}
     cap : int
         Pixel sample cap per scored face; 0 scores every pixel.
     max_corners : int

@@ -19,7 +19,7 @@ from gradmesh._raster_kernels import CMV, MV, WACHSPRESS
 
 REMOVE, STRAIGHTEN = 0, 1
 KINDS = {"cmv": CMV, "mv": MV, "wachspress": WACHSPRESS}
-METRICS = {"rms": K.RMS, "max": K.MAX, "p95": K.P95}
+METRICS = {"rms": K.RMS, "area": K.AREA, "max": K.MAX, "p95": K.P95}
 
 
 def _canonical(loop):

@@ -228,16 +228,20 @@ def test_simplify_options_reach_the_library(tmp_path, capsys, photo_image, fitte
 
 
 @pytest.mark.parametrize("refit", [True, False], ids=["refit", "no-refit"])
-def test_vectorize_simplifies_as_the_library(tmp_path, capsys, photo_image, refit):
+@pytest.mark.parametrize("metric", [None, "rms"])
+def test_vectorize_simplifies_as_the_library(tmp_path, capsys, photo_image, refit, metric):
+    from cli.commands import PRESETS
     from gradmesh.simplify import simplify
 
     out = tmp_path / "m.json"
     code, stdout, err = run(["vectorize", photo_image, "-o", str(out), "--cell", "6",
                              "--threshold", "8", "--optimize", "0"]
-                            + ([] if refit else ["--no-refit"]), capsys)
+                            + ([] if refit else ["--no-refit"])
+                            + ([] if metric is None else ["--metric", metric]), capsys)
     assert code == 0, err
     pixels = read_image(photo_image).pixels
-    expected = simplify(fit_regular(pixels, cell=6), pixels, 8, refit=refit)[0].mesh
+    expected = simplify(fit_regular(pixels, cell=6), pixels, 8, refit=refit,
+                        metric=metric or PRESETS["balanced"]["metric"])[0].mesh
     assert out.read_text() == expected.to_json_text()
     assert f"PSNR {psnr_here(render(expected), pixels):.2f} dB" in stdout
 

@@ -10,8 +10,8 @@ import pytest
 from cli.commands import PRESETS
 from gradmesh.coords import cmv_interpolate
 from gradmesh.export import export, tessellate, write_pdf, write_svg
-from gradmesh.fit import fit_regular
 from gradmesh.io import read_image
+from gradmesh.pipeline import VectorizeOptions, start_mesh
 from gradmesh.raster import render
 from gradmesh.simplify import simplify
 
@@ -33,14 +33,14 @@ def ours(mesh, scale):
 @pytest.fixture(scope="module")
 def sample_meshes():
     """Every bundled sample, centre 64x64 crop, fitted and simplified at the default preset."""
-    cell, threshold = PRESETS["balanced"][:2]
+    options = VectorizeOptions(**PRESETS["balanced"])
     out = {}
     for name in SAMPLES:
         img = read_image(os.path.join(ROOT, "samples", f"{name}.png"))
         h, w = img.pixels.shape[:2]
         px = np.ascontiguousarray(img.pixels[h // 2 - 32:h // 2 + 32, w // 2 - 32:w // 2 + 32])
-        mesh = fit_regular(px, cell=cell, channels=img.channels)
-        out[name] = simplify(mesh, px, threshold)[0].mesh
+        mesh = start_mesh(px, options, channels=img.channels)[0]
+        out[name] = simplify(mesh, px, options.threshold, metric=options.metric)[0].mesh
     return out
 
 

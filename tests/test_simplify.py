@@ -108,6 +108,7 @@ def independent_rms(mesh, img, loop):
 @pytest.mark.parametrize("schedule", ["interleaved", "sequential"])
 @pytest.mark.parametrize("metric,cap,ts", [("rms", 96, [0.8, 2.0, 5.0]), ("rms", 0, [0.8, 2.0, 5.0]),
                                            ("max", 40, [5.0, 9.0, 16.0]),
+                                           ("area", 96, [14.0, 24.0, 40.0]),
                                            ("p95", 96, [3.0, 5.0, 9.0])])
 def test_engine_matches_reference_operation_by_operation(schedule, metric, cap, ts):
     mesh, img = noisy_scene(11)
@@ -135,12 +136,14 @@ def test_engine_matches_reference_on_a_fine_quadtree_like_mesh():
     assert [input_ids(mesh, s.mesh) for s in snaps] == [r[0] for r in ref]
 
 
-def test_costs_of_removal_and_straightening_equal_independent_renders():
+@pytest.mark.parametrize("metric,t", [("rms", 3.0), ("area", 30.0)])
+def test_costs_of_removal_and_straightening_equal_independent_renders(metric, t):
     # Every operation's cost, recomputed from the faces it made with cmv_interpolate over
-    # winding-number pixels (cap 0: every pixel), at that point of the run.
+    # winding-number pixels (cap 0: every pixel), at that point of the run.  The area
+    # cost is the RMS times sqrt(face pixels / (image pixels / 1024)).
     mesh, img = noisy_scene(13)
-    sim = Simplifier(mesh, img, cap=0)
-    sim.sweep([3.0])
+    sim = Simplifier(mesh, img, cap=0, metric=metric)
+    sim.sweep([t])
     log = sim.history
     ref = ReferenceSimplifier(mesh, img, cap=0)
     st = ref._initial()
@@ -149,6 +152,9 @@ def test_costs_of_removal_and_straightening_equal_independent_renders():
         v, op = int(v), int(op)
         loops, _ = ref._candidate(st, v, op)
         errs = [independent_rms(mesh, img, l) for l in loops]
+        if metric == "area" and None not in errs:
+            sizes = [winding_pixels(mesh.positions[l], H, W)[0].sum() for l in loops]
+            errs = [e * np.sqrt(n / (H * W / 1024)) for e, n in zip(errs, sizes)]
         if None not in errs:
             assert cost == pytest.approx(max(errs), rel=1e-9, abs=1e-12)
             checked[op] += 1
