@@ -61,7 +61,7 @@ def preset_row(preset, name, img, nb, pb, t_base):
     opts = dict(PRESETS[preset])
     opts.update(OVERRIDES)
     t, rounds, start = opts["threshold"], opts["optimize"], opts["start"]
-    ts = sorted({t / 2, t, t * 1.5, t * 2, t * 3, t * 4, t * 6})
+    ts = sorted({t / 2, t, t * 1.5, t * 2, t * 3, t * 4, t * 6, t * 8, t * 12})
 
     def snapshots(thresholds):
         """(snapshot, seconds of its start fit) per threshold: one sweep from a
@@ -145,7 +145,7 @@ def main():
             row.append(at_nodes(pts, nb))
         summary.append(row)
     print(f"\npreset {a.preset!r} against the old balanced preset (its curve: thresholds "
-          "x1/2..x6 around the preset's, each optimised)")
+          "x1/2..x12 around the preset's, each optimised)")
     print(f"{'sample':>10s} {'old n':>6s} {'old dB':>7s} {'old s':>6s} | {'cell':>5s} {'nodes':>6s} "
           f"{'dB':>6s} {'s':>6s} | {'curve at old n':>14s} {'gain':>6s}")
     for r in presets:

@@ -58,9 +58,10 @@ __all__ = ["fit_regular", "fit_quadtree", "fit_mesh", "grid_shape", "cell_for_no
 DEFAULT_CELL = 16
 DEFAULT_REG = 1e-4
 DEFAULT_SMOOTH_SIGMA = 1.0
-# Quadtree start (fit_quadtree): levels below the coarse grid, split bound.
+# Quadtree start (fit_quadtree): levels below the coarse grid, split bound
+# (the pipeline uses the smaller of it and the threshold).
 DEFAULT_LEVELS = 3
-DEFAULT_QUADTREE_TOL = 4.0
+DEFAULT_QUADTREE_TOL = 8.0
 # Weight floor, relative to the mean diagonal of the same kind of unknown
 # (value, d/dx or d/dy), for unknowns no pixel depends on: any positive
 # value makes them well posed, and their rows are decoupled anyway.

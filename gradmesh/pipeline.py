@@ -83,8 +83,9 @@ class VectorizeOptions:
     start : {"grid", "quadtree"}
         The start mesh: the regular grid at ``cell``, or a quadtree with cells
         of ``cell`` pixels only where a cubic misses the image by more than
-        ``threshold`` (:func:`gradmesh.fit.fit_quadtree`; ignored with
-        ``grid``).
+        ``threshold`` or :data:`gradmesh.fit.DEFAULT_QUADTREE_TOL` (8),
+        whichever is smaller (:func:`gradmesh.fit.fit_quadtree`; ignored
+        with ``grid``).
     """
 
     cell: float
@@ -286,6 +287,14 @@ def _file_bytes(write: Callable[[str], None], suffix: str) -> bytes:
             return f.read()
 
 
+def quadtree_tol(options: VectorizeOptions) -> float:
+    """The quadtree start's split bound: the threshold, at most
+    :data:`gradmesh.fit.DEFAULT_QUADTREE_TOL` (in 1/255 of the value range)."""
+    from .fit import DEFAULT_QUADTREE_TOL
+
+    return min(options.threshold, DEFAULT_QUADTREE_TOL)
+
+
 def start_mesh(pixels, options: VectorizeOptions, scale: float = 1.0, channels=None,
                progress=None):
     """The fitted start mesh of ``options`` (before simplification), and its cell.
@@ -295,7 +304,7 @@ def start_mesh(pixels, options: VectorizeOptions, scale: float = 1.0, channels=N
     pixels : (H, W, k) float ndarray
     options : VectorizeOptions
         ``cell``, ``grid``, ``max_start_nodes``, ``start``, ``threshold``
-        (the quadtree's split bound) and ``max_memory`` are used.
+        (for the quadtree's split bound) and ``max_memory`` are used.
     scale : float, optional
         The image's value range (:func:`value_scale`): thresholds are in
         1/255 of it.
@@ -329,7 +338,7 @@ def start_mesh(pixels, options: VectorizeOptions, scale: float = 1.0, channels=N
     check(fit_bytes(h, w, k, nodes), options.max_memory,
           f"fitting {nodes} nodes to a {w}x{h} image")
     if quadtree:
-        mesh = fit_quadtree(pixels, cell=cell, tol=options.threshold * scale,
+        mesh = fit_quadtree(pixels, cell=cell, tol=quadtree_tol(options) * scale,
                             max_nodes=options.max_start_nodes, channels=channels,
                             progress=progress)
     else:
@@ -382,7 +391,7 @@ def vectorize_image(path: str | os.PathLike, options: VectorizeOptions, *,
             bar.close()
     if options.start == "quadtree" and options.grid is None:
         log(f"quadtree mesh: {mesh.n_nodes} nodes, {mesh.n_faces} faces, cells of {cell:g} "
-            f"pixels where a cubic misses by more than the threshold "
+            f"pixels where a cubic misses by more than {quadtree_tol(options):g} "
             f"({time.perf_counter() - t0:.2f} s)")
     else:
         grown = (f", cell {cell:g} (not {options.cell:g}: at most {options.max_start_nodes} "
