@@ -23,7 +23,7 @@ import numbers
 import cv2
 import numpy as np
 
-__all__ = ["psnr", "ssim", "rms255", "baseline_size", "baseline_raster", "PSNR_CAP"]
+__all__ = ["psnr", "psnr_from_rms255", "ssim", "rms255", "baseline_size", "baseline_raster", "PSNR_CAP"]
 
 #: PSNR reported for identical images (and the most ever reported), in dB:
 #: finite so that no Inf reaches tables, JSON or plots.  Far above any real
@@ -62,7 +62,19 @@ def psnr(a, b, peak: float = 1.0) -> float:
         At most :data:`PSNR_CAP` (200 dB), which is also the value for
         identical images; never Inf.
     """
-    mse = _mse(a, b)
+    return _psnr_of_mse(_mse(a, b), peak)
+
+
+def psnr_from_rms255(rms: float, peak: float = 1.0) -> float:
+    """The :func:`psnr` of two images whose :func:`rms255` is ``rms``.
+
+    For callers that already know the error (the optimiser accounts it face
+    by face) and need not render to measure it.
+    """
+    return _psnr_of_mse((rms / 255.0) ** 2, peak)
+
+
+def _psnr_of_mse(mse: float, peak: float) -> float:
     if mse <= peak * peak * 10.0 ** (-PSNR_CAP / 10.0):
         return PSNR_CAP
     return 10.0 * math.log10(peak * peak / mse)

@@ -374,10 +374,11 @@ def vectorize_image(path: str | os.PathLike, options: VectorizeOptions, *,
         :func:`gradmesh.io.read_image`) or a grid that does not fit it.
     """
     from .io import read_image
-    from .metrics import baseline_raster, psnr
+    from .metrics import baseline_raster, psnr, psnr_from_rms255
     from .raster import render
 
     log = log or (lambda line: None)
+    done = []  # the optimiser's rounds
     t0 = time.perf_counter()
     image = read_image(path)
     h, w, k = image.pixels.shape
@@ -405,14 +406,19 @@ def vectorize_image(path: str | os.PathLike, options: VectorizeOptions, *,
         from .optimize import optimize_positions
 
         t = time.perf_counter()
-        done = []
         mesh = optimize_positions(mesh, image.pixels, rounds=options.optimize,
                                   callback=done.append, progress=progress)
         change = (f"RMS error {done[0].before:.3f} -> {done[-1].error:.3f}" if done
                   else "no move lowered the error")
         log(f"optimised node positions: {len(done)} of {options.optimize} rounds kept, "
             f"{sum(r.moves for r in done)} moves, {change} ({time.perf_counter() - t:.2f} s)")
-    img = render(mesh)
+    # The optimiser's last round knows the final error (face by face, the
+    # render's to 1e-9); render only for the output image or without it.
+    img = render(mesh) if options.render or not done else None
+    if img is not None:
+        final_psnr = psnr(img, image.pixels, peak=scale)
+    else:
+        final_psnr = psnr_from_rms255(done[-1].error, peak=scale)
     if options.mesh_format == "gmz":
         from . import gmz
 
@@ -426,7 +432,7 @@ def vectorize_image(path: str | os.PathLike, options: VectorizeOptions, *,
         render_bytes = _file_bytes(lambda p: write_render(p, img, bits), options.render)
     return Vectorized(
         width=w, height=h, channels=image.channels, bits=image.bits, nodes=mesh.n_nodes,
-        faces=mesh.n_faces, scalars=mesh.n_scalars, psnr=psnr(img, image.pixels, peak=scale),
+        faces=mesh.n_faces, scalars=mesh.n_scalars, psnr=final_psnr,
         baseline_psnr=psnr(baseline_raster(image.pixels, 3 * mesh.n_nodes), image.pixels,
                            peak=scale),
         seconds=time.perf_counter() - t0, mesh_bytes=mesh_bytes, render_bytes=render_bytes)

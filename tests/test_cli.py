@@ -512,3 +512,16 @@ def test_quadtree_start_with_a_grid_is_refused(tmp_path, capsys, small_image):
                         "--start", "quadtree", "--grid", "4x4"], capsys)
     assert code == 2 and "--start quadtree" in err and len(err.strip().splitlines()) == 1
     assert not (tmp_path / "m.json").exists()
+
+
+def test_vectorize_with_optimisation_prints_the_psnr_of_the_written_mesh(tmp_path, capsys,
+                                                                          edge_image):
+    # Without --render the PSNR comes from the optimiser's own error accounting.
+    out = tmp_path / "m.json"
+    code, stdout, err = run(["vectorize", edge_image, "-o", str(out), "--cell", "6",
+                             "--threshold", "2", "--optimize", "2"], capsys)
+    assert code == 0, err
+    assert "rounds kept" in stdout and "0 of 2 rounds" not in stdout
+    mesh = GradientMesh.from_json(str(out))
+    pixels = read_image(edge_image).pixels
+    assert f"PSNR {psnr_here(render(mesh), pixels):.2f} dB" in stdout

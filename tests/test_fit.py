@@ -14,7 +14,8 @@ from gradmesh.coords import cmv_node_weights
 from gradmesh.fit import fit_mesh, fit_regular, grid_shape
 from gradmesh.io import read_image
 from gradmesh.mesh import GradientMesh
-from gradmesh.metrics import (PSNR_CAP, baseline_raster, baseline_size, psnr, rms255,
+from gradmesh.metrics import (PSNR_CAP, baseline_raster, baseline_size, psnr, psnr_from_rms255,
+                              rms255,
                               ssim)
 from gradmesh.raster import render
 
@@ -442,6 +443,10 @@ def test_psnr_values_and_cap():
     assert rms255(a, a + 2 / 255) == pytest.approx(2.0)
     with pytest.raises(ValueError, match="same shape"):
         psnr(a, a[:, :4])
+    b = a + np.random.default_rng(11).normal(scale=0.02, size=a.shape)
+    for peak in (1.0, 4.0):
+        assert psnr_from_rms255(rms255(a, b), peak) == pytest.approx(psnr(a, b, peak), rel=1e-12)
+    assert psnr_from_rms255(0.0) == PSNR_CAP
 
 
 def test_ssim():
