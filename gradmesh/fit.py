@@ -280,7 +280,8 @@ def fit_quadtree(pixels, cell: float = DEFAULT_CELL, tol: float = DEFAULT_QUADTR
         mesh at ``cell``, fitted through the general path).
     levels : int, optional
         Levels between the coarse and the finest cells, 0..8; fewer if the
-        image is smaller than ``cell * 2**levels``.
+        image is smaller than ``cell * 2**levels``, more (up to 8) while the
+        coarse grid would have more than ``max_nodes / 4`` nodes.
     max_nodes : int, optional
         Raise ``tol`` (by bisection) until the mesh has at most this many
         nodes; the coarse grid is the limit.
@@ -318,6 +319,11 @@ def fit_quadtree(pixels, cell: float = DEFAULT_CELL, tol: float = DEFAULT_QUADTR
         raise ValueError(f"max_nodes must be an integer >= 4, got {max_nodes!r}")
     reg, smooth_sigma = _check_weights(reg, smooth_sigma)
     levels = int(levels)
+    # A budget leaves the coarse grid at most a quarter of it, so the splits
+    # have room (a 4000 x 3000 image at cell 4 has 12k nodes at 32 px).
+    while (max_nodes is not None and levels < 8 and
+           math.prod(n + 1 for n in grid_shape(height, width, cell * 2 ** levels)) > max_nodes / 4):
+        levels += 1
     while levels > 0 and min(height, width) < cell * 2 ** levels:
         levels -= 1
     rows0, cols0 = grid_shape(height, width, cell * 2 ** levels)

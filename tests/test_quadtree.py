@@ -252,3 +252,12 @@ def test_pipeline_start_mesh_kinds():
     assert g.n_nodes == 4 * 6
     g, cell = start_mesh(img, VectorizeOptions(4.0, 8.0, max_start_nodes=120))
     assert cell > 4.0 and g.n_nodes <= 120
+
+
+def test_a_tight_budget_on_a_large_image_adds_levels():
+    # 512 x 384 at cell 4: 3 levels give a 32 px coarse grid of 17 x 13 = 221 nodes, more
+    # than a quarter of 600; a fourth level (64 px: 9 x 7 = 63) leaves room to split.
+    img = np.random.default_rng(12).random((384, 512, 1))
+    m = fit_quadtree(img, cell=4, tol=1e9, levels=3, max_nodes=600, channels=("Y",))
+    sides = {float(np.ptp(m.positions[f][:, 0])) for f in m.faces}
+    assert sides == {64.0} and m.n_nodes == 63
