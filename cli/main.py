@@ -132,7 +132,7 @@ def add_vectorize_options(p) -> None:
     p.add_argument("--start", choices=("grid", "quadtree"), default=None,
                    help="start mesh: the regular grid at --cell, or a quadtree with cells that "
                         "small only where a cubic misses the image by more than the threshold "
-                        "(default: the preset's; grid with --cell or --grid)")
+                        "(at most 8) (default: the preset's; grid with --cell or --grid)")
     p.add_argument("--max-start-nodes", type=number(int, 4, 10 ** 9), default=None, metavar="N",
                    help="at most N start nodes: a grid start grows its cell, a quadtree start "
                         "splits less (default: the preset's, none with --cell or --grid)")
@@ -140,8 +140,8 @@ def add_vectorize_options(p) -> None:
                    help="render bit depth, 32 = float (default: the input's, as far as the "
                         "format allows)")
     p.add_argument("--threshold", type=number(float, 0.0), default=None,
-                   help="simplify up to this cost (RMS in 1/255 of the image's range, >= 0; "
-                        "preset default); 0 keeps the regular mesh")
+                   help="simplify up to this cost (in 1/255 of the image's range, see "
+                        "--metric; >= 0; preset default); 0 keeps the start mesh")
     p.add_argument("--no-refit", action="store_true", help="keep fitted node data after simplifying")
     p.add_argument("--exact", action="store_true", help=".gmz output: keep float64 values losslessly")
     p.add_argument("--optimize", type=number(int, 0, 1000), default=None, metavar="N",
