@@ -271,8 +271,13 @@ def simplify_refit(mesh, image, thresholds, refit, progress=True, **options):
 
 
 def default_bits(path: str, source_bits: int) -> int:
-    """The source's depth as far as the format allows: EXR float, PNG at most 16."""
-    ext = os.path.splitext(path)[1].lower()
+    """The source's depth as far as the format allows: EXR float, PNG at most 16.
+
+    ``path`` is a file name or a bare extension such as ``".png"``
+    (``os.path.splitext`` reads the latter as a name without extension).
+    """
+    name = os.path.basename(path)
+    ext = "." + name.rsplit(".", 1)[1].lower() if "." in name else ""
     if ext == ".exr":
         return 32
     return min(source_bits, 16) if ext == ".png" else source_bits

@@ -368,6 +368,17 @@ def test_float_rgba_input_survives(tmp_path, capsys):
                             capsys)
     assert code == 0, err
     assert GradientMesh.from_json(str(out)).channels == ("R", "G", "B", "A")
+    # A PNG render of a float input defaults to 16 bits (PNG's most), and likewise the
+    # simplify command's renders.
+    png = tmp_path / "r.png"
+    code, _, err = run(["vectorize", str(src), "-o", str(out), "--cell", "8", "--threshold",
+                        "0.5", "--render", str(png)], capsys)
+    assert code == 0, err
+    assert read_image(str(png)).bits == 16
+    code, _, err = run(["simplify", str(out), "--image", str(src), "--thresholds", "1",
+                        "--out-dir", str(tmp_path / "s"), "--render"], capsys)
+    assert code == 0, err
+    assert read_image(str(tmp_path / "s" / "render_t1.png")).bits == 16
 
 
 def test_interrupted_sweep_leaves_no_files(tmp_path, capsys, photo_image, fitted_mesh,
