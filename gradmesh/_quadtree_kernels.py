@@ -79,8 +79,9 @@ def _solve_spd(gram, rhs):
 def cubic_residuals(img, rows, cols, out):
     """``out[i, j]``: root mean square residual of the least-squares cubic of
     cell ``(i, j)`` over its pixels and channels, with the fitted terms'
-    degrees of freedom taken out (``sqrt(SSR / (k (N - 10)))``); 0 for a
-    cell of at most 10 pixels.  ``img (H, W, k)``, ``out (rows, cols)``."""
+    degrees of freedom taken out (``sqrt(SSR / (k (N - rank)))``, the rank
+    of the cubic basis on the cell's pixels: 10 from 4 x 4 pixels up); 0 for
+    a cell of at most ``rank`` pixels.  ``img (H, W, k)``, ``out (rows, cols)``."""
     height, width, k = img.shape
     for cell in prange(rows * cols):
         i = cell // cols
@@ -94,7 +95,14 @@ def cubic_residuals(img, rows, cols, out):
         r0, r1 = max(r0, 0), min(r1, height)
         c0, c1 = max(c0, 0), min(c1, width)
         n = (r1 - r0) * (c1 - c0)
-        if n <= N_TERMS:
+        # Rank of the cubic basis on an nr x nc block of pixels: the
+        # monomials u^a v^b with a < nc and b < nr.
+        rank = 0
+        for a in range(4):
+            for b in range(4 - a):
+                if a < c1 - c0 and b < r1 - r0:
+                    rank += 1
+        if n <= rank:
             out[i, j] = 0.0
             continue
         xc, hx = 0.5 * (x0 + x1), 0.5 * (x1 - x0)
@@ -123,4 +131,4 @@ def cubic_residuals(img, rows, cols, out):
                     for a in range(N_TERMS):
                         e -= phi[a] * coef[a, ch]
                     ssr += e * e
-        out[i, j] = np.sqrt(ssr / (k * (n - N_TERMS)))
+        out[i, j] = np.sqrt(ssr / (k * (n - rank)))

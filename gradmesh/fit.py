@@ -52,7 +52,7 @@ from ._threads import balanced_order
 from .io import CHANNEL_NAMES
 from .mesh import GradientMesh
 
-__all__ = ["fit_regular", "fit_quadtree", "fit_mesh", "grid_shape", "cell_for_nodes", "DEFAULT_CELL", "DEFAULT_REG",
+__all__ = ["fit_regular", "fit_quadtree", "quadtree_lattice", "fit_mesh", "grid_shape", "cell_for_nodes", "DEFAULT_CELL", "DEFAULT_REG",
            "DEFAULT_SMOOTH_SIGMA"]
 
 DEFAULT_CELL = 16
@@ -255,6 +255,30 @@ def fit_regular(pixels, cell: float = DEFAULT_CELL, grid: tuple[int, int] | None
     return _fit(mesh, img, reg, smooth_sigma, progress, _template_equations)
 
 
+def quadtree_lattice(height: int, width: int, cell: float, levels: int,
+                     max_nodes: int | None = None) -> tuple[int, int, int]:
+    """The coarse grid ``(rows0, cols0)`` and the levels of :func:`fit_quadtree`.
+
+    The coarse cells are about ``cell * 2**levels`` pixels (:func:`grid_shape`),
+    so the finest are about ``cell``.  With a budget, levels are added
+    (up to 8) while the coarse grid has more than ``max_nodes / 4`` nodes, so
+    the splits have room (a 4000 x 3000 image at cell 4 has 12k nodes at 32
+    px); then removed while the image's short side is smaller than a coarse
+    cell.  Should the coarse grid still exceed the budget (a very elongated
+    image), its cells grow as :func:`cell_for_nodes` grows a grid's.
+    """
+    while (max_nodes is not None and levels < 8 and
+           math.prod(n + 1 for n in grid_shape(height, width, cell * 2 ** levels)) > max_nodes / 4):
+        levels += 1
+    while levels > 0 and min(height, width) < cell * 2 ** levels:
+        levels -= 1
+    coarse = cell * 2 ** levels
+    if max_nodes is not None:
+        coarse = cell_for_nodes(height, width, coarse, max_nodes)
+    rows0, cols0 = grid_shape(height, width, coarse)
+    return rows0, cols0, levels
+
+
 def fit_quadtree(pixels, cell: float = DEFAULT_CELL, tol: float = DEFAULT_QUADTREE_TOL,
                  levels: int = DEFAULT_LEVELS, max_nodes: int | None = None,
                  reg: float = DEFAULT_REG, smooth_sigma: float = DEFAULT_SMOOTH_SIGMA,
@@ -276,15 +300,15 @@ def fit_quadtree(pixels, cell: float = DEFAULT_CELL, tol: float = DEFAULT_QUADTR
         Finest cell size in pixels, >= 2.
     tol : float, optional
         Split bound: RMS distance from a cubic, in 1/255 of the value range
-        (the simplifier's unit), >= 0.  0 splits every cell (the regular
-        mesh at ``cell``, fitted through the general path).
+        (the simplifier's unit), >= 0.  0 splits every cell a cubic does not
+        fit exactly (a cell of at most 10 pixels never is).
     levels : int, optional
-        Levels between the coarse and the finest cells, 0..8; fewer if the
-        image is smaller than ``cell * 2**levels``, more (up to 8) while the
-        coarse grid would have more than ``max_nodes / 4`` nodes.
+        Levels between the coarse and the finest cells, 0..8; adjusted as
+        :func:`quadtree_lattice` says.
     max_nodes : int, optional
-        Raise ``tol`` (by bisection) until the mesh has at most this many
-        nodes; the coarse grid is the limit.
+        Raise ``tol`` (by bisection, to 0.1 %) until the mesh has at most
+        this many nodes; the coarse grid, grown to the budget if need be,
+        is the limit.
     reg, smooth_sigma, channels, progress
         As for :func:`fit_regular`.
 
@@ -292,7 +316,9 @@ def fit_quadtree(pixels, cell: float = DEFAULT_CELL, tol: float = DEFAULT_QUADTR
     -------
     GradientMesh
         Nodes on the lattice of the finest cells (``rows x cols`` cells over
-        the image, ``rows = rows0 * 2**levels``), faces with 4 to 8 corners.
+        the image, ``rows = rows0 * 2**levels``, see :func:`quadtree_lattice`;
+        the finest cells are ``height / rows`` by ``width / cols``, about
+        ``cell``), faces with 4 to 8 corners.
 
     Raises
     ------
@@ -318,15 +344,7 @@ def fit_quadtree(pixels, cell: float = DEFAULT_CELL, tol: float = DEFAULT_QUADTR
                                   or max_nodes < 4):
         raise ValueError(f"max_nodes must be an integer >= 4, got {max_nodes!r}")
     reg, smooth_sigma = _check_weights(reg, smooth_sigma)
-    levels = int(levels)
-    # A budget leaves the coarse grid at most a quarter of it, so the splits
-    # have room (a 4000 x 3000 image at cell 4 has 12k nodes at 32 px).
-    while (max_nodes is not None and levels < 8 and
-           math.prod(n + 1 for n in grid_shape(height, width, cell * 2 ** levels)) > max_nodes / 4):
-        levels += 1
-    while levels > 0 and min(height, width) < cell * 2 ** levels:
-        levels -= 1
-    rows0, cols0 = grid_shape(height, width, cell * 2 ** levels)
+    rows0, cols0, levels = quadtree_lattice(height, width, cell, int(levels), max_nodes)
     # Residuals of every level's cells, in the unit of tol.
     pyramid = [255.0 * Q.cubic_residuals(img, rows0 << lv, cols0 << lv) for lv in range(levels)]
     depth = Q.leaf_depths(pyramid, tol, levels, (rows0, cols0))
@@ -337,11 +355,10 @@ def fit_quadtree(pixels, cell: float = DEFAULT_CELL, tol: float = DEFAULT_QUADTR
         top = max([float(p.max()) for p in pyramid], default=0.0)
         if nodes(tol) > max_nodes and top > tol:
             lo, hi = tol, top  # nodes(lo) > max_nodes >= nodes(hi)
-            for _ in range(40):
+            # To 0.1 % of the bound: far finer than any use of it needs.
+            while not (lo > 0 and hi <= 1.001 * lo):
                 mid = math.sqrt(lo * hi) if lo > 0 else hi / 1024.0
                 lo, hi = (mid, hi) if nodes(mid) > max_nodes else (lo, mid)
-                if hi - lo <= 1e-6 * hi:
-                    break
             depth = Q.leaf_depths(pyramid, hi, levels, (rows0, cols0))
     mesh = Q.quadtree_mesh(width, height, depth, levels, names)
     return _fit(mesh, img, reg, smooth_sigma, progress, _face_equations)

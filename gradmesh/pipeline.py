@@ -329,22 +329,29 @@ def start_mesh(pixels, options: VectorizeOptions, scale: float = 1.0, channels=N
         exceeds ``options.max_memory``.
     """
     from ._memory import check, fit_bytes
-    from .fit import cell_for_nodes, fit_quadtree, fit_regular, grid_shape
+    from .fit import (DEFAULT_LEVELS, cell_for_nodes, fit_quadtree, fit_regular, grid_shape,
+                      quadtree_lattice)
 
     h, w, k = pixels.shape
     cell = options.cell
     quadtree = options.start == "quadtree" and options.grid is None
     if options.grid is None and options.max_start_nodes is not None and not quadtree:
         cell = cell_for_nodes(h, w, cell, options.max_start_nodes)
-    rows, cols = grid_shape(h, w, cell, options.grid)
-    nodes = (rows + 1) * (cols + 1)
-    if quadtree and options.max_start_nodes is not None:
-        nodes = min(nodes, options.max_start_nodes)
+    if quadtree:
+        rows0, cols0, levels = quadtree_lattice(h, w, cell, DEFAULT_LEVELS,
+                                                options.max_start_nodes)
+        nodes = ((rows0 << levels) + 1) * ((cols0 << levels) + 1)
+        if options.max_start_nodes is not None:
+            nodes = min(nodes, max(options.max_start_nodes, (rows0 + 1) * (cols0 + 1)))
+    else:
+        rows, cols = grid_shape(h, w, cell, options.grid)
+        nodes = (rows + 1) * (cols + 1)
     check(fit_bytes(h, w, k, nodes), options.max_memory,
           f"fitting {nodes} nodes to a {w}x{h} image")
     if quadtree:
         mesh = fit_quadtree(pixels, cell=cell, tol=quadtree_tol(options) * scale,
-                            max_nodes=options.max_start_nodes, channels=channels,
+                            levels=DEFAULT_LEVELS, max_nodes=options.max_start_nodes,
+                            channels=channels,
                             progress=progress)
     else:
         mesh = fit_regular(pixels, cell=cell, grid=options.grid, channels=channels,
@@ -396,8 +403,12 @@ def vectorize_image(path: str | os.PathLike, options: VectorizeOptions, *,
         if bar is not None:
             bar.close()
     if options.start == "quadtree" and options.grid is None:
-        log(f"quadtree mesh: {mesh.n_nodes} nodes, {mesh.n_faces} faces, cells of {cell:g} "
-            f"pixels where a cubic misses by more than {quadtree_tol(options):g} "
+        import numpy as np
+
+        sides = [float(np.ptp(mesh.positions[f][:, 0])) for f in mesh.faces]
+        log(f"quadtree mesh: {mesh.n_nodes} nodes, {mesh.n_faces} faces, cells of "
+            f"{min(sides):.3g} pixels where a cubic misses by more than "
+            f"{quadtree_tol(options):g}, up to {max(sides):.3g} elsewhere "
             f"({time.perf_counter() - t0:.2f} s)")
     else:
         grown = (f", cell {cell:g} (not {options.cell:g}: at most {options.max_start_nodes} "

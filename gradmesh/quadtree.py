@@ -46,9 +46,11 @@ def cubic_residuals(img: np.ndarray, rows: int, cols: int) -> np.ndarray:
     Returns
     -------
     (rows, cols) float64 ndarray
-        ``sqrt(SSR / (k (N - 10)))`` over the cell's N pixels (centres in the
+        ``sqrt(SSR / (k (N - r)))`` over the cell's N pixels (centres in the
         half-open cell) and k channels, for the least-squares cubic per
-        channel; 0 for cells of at most 10 pixels.
+        channel; ``r`` is the rank of the cubic basis on those pixels (10
+        from 4 x 4 up, less for cells one to three pixels thin); 0 for cells
+        of at most ``r`` pixels.
     """
     out = np.empty((rows, cols))
     K.cubic_residuals(np.ascontiguousarray(img), rows, cols, out)

@@ -8,7 +8,7 @@ import pytest
 
 from gradmesh import quadtree as Q
 from gradmesh.coords import cmv_interpolate
-from gradmesh.fit import fit_quadtree, fit_regular, grid_shape
+from gradmesh.fit import fit_quadtree, fit_regular, grid_shape, quadtree_lattice
 from gradmesh.mesh import GradientMesh
 from gradmesh.raster import render
 
@@ -23,20 +23,22 @@ def numpy_residual(img, rows, cols, i, j):
     yy, xx = np.mgrid[0:height, 0:width] + 0.5
     inside = (xx >= x0) & (xx < x1) & (yy >= y0) & (yy < y1)
     n = int(inside.sum())
-    if n <= 10:
-        return 0.0
     u = (xx[inside] - 0.5 * (x0 + x1)) / (0.5 * (x1 - x0))
     v = (yy[inside] - 0.5 * (y0 + y1)) / (0.5 * (y1 - y0))
     A = np.stack([u ** a * v ** b for d in range(4) for a, b in
                   [(d - e, e) for e in range(d + 1)]], axis=1)
     F = img[inside].astype(np.float64)
+    rank = np.linalg.matrix_rank(A)
+    if n <= rank:
+        return 0.0
     coef = np.linalg.lstsq(A, F, rcond=None)[0]
-    return float(np.sqrt(((F - A @ coef) ** 2).sum() / (k * (n - 10))))
+    return float(np.sqrt(((F - A @ coef) ** 2).sum() / (k * (n - rank))))
 
 
 @pytest.mark.parametrize("shape,grid", [((37, 29, 3), (3, 4)), ((64, 64, 1), (8, 8)),
                                         ((20, 33, 2), (5, 2)),
-                                        ((40, 64, 3), (20, 4))])  # 2 rows: rank-deficient
+                                        ((40, 64, 3), (20, 4)),   # 2 rows: rank 7
+                                        ((30, 64, 1), (10, 4))])  # 3 rows: rank 9
 def test_cubic_residuals_match_numpy(shape, grid):
     img = np.random.default_rng(3).random(shape)
     got = Q.cubic_residuals(img, *grid)
@@ -261,3 +263,28 @@ def test_a_tight_budget_on_a_large_image_adds_levels():
     m = fit_quadtree(img, cell=4, tol=1e9, levels=3, max_nodes=600, channels=("Y",))
     sides = {float(np.ptp(m.positions[f][:, 0])) for f in m.faces}
     assert sides == {64.0} and m.n_nodes == 63
+
+
+def test_budget_holds_on_an_elongated_image_and_from_tol_zero():
+    # 24 x 2000 at cell 4: the short side allows 2 levels (16 px coarse cells: 2 x 125 cells,
+    # 378 nodes), over a budget of 100; the coarse cells then grow as a grid's would.
+    img = np.random.default_rng(13).random((24, 2000, 1))
+    m = fit_quadtree(img, cell=4, tol=0.0, max_nodes=100, channels=("Y",))
+    assert 50 < m.n_nodes <= 100
+    # tol = 0 with a budget: the bisection starts from 0.
+    img = np.random.default_rng(14).random((96, 96, 3))
+    m = fit_quadtree(img, cell=4, tol=0.0, max_nodes=150)
+    assert 100 < m.n_nodes <= 150
+
+
+@pytest.mark.parametrize("h,w,cell", [(100, 100, 16.0), (37, 91, 3.0), (512, 384, 4.0)])
+def test_lattice_bounds_the_node_count(h, w, cell):
+    # The memory estimate's premise: no quadtree has more nodes than its full lattice, and
+    # tol = 0 on noise (every cell of more pixels than its cubic's rank is split) reaches it.
+    rows0, cols0, levels = quadtree_lattice(h, w, cell, 3)
+    img = np.random.default_rng(15).random((h, w, 1))
+    m = fit_quadtree(img, cell=cell, tol=0.0, channels=("Y",))
+    full = ((rows0 << levels) + 1) * ((cols0 << levels) + 1)
+    assert m.n_nodes <= full
+    if min(h / (rows0 << levels), w / (cols0 << levels)) * 2 >= 4:  # splittable cells
+        assert m.n_nodes == full

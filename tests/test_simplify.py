@@ -200,10 +200,12 @@ def test_sampled_cost_follows_the_stated_sample_rule():
                            np.stack([c + 0.5, r + 0.5], -1))
     ref = np.sqrt(np.mean(((vals - img[r, c]) * 255) ** 2))
     out = np.empty(1)
-    K.face_costs(np.array([0, 8]), np.array(loop, np.int64), np.zeros(1, np.int64),
-                 mesh.positions, mesh.colors, mesh.gradients, np.ascontiguousarray(img, np.float64),
-                 0, K.RMS, cap, out)
-    assert out[0] == pytest.approx(ref, rel=1e-9)
+    for metric, want in ((K.RMS, ref), (K.AREA, ref * np.sqrt(flat.size / (H * W / 1024)))):
+        K.face_costs(np.array([0, 8]), np.array(loop, np.int64), np.zeros(1, np.int64),
+                     mesh.positions, mesh.colors, mesh.gradients,
+                     np.ascontiguousarray(img, np.float64), 0, metric, cap, out)
+        # The area cost: the sample's RMS, scaled by all the face's pixels.
+        assert out[0] == pytest.approx(want, rel=1e-9)
     full = np.empty(1)
     K.face_costs(np.array([0, 8]), np.array(loop, np.int64), np.zeros(1, np.int64),
                  mesh.positions, mesh.colors, mesh.gradients, np.ascontiguousarray(img, np.float64),
