@@ -279,11 +279,19 @@ class GradientMesh:
         positions = np.stack([width * j / cols, height * i / rows], axis=-1).reshape(-1, 2)
         node = (np.arange(rows)[:, None] * (cols + 1) + np.arange(cols)[None, :]).ravel()
         faces = np.stack([node, node + 1, node + cols + 2, node + cols + 1], axis=1)
-        # A grid is valid by construction: only the header and node arrays are
-        # checked, not the face and edge rules (1.5 s for 512 x 512 cells).
+        return cls._valid_by_construction(positions, list(faces), width, height, channels,
+                                          interpolant)
+
+    @classmethod
+    def _valid_by_construction(cls, positions, faces, width, height, channels,
+                               interpolant="cmv") -> GradientMesh:
+        """A mesh whose faces and edges the caller guarantees valid (a grid, a
+        balanced quadtree): only the header and node arrays are checked, not
+        the face and edge rules (1.5 s for 512 x 512 cells).  Zero colours and
+        gradients; ``faces`` a list of int64 arrays."""
         mesh = object.__new__(cls)
         mesh._set_nodes(positions, width, height, channels, None, None, interpolant)
-        mesh.faces = list(faces)
+        mesh.faces = faces
         mesh._validate_header()
         mesh._validate_arrays()
         mesh._validate_magnitudes()

@@ -178,4 +178,6 @@ def quadtree_mesh(width: int, height: int, depth: np.ndarray, levels: int,
     loops = np.stack([index[a, b] for a, b in ring], axis=1)
     loops[:, 1::2][np.broadcast_to((h == 0)[:, None], (len(h), 4))] = -1
     faces = [row[row >= 0] for row in loops]
-    return GradientMesh(positions, faces, width=width, height=height, channels=channels)
+    # Valid by construction (leaves tile the image, every node on a side is a
+    # corner of the loop; tested against the full validation).
+    return GradientMesh._valid_by_construction(positions, faces, width, height, channels)

@@ -133,6 +133,16 @@ def quadtree_case(seed=0, levels=3, shape=(70, 90)):
     return Q.quadtree_mesh(shape[1], shape[0], depth, levels, CH), depth
 
 
+@pytest.mark.parametrize("seed", range(4))
+def test_mesh_passes_the_full_validation(seed):
+    # quadtree_mesh skips the face and edge rules, as GradientMesh.regular does.
+    mesh, _ = quadtree_case(seed)
+    mesh.validate()
+    again = GradientMesh(mesh.positions, mesh.faces, width=mesh.width, height=mesh.height,
+                         channels=mesh.channels)
+    assert [list(f) for f in again.faces] == [list(f) for f in mesh.faces]
+
+
 def test_mesh_tiles_the_image_and_is_conforming():
     mesh, depth = quadtree_case()
     assert mesh.face_areas().sum() == pytest.approx(90 * 70, rel=1e-12)
