@@ -351,8 +351,7 @@ def start_mesh(pixels, options: VectorizeOptions, scale: float = 1.0, channels=N
     if quadtree:
         mesh = fit_quadtree(pixels, cell=cell, tol=quadtree_tol(options) * scale,
                             levels=DEFAULT_LEVELS, max_nodes=options.max_start_nodes,
-                            channels=channels,
-                            progress=progress)
+                            channels=channels, progress=progress)
     else:
         mesh = fit_regular(pixels, cell=cell, grid=options.grid, channels=channels,
                            progress=progress)
