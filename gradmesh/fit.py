@@ -334,9 +334,7 @@ def fit_quadtree(pixels, cell: float = DEFAULT_CELL, tol: float = DEFAULT_QUADTR
     if (isinstance(cell, bool) or not isinstance(cell, numbers.Real)
             or not math.isfinite(cell) or cell < 2):
         raise ValueError(f"cell must be a finite number of pixels >= 2, got {cell!r}")
-    if (isinstance(tol, bool) or not isinstance(tol, numbers.Real)
-            or not math.isfinite(tol) or tol < 0):
-        raise ValueError(f"tol must be a finite number >= 0, got {tol!r}")
+    tol = _nonnegative("tol", tol)
     if isinstance(levels, bool) or not isinstance(levels, numbers.Integral) or not 0 <= levels <= 8:
         raise ValueError(f"levels must be an integer in 0..8, got {levels!r}")
     if max_nodes is not None and (isinstance(max_nodes, bool)
@@ -347,19 +345,21 @@ def fit_quadtree(pixels, cell: float = DEFAULT_CELL, tol: float = DEFAULT_QUADTR
     rows0, cols0, levels = quadtree_lattice(height, width, cell, int(levels), max_nodes)
     # Residuals of every level's cells, in the unit of tol.
     pyramid = [255.0 * Q.cubic_residuals(img, rows0 << lv, cols0 << lv) for lv in range(levels)]
-    depth = Q.leaf_depths(pyramid, tol, levels, (rows0, cols0))
-    if max_nodes is not None:
-        def nodes(t):
-            depth = Q.leaf_depths(pyramid, t, levels, (rows0, cols0))
-            return int(Q.lattice_nodes(depth, levels)[1].sum())
-        top = max([float(p.max()) for p in pyramid], default=0.0)
-        if nodes(tol) > max_nodes and top > tol:
-            lo, hi = tol, top  # nodes(lo) > max_nodes >= nodes(hi)
-            # To 0.1 % of the bound: far finer than any use of it needs.
-            while not (lo > 0 and hi <= 1.001 * lo):
-                mid = math.sqrt(lo * hi) if lo > 0 else hi / 1024.0
-                lo, hi = (mid, hi) if nodes(mid) > max_nodes else (lo, mid)
-            depth = Q.leaf_depths(pyramid, hi, levels, (rows0, cols0))
+    def depths(t):
+        return Q.leaf_depths(pyramid, t, levels, (rows0, cols0))
+
+    def over(depth):
+        return max_nodes is not None and Q.lattice_nodes(depth, levels)[1].sum() > max_nodes
+
+    depth = depths(tol)
+    top = max([float(p.max()) for p in pyramid], default=0.0)
+    if over(depth) and top > tol:
+        lo, hi = tol, top  # over budget at lo, within it at hi
+        # To 0.1 % of the bound: far finer than any use of it needs.
+        while not (lo > 0 and hi <= 1.001 * lo):
+            mid = math.sqrt(lo * hi) if lo > 0 else hi / 1024.0
+            lo, hi = (mid, hi) if over(depths(mid)) else (lo, mid)
+        depth = depths(hi)
     mesh = Q.quadtree_mesh(width, height, depth, levels, names)
     return _fit(mesh, img, reg, smooth_sigma, progress, _face_equations)
 
@@ -443,11 +443,14 @@ def _channel_names(channels, k: int) -> tuple[str, ...]:
 
 
 def _check_weights(reg, smooth_sigma) -> tuple[float, float]:
-    for name, value in (("reg", reg), ("smooth_sigma", smooth_sigma)):
-        if (isinstance(value, bool) or not isinstance(value, numbers.Real)
-                or not math.isfinite(value) or value < 0):
-            raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
-    return float(reg), float(smooth_sigma)
+    return _nonnegative("reg", reg), _nonnegative("smooth_sigma", smooth_sigma)
+
+
+def _nonnegative(name: str, value) -> float:
+    if (isinstance(value, bool) or not isinstance(value, numbers.Real)
+            or not math.isfinite(value) or value < 0):
+        raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
+    return float(value)
 
 
 # ----------------------------------------------------------------------

@@ -103,6 +103,11 @@ class VectorizeOptions:
     metric: str = "rms"
 
     @property
+    def quadtree(self) -> bool:
+        """Whether the start is a quadtree (``start``, unless ``grid`` is set)."""
+        return self.start == "quadtree" and self.grid is None
+
+    @property
     def mesh_suffix(self) -> str:
         """Extension of the mesh file."""
         return "." + self.mesh_format
@@ -334,10 +339,9 @@ def start_mesh(pixels, options: VectorizeOptions, scale: float = 1.0, channels=N
 
     h, w, k = pixels.shape
     cell = options.cell
-    quadtree = options.start == "quadtree" and options.grid is None
-    if options.grid is None and options.max_start_nodes is not None and not quadtree:
+    if options.grid is None and options.max_start_nodes is not None and not options.quadtree:
         cell = cell_for_nodes(h, w, cell, options.max_start_nodes)
-    if quadtree:
+    if options.quadtree:
         rows0, cols0, levels = quadtree_lattice(h, w, cell, DEFAULT_LEVELS,
                                                 options.max_start_nodes)
         nodes = ((rows0 << levels) + 1) * ((cols0 << levels) + 1)
@@ -348,7 +352,7 @@ def start_mesh(pixels, options: VectorizeOptions, scale: float = 1.0, channels=N
         nodes = (rows + 1) * (cols + 1)
     check(fit_bytes(h, w, k, nodes), options.max_memory,
           f"fitting {nodes} nodes to a {w}x{h} image")
-    if quadtree:
+    if options.quadtree:
         mesh = fit_quadtree(pixels, cell=cell, tol=quadtree_tol(options) * scale,
                             levels=DEFAULT_LEVELS, max_nodes=options.max_start_nodes,
                             channels=channels, progress=progress)
@@ -401,13 +405,15 @@ def vectorize_image(path: str | os.PathLike, options: VectorizeOptions, *,
     finally:
         if bar is not None:
             bar.close()
-    if options.start == "quadtree" and options.grid is None:
+    if options.quadtree:
         import numpy as np
 
-        sides = [float(np.ptp(mesh.positions[f][:, 0])) for f in mesh.faces]
+        nodes, offsets = mesh.flat_faces()
+        x = mesh.positions[nodes, 0]
+        sides = np.maximum.reduceat(x, offsets[:-1]) - np.minimum.reduceat(x, offsets[:-1])
         log(f"quadtree mesh: {mesh.n_nodes} nodes, {mesh.n_faces} faces, cells of "
-            f"{min(sides):.3g} pixels where a cubic misses by more than "
-            f"{quadtree_tol(options):g}, up to {max(sides):.3g} elsewhere "
+            f"{sides.min():.3g} pixels where a cubic misses by more than "
+            f"{quadtree_tol(options):g}, up to {sides.max():.3g} elsewhere "
             f"({time.perf_counter() - t0:.2f} s)")
     else:
         grown = (f", cell {cell:g} (not {options.cell:g}: at most {options.max_start_nodes} "
