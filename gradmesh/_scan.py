@@ -78,7 +78,15 @@ def polygon_spans_rows(xs, ys, sx, sy, row0, row1, width, out):
                 m += 1
         if m < 2:
             continue
-        xc[:m].sort()
+        # Insertion sort: rows cross few edges, and numba's sort costs
+        # ~0.2 us a call (most of a small face's scan).
+        for q in range(1, m):
+            x = xc[q]
+            i = q - 1
+            while i >= 0 and xc[i] > x:
+                xc[i + 1] = xc[i]
+                i -= 1
+            xc[i + 1] = x
         for q in range(0, m - 1, 2):
             c0 = max(0, int(np.ceil(xc[q] * sx - 0.5)))
             c1 = min(width, int(np.ceil(xc[q + 1] * sx - 0.5)))

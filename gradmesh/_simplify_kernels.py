@@ -747,10 +747,15 @@ def run(topo, hp, cache, const, scr, ops_mask, limit, bound, max_ops, history, t
         if meta[_HEAP] == 0:
             return RUN_DONE, np.inf
         c = heap[0]
+        if not hexact[c]:
+            # A lower bound passed the bound it was scored against (at least
+            # ``limit``), yet its rounded value may not exceed ``limit``:
+            # never apply it unscored.  At a stop, the exact cost left.
+            refine_top(topo, hp, cache, const, scr, threads)
+            continue
         cost = hcost[c]
         if cost > limit:
-            refine_top(topo, hp, cache, const, scr, threads)
-            return RUN_DONE, hcost[heap[0]]
+            return RUN_DONE, cost
         v, op = c >> 1, c & 1
         k = meta[_OPS]
         history[k, 0] = v

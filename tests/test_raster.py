@@ -273,3 +273,39 @@ def test_wachspress_render_is_bilinear_on_a_regular_grid():
     ref = ((1 - s) * (1 - t) * grid[i, j] + s * (1 - t) * grid[i, j + 1]
            + (1 - s) * t * grid[i + 1, j] + s * t * grid[i + 1, j + 1])
     np.testing.assert_allclose(img, ref, rtol=0, atol=1e-12)
+
+
+def _even_odd_pixels(xs, ys, sx, sy, height, width):
+    """Reference scanline rule in numpy: a centre is inside when an odd number
+    of the row's half-open edge crossings lie at or left of it."""
+    n = len(xs)
+    rows, cols = np.mgrid[0:height, 0:width]
+    cx, cy = (cols + 0.5) / sx, (rows + 0.5) / sy
+    count = np.zeros((height, width), np.int64)
+    for i in range(n):
+        j = (i + 1) % n
+        (ay, ax), (by, bx) = sorted([(ys[i], xs[i]), (ys[j], xs[j])])
+        if ay == by:
+            continue
+        on_row = (ay <= cy) & (cy < by)
+        x = ax + (cy - ay) * (bx - ax) / (by - ay)
+        count += on_row & (x <= cx)
+    return np.flatnonzero(count % 2 == 1)
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_scanline_pixels_of_star_polygons_match_even_odd_reference(seed):
+    # Stars cross each row up to 2 * spikes times, in no order: the crossing
+    # sort is exercised on long, unsorted lists.
+    from gradmesh._scan import polygon_pixels
+
+    rng = np.random.default_rng(seed)
+    spikes = int(rng.integers(5, 12))
+    t = np.linspace(0, 2 * np.pi, 2 * spikes, endpoint=False) + rng.uniform(0, 1)
+    r = np.where(np.arange(2 * spikes) % 2 == 0, 19.0, 6.0) * rng.uniform(0.8, 1.2, 2 * spikes)
+    xs, ys = 20.3 + r * np.cos(t), 20.7 + r * np.sin(t)
+    sx, sy = rng.uniform(0.6, 1.8, 2)
+    h, w = 50, 45
+    got = polygon_pixels(xs, ys, sx, sy, h, w)
+    assert np.array_equal(np.sort(got), _even_odd_pixels(xs, ys, sx, sy, h, w))
+    assert len(got) > 100
