@@ -47,13 +47,17 @@ def at_nodes(points, n):
 
 
 OVERRIDES = {}  # preset fields from the command line
+SIMPLIFY = {}  # simplifier options (cap, max_corners, schedule)
+OPTIMIZE = {}  # optimiser options (sweeps, step, budget)
+SCHEDULE = True  # the optimiser's rounds as vectorize runs them (optimize.schedule)
+MULTS = [0.5, 1, 1.5, 2, 3, 4, 6, 8, 12]  # the curve's thresholds, times the preset's
 
 
 def preset_row(preset, name, img, nb, pb, t_base):
     """The preset on one image, and its rate-distortion curve at ``nb`` nodes."""
     from cli.commands import PRESETS
     from gradmesh.metrics import psnr
-    from gradmesh.optimize import optimize_positions
+    from gradmesh.optimize import DEFAULT_SWEEPS, optimize_positions, schedule
     from gradmesh.pipeline import VectorizeOptions, start_mesh
     from gradmesh.raster import render
     from gradmesh.simplify import simplify
@@ -61,7 +65,7 @@ def preset_row(preset, name, img, nb, pb, t_base):
     opts = dict(PRESETS[preset])
     opts.update(OVERRIDES)
     t, rounds, start = opts["threshold"], opts["optimize"], opts["start"]
-    ts = sorted({t / 2, t, t * 1.5, t * 2, t * 3, t * 4, t * 6, t * 8, t * 12})
+    ts = sorted({t * m for m in MULTS} | {t})
 
     def snapshots(thresholds):
         """(snapshot, seconds of its start fit) per threshold: one sweep from a
@@ -73,20 +77,30 @@ def preset_row(preset, name, img, nb, pb, t_base):
             options = VectorizeOptions(**{**opts, "threshold": run[0]})
             mesh, used = start_mesh(img, options)
             t_fit = time.perf_counter() - t0
-            for s in simplify(mesh, img, run, metric=options.metric):
+            for x in run:
+                start_nodes[x] = mesh.n_nodes
+            for s in simplify(mesh, img, run, metric=options.metric, **SIMPLIFY):
                 yield s, t_fit, used
 
     pts, own = [], None
+    start_nodes = {}
+    t_all = time.perf_counter()
     for s, t_fit, used in snapshots(ts):
         t1 = time.perf_counter()
-        m = optimize_positions(s.mesh, img, rounds=rounds) if rounds else s.mesh
+        if rounds:
+            r, sw = schedule(img.shape[0], img.shape[1], rounds) if SCHEDULE else (
+                rounds, DEFAULT_SWEEPS)
+            m = optimize_positions(s.mesh, img, **{"rounds": r, "sweeps": sw, **OPTIMIZE})
+        else:
+            m = s.mesh
         p = psnr(render(m), img)
         pts.append((m.n_nodes, p))
         if s.threshold == t:
             own = (m.n_nodes, p, t_fit + s.seconds + time.perf_counter() - t1)
             own_cell = used
         print(f"  preset curve: t {s.threshold:g}: {m.n_nodes} nodes {p:.2f} dB")
-    return [name, nb, pb, t_base, own_cell, *own, at_nodes(pts, nb)]
+    own_start = start_nodes[t]
+    return [name, nb, pb, t_base, own_cell, *own, at_nodes(pts, nb), own_start, time.perf_counter() - t_all]
 
 
 def main():
@@ -108,7 +122,45 @@ def main():
                     help="the preset's simplifier metric instead of its own")
     ap.add_argument("--threshold", type=float, default=None,
                     help="the preset's threshold instead of its own")
+    ap.add_argument("--cell", type=float, default=None)
+    ap.add_argument("--optimize", type=int, default=None)
+    ap.add_argument("--max-start-nodes", type=int, default=None)
+    ap.add_argument("--levels", type=int, default=None, help="fit.DEFAULT_LEVELS")
+    ap.add_argument("--qt-tol", type=float, default=None, help="fit.DEFAULT_QUADTREE_TOL")
+    ap.add_argument("--cap", type=int, default=None)
+    ap.add_argument("--max-corners", type=int, default=None)
+    ap.add_argument("--schedule", default=None)
+    ap.add_argument("--sweeps", type=int, default=None)
+    ap.add_argument("--step", type=float, default=None)
+    ap.add_argument("--budget", type=float, default=None)
+    ap.add_argument("--min-work", type=float, default=None, help="optimize._MIN_WORK")
+    ap.add_argument("--small-pixels", type=int, default=None, help="optimize._SMALL_PIXELS")
+    ap.add_argument("--mults", default=None, help="curve thresholds as multiples of the preset's")
+    ap.add_argument("--no-schedule", action="store_true",
+                    help="the preset's rounds as given, not optimize.schedule's")
     a = ap.parse_args()
+    global SCHEDULE
+    SCHEDULE = not a.no_schedule
+    OVERRIDES.update({k: v for k, v in (("cell", a.cell), ("optimize", a.optimize),
+                                        ("max_start_nodes", a.max_start_nodes)) if v is not None})
+    SIMPLIFY.update({k: v for k, v in (("cap", a.cap), ("max_corners", a.max_corners),
+                                       ("schedule", a.schedule)) if v is not None})
+    OPTIMIZE.update({k: v for k, v in (("sweeps", a.sweeps), ("step", a.step),
+                                       ("budget", a.budget)) if v is not None})
+    import gradmesh.fit as _fit
+    import gradmesh.optimize as _opt
+    if a.levels is not None:
+        _fit.DEFAULT_LEVELS = a.levels
+    if a.qt_tol is not None:
+        _fit.DEFAULT_QUADTREE_TOL = a.qt_tol
+    if a.min_work is not None:
+        _opt._MIN_WORK = a.min_work
+    if a.small_pixels is not None:
+        _opt._SMALL_PIXELS = a.small_pixels
+    if a.mults:
+        MULTS[:] = [float(x) for x in a.mults.split(",")]
+    print("overrides:", OVERRIDES, SIMPLIFY, OPTIMIZE, "levels", _fit.DEFAULT_LEVELS,
+          "qt_tol", _fit.DEFAULT_QUADTREE_TOL, "min_work", _opt._MIN_WORK, "mults", MULTS)
     OVERRIDES.update({k: v for k, v in (("start", a.start), ("metric", a.metric),
                                         ("threshold", a.threshold)) if v is not None})
     starts = [float(x) for x in a.starts.split(",")]
@@ -147,11 +199,11 @@ def main():
     print(f"\npreset {a.preset!r} against the old balanced preset (its curve: thresholds "
           "x1/2..x12 around the preset's, each optimised)")
     print(f"{'sample':>10s} {'old n':>6s} {'old dB':>7s} {'old s':>6s} | {'cell':>5s} {'nodes':>6s} "
-          f"{'dB':>6s} {'s':>6s} | {'curve at old n':>14s} {'gain':>6s}")
+          f"{'dB':>6s} {'s':>6s} | {'curve at old n':>14s} {'gain':>6s} {'start n':>7s} {'curve s':>7s}")
     for r in presets:
-        print("{:>10s} {:6d} {:7.2f} {:6.1f} | {:5.2f} {:6d} {:6.2f} {:6.1f} | {:>14s} {:>6s}".format(
+        print("{:>10s} {:6d} {:7.2f} {:6.1f} | {:5.2f} {:6d} {:6.2f} {:6.1f} | {:>14s} {:>6s} {:7d} {:7.1f}".format(
             *r[:8], "n/a" if r[8] is None else f"{r[8]:.2f}",
-            "n/a" if r[8] is None else f"{r[8] - r[2]:+.2f}"))
+            "n/a" if r[8] is None else f"{r[8] - r[2]:+.2f}", r[9], r[10]))
     if a.no_table:
         return
     print("\nPSNR at the old balanced preset's node count (gain over it)")

@@ -61,8 +61,8 @@ from ._threads import balanced_order
 from .fit import DEFAULT_REG, DEFAULT_SMOOTH_SIGMA, _cmv_mesh_image, fit_mesh
 from .mesh import GradientMesh
 
-__all__ = ["optimize_positions", "Round", "DEFAULT_ROUNDS", "DEFAULT_SWEEPS", "DEFAULT_STEP",
-           "DEFAULT_BUDGET"]
+__all__ = ["optimize_positions", "schedule", "SMALL_IMAGE", "Round", "DEFAULT_ROUNDS",
+           "DEFAULT_SWEEPS", "DEFAULT_STEP", "DEFAULT_BUDGET"]
 
 DEFAULT_ROUNDS = 4
 DEFAULT_SWEEPS = 4
@@ -82,6 +82,10 @@ DEFAULT_BUDGET = 0.25
 # nodes in 2 sweeps, 2^21 matches it in less time, 2^22 gains 0.15-0.3 dB
 # more in 1.5x the time.
 _MIN_WORK = float(2 ** 21)
+# ... and twice that on images of at most _SMALL_PIXELS pixels (362 x 362),
+# falling as 1 / pixels to _MIN_WORK at twice as many (512 x 512 and larger:
+# unchanged).  On the 256^2 samples 2^22 moves about every node.
+_SMALL_PIXELS = 2 ** 17
 # The cheap score of a trial (see _Optimizer.sweep) covers the pixels within
 # _WINDOW * sqrt(smallest incident face area) + _MARGIN of the node (less
 # loses quality: 0.25 and 2 px cost 0.1-0.3 dB on the samples).
@@ -93,6 +97,30 @@ _MARGIN = 3.0
 # round's sweeps.  On a smooth 4000x3000 photograph two rounds had bought
 # 0.007 RMS for 98 s.
 _MIN_GAIN = 0.005
+# Images of at most SMALL_IMAGE pixels (362 x 362) get a finer schedule from
+# ``schedule``: a refit after every sweep.  There a refit costs little next
+# to a sweep (the sweep's work has the floor above, a refit scales with the
+# pixels).  With the doubled floor, on the samples at the balanced preset:
+# +0.46 to +1.52 dB at its threshold, +0.5 to +0.8 dB at the old balanced
+# preset's node count (benchmarks/bench_presets.py), for 0.3 to 2.7 s more.
+SMALL_IMAGE = 2 ** 17
+
+
+def _min_work(pixels: int) -> float:
+    """The floor of a trial sweep's work on an image of ``pixels`` pixels."""
+    return _MIN_WORK * min(2.0, max(1.0, 2.0 * _SMALL_PIXELS / max(pixels, 1)))
+
+
+def schedule(height: int, width: int, rounds: int) -> tuple[int, int]:
+    """``(rounds, sweeps)`` for :func:`optimize_positions` asked for ``rounds``
+    rounds on a ``height x width`` image: as given with the default sweeps,
+    or, for an image of at most :data:`SMALL_IMAGE` pixels, ``rounds *
+    DEFAULT_SWEEPS`` rounds of one sweep (the same sweeps, each refitted)."""
+    if height * width <= SMALL_IMAGE:
+        return rounds * DEFAULT_SWEEPS, 1
+    return rounds, DEFAULT_SWEEPS
+
+
 # Nodes whose step has shrunk below this (pixels) stop moving.
 MIN_STEP = 1.0 / 32
 # Least distance (pixels) a moved edge keeps from the other edges of its face.
@@ -177,7 +205,7 @@ class _Optimizer:
         """Mark the nodes a round moves: best error per unit of work, within ``budget``.
 
         ``budget`` is the scoring work of one trial sweep in units of one
-        render of the image (but at least ``_MIN_WORK`` pixel corners, which
+        render of the image (but at least ``_min_work`` pixel corners, which
         lets every node of a small image move); nodes are taken by
         decreasing star error per unit of star work (ties by index) while
         the total fits.
@@ -186,7 +214,7 @@ class _Optimizer:
         star_err = np.add.reduceat(face_err[self.node_face], self.node_ptr[:-1])[cand]
         ratio = star_err / np.maximum(self.node_work[cand], 1e-300)
         order = cand[np.lexsort((cand, -ratio))]
-        limit = max(budget * self.render_work, _MIN_WORK)
+        limit = max(budget * self.render_work, _min_work(self.height * self.width))
         fits = np.cumsum(self.node_work[order]) <= limit
         self.active = np.zeros(len(self.movable), bool)
         self.active[order[fits]] = True
@@ -345,7 +373,8 @@ def optimize_positions(mesh: GradientMesh, image, rounds: int = DEFAULT_ROUNDS, 
         edges of its face.
     budget : float, optional
         Work (> 0) of one trial sweep, in renders of the image (at least
-        that of rendering a 724 x 724 quad mesh): each round moves the
+        that of rendering a 724 x 724 quad mesh, twice that on images of at
+        most 362 x 362 pixels, see ``_min_work``): each round moves the
         nodes with the most star error per unit of scoring work that fit in
         it.  ``inf`` moves every node.
     reg, smooth_sigma : float, optional

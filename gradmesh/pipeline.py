@@ -424,14 +424,15 @@ def vectorize_image(path: str | os.PathLike, options: VectorizeOptions, *,
         mesh = simplify_refit(mesh, image, options.threshold * scale, options.refit,
                               progress=progress, metric=options.metric)[0].mesh
     if options.optimize:
-        from .optimize import optimize_positions
+        from .optimize import optimize_positions, schedule
 
         t = time.perf_counter()
-        mesh = optimize_positions(mesh, image.pixels, rounds=options.optimize,
+        rounds, sweeps = schedule(h, w, options.optimize)
+        mesh = optimize_positions(mesh, image.pixels, rounds=rounds, sweeps=sweeps,
                                   callback=done.append, progress=progress)
         change = (f"RMS error {done[0].before:.3f} -> {done[-1].error:.3f}" if done
                   else "no move lowered the error")
-        log(f"optimised node positions: {len(done)} of {options.optimize} rounds kept, "
+        log(f"optimised node positions: {len(done)} of {rounds} rounds kept, "
             f"{sum(r.moves for r in done)} moves, {change} ({time.perf_counter() - t:.2f} s)")
     # The optimiser's last round knows the final error (face by face, the
     # render's to 1e-9); render only for the output image or without it.
