@@ -63,13 +63,15 @@ TOOL_LIMIT = 50_000
 
 def default_mesh(pixels, channels):
     """What ``vectorize`` writes at the preset: start budget, simplification, optimisation."""
-    from gradmesh.optimize import optimize_positions
+    from gradmesh.optimize import optimize_positions, schedule
 
     options = VectorizeOptions(**PRESETS[PRESET])
     mesh = start_mesh(pixels, options, channels=channels)[0]
     mesh = simplify(mesh, pixels, options.threshold, metric=options.metric)[0].mesh
-    return (optimize_positions(mesh, pixels, rounds=options.optimize) if options.optimize
-            else mesh)
+    if not options.optimize:
+        return mesh
+    rounds, sweeps = schedule(*pixels.shape[:2], options.optimize)
+    return optimize_positions(mesh, pixels, rounds=rounds, sweeps=sweeps)
 
 
 def ours(mesh, scale):

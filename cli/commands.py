@@ -236,7 +236,7 @@ def simplify_sweep(args) -> None:
     from gradmesh.mesh import load_mesh
     from gradmesh._memory import check, fit_bytes
     from gradmesh.metrics import psnr
-    from gradmesh.optimize import optimize_positions
+    from gradmesh.optimize import optimize_positions, schedule
     from gradmesh.pipeline import default_bits, describe, simplify_refit, value_scale
     from gradmesh.plots import plot_rate_distortion
     from gradmesh.raster import render
@@ -276,7 +276,9 @@ def simplify_sweep(args) -> None:
             row = {"psnr_unoptimized": round(psnr(img, image.pixels, peak=scale), 4),
                    "ssim_unoptimized": _ssim(img, image.pixels, scale)}
             unoptimized.append((s.mesh.n_scalars, row["psnr_unoptimized"]))
-            s.mesh = optimize_positions(s.mesh, image.pixels, rounds=args.optimize, progress=True)
+            rounds, sweeps = schedule(*image.pixels.shape[:2], args.optimize)
+            s.mesh = optimize_positions(s.mesh, image.pixels, rounds=rounds, sweeps=sweeps,
+                                        progress=True)
             s.seconds += time.perf_counter() - t
             img = render(s.mesh)
         compact = gmz.encode(s.mesh, exact=args.exact)

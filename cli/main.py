@@ -145,7 +145,8 @@ def add_vectorize_options(p) -> None:
     p.add_argument("--no-refit", action="store_true", help="keep fitted node data after simplifying")
     p.add_argument("--exact", action="store_true", help=".gmz output: keep float64 values losslessly")
     p.add_argument("--optimize", type=number(int, 0, 1000), default=None, metavar="N",
-                   help="then N rounds of node position optimisation, 0..1000 (preset default)")
+                   help="then N rounds of node position optimisation, 0..1000 (preset default;"
+                        " images up to 2^17 pixels: 4N rounds of one sweep)")
 
 
 def build_parser() -> Parser:
@@ -222,7 +223,8 @@ def build_parser() -> Parser:
                    help="format of DIR/mesh_tT.* (default json)")
     s.add_argument("--exact", action="store_true", help="gmz: keep float64 values losslessly")
     s.add_argument("--optimize", type=number(int, 0, 1000), default=0, metavar="N",
-                   help="N rounds of node position optimisation per result, 0..1000 (default 0)")
+                   help="N rounds of node position optimisation per result, 0..1000 (default 0;"
+                        " images up to 2^17 pixels: 4N rounds of one sweep)")
     s.add_argument("--max-memory", type=memory_size, default=None, metavar="SIZE",
                    help="refuse up front a sweep estimated to need more memory, e.g. 2G "
                         "(default: the machine's available memory)")

@@ -5,8 +5,9 @@ calls a function from another module (the rasterizer calls the CMV kernel,
 the fitter and simplifier call both) keeps running the old compiled callee
 after that module changes.  So the package stamps a hash of the sources that
 compiled code can depend on (every module that uses numba, and every package
-module those import, transitively) into each ``__pycache__`` and drops the
-cached kernels there when it differs.  Edits elsewhere (the CLI, the
+module those import, transitively) into each cache directory (``__pycache__``,
+or numba's directory for it under ``NUMBA_CACHE_DIR``) and drops the cached
+kernels there when it differs.  Edits elsewhere (the CLI, the
 pipeline, validation) keep the cache: recompiling costs minutes here.
 """
 
@@ -72,6 +73,18 @@ def _kernel_texts(package_dir: str) -> dict[str, str]:
     return seen
 
 
+def cache_dir(source_dir: str) -> str:
+    """Where numba caches the kernels of the modules in ``source_dir``: its
+    ``__pycache__``, or its subdirectory of ``NUMBA_CACHE_DIR`` if that is set."""
+    user = os.environ.get("NUMBA_CACHE_DIR")
+    if user:
+        from numba.core.caching import UserProvidedCacheLocator
+
+        sub = UserProvidedCacheLocator.get_suitable_cache_subpath(os.path.join(source_dir, "m.py"))
+        return os.path.join(user, sub)
+    return os.path.join(source_dir, "__pycache__")
+
+
 def kernel_sources(package_dir: str) -> list[str]:
     """The sources compiled kernels can depend on, sorted (see :func:`refresh`)."""
     return sorted(_kernel_texts(package_dir))
@@ -86,7 +99,7 @@ def refresh(package_dir: str) -> None:
     for path in sources:
         h.update(os.path.relpath(path, package_dir).encode() + b"\0" + texts[path].encode())
     digest = h.hexdigest()
-    for cache in {os.path.join(os.path.dirname(p), "__pycache__") for p in sources}:
+    for cache in {cache_dir(os.path.dirname(p)) for p in sources}:
         stamp = os.path.join(cache, STAMP)
         try:
             with open(stamp) as f:
@@ -111,7 +124,7 @@ def cold(package_dir: str, modules) -> bool:
     cache yet, so its first use will compile for a while."""
     for mod in modules:
         head, name = os.path.split(mod)
-        cache = os.path.join(package_dir, head, "__pycache__")
+        cache = cache_dir(os.path.join(package_dir, head))
         if not glob.glob(os.path.join(cache, f"{name}.*.nbi")):
             return True
     return False

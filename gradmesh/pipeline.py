@@ -72,7 +72,9 @@ class VectorizeOptions:
         For ``gmz``: keep float64 values losslessly.
     optimize : int
         Rounds of node position optimisation after simplifying (0 = none;
-        see :func:`gradmesh.optimize.optimize_positions`).
+        see :func:`gradmesh.optimize.optimize_positions`); on images of at
+        most 2^17 pixels, four times as many rounds of one sweep each (see
+        :func:`gradmesh.optimize.schedule`).
     max_start_nodes : int or None
         With ``grid`` unset: at most this many start nodes.  A regular start
         grows ``cell`` (see :func:`gradmesh.fit.cell_for_nodes`), a quadtree

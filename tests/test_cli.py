@@ -3,6 +3,7 @@
 import csv
 import json
 import os
+import re
 import subprocess
 import sys
 
@@ -532,7 +533,9 @@ def test_vectorize_with_optimisation_prints_the_psnr_of_the_written_mesh(tmp_pat
     code, stdout, err = run(["vectorize", edge_image, "-o", str(out), "--cell", "6",
                              "--threshold", "2", "--optimize", "2"], capsys)
     assert code == 0, err
-    assert "rounds kept" in stdout and "0 of 2 rounds" not in stdout
+    # A small image: 2 rounds of 4 sweeps become 8 rounds of one (optimize.schedule).
+    kept = re.search(r"(\d+) of 8 rounds kept", stdout)
+    assert kept and int(kept.group(1)) > 0
     mesh = GradientMesh.from_json(str(out))
     pixels = read_image(edge_image).pixels
     assert f"PSNR {psnr_here(render(mesh), pixels):.2f} dB" in stdout

@@ -74,3 +74,26 @@ def test_importing_gradmesh_makes_idle_openmp_threads_sleep():
 
 def test_a_wait_policy_the_user_set_is_kept():
     assert _wait_policy({**os.environ, "OMP_WAIT_POLICY": "ACTIVE"}) == "ACTIVE"
+
+
+def test_a_user_cache_directory_is_refreshed_and_checked_instead(tmp_path, monkeypatch):
+    # NUMBA_CACHE_DIR moves numba's cache out of __pycache__: stale kernels
+    # there must be dropped, and ``cold`` must look there.
+    from numba.core.caching import UserProvidedCacheLocator
+
+    root = _package(tmp_path)
+    user = tmp_path / "user-cache"
+    monkeypatch.setenv("NUMBA_CACHE_DIR", str(user))
+    where = user / UserProvidedCacheLocator.get_suitable_cache_subpath(str(root / "_kernels.py"))
+    assert _numba_cache.cache_dir(str(root)) == str(where)
+    _numba_cache.refresh(str(root))
+    assert _numba_cache.cold(str(root), ["_kernels"])
+    cache = where / "_kernels.f-5.py311.nbi"
+    _write(str(cache), "compiled")
+    assert not _numba_cache.cold(str(root), ["_kernels"])
+    _numba_cache.refresh(str(root))
+    assert cache.exists()
+    _write(str(root / "_shared.py"), "K = 3\n")
+    _numba_cache.refresh(str(root))
+    assert not cache.exists()
+    assert not (root / "__pycache__").exists()

@@ -337,3 +337,22 @@ def test_colouring_separates_nodes_of_a_face():
     for f in mesh.faces:
         c = color[f][color[f] >= 0]
         assert len(set(c.tolist())) == len(c)
+
+
+def test_schedule_refits_after_every_sweep_on_small_images_only():
+    from gradmesh.optimize import DEFAULT_SWEEPS, SMALL_IMAGE, schedule
+
+    assert schedule(256, 256, 2) == (2 * DEFAULT_SWEEPS, 1)
+    assert schedule(1, SMALL_IMAGE, 3) == (3 * DEFAULT_SWEEPS, 1)
+    assert schedule(1, SMALL_IMAGE + 1, 3) == (3, DEFAULT_SWEEPS)
+    assert schedule(1024, 1024, 2) == (2, DEFAULT_SWEEPS)
+
+
+def test_small_images_get_a_doubled_work_floor_that_falls_back_to_the_default():
+    from gradmesh import optimize as O
+
+    small = O._SMALL_PIXELS
+    assert O._min_work(1) == O._min_work(small) == 2 * O._MIN_WORK
+    assert O._min_work(2 * small) == O._min_work(1024 * 1024) == O._MIN_WORK
+    floors = [O._min_work(p) for p in range(small, 2 * small + 1, 997)]
+    assert all(a >= b for a, b in zip(floors, floors[1:]))
