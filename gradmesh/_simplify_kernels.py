@@ -358,7 +358,7 @@ def merged_loop(topo, scr, v, out):
 def removal(topo, const, scr, v, out):
     """The merged face of removing node v into ``out``: its length, or -1."""
     alive, nface, nfc, fstart, flen, fpool, meta = topo
-    pos, sides, corner, max_corners = const[0], const[1], const[2], const[3]
+    sides, max_corners = const[1], const[3]
     if nfc[v] < 2:
         return -1
     n = merged_loop(topo, scr, v, out)

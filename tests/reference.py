@@ -215,7 +215,6 @@ def _edge_integrand(p0, p1, v, outward_sign, local, sqrt):
     w0 = p0 - v
     sigma0, c = w0 @ tan, w0 @ m               # u(s) = (sigma0 + s) tan + c m
     local = np.asarray(local)
-    k = local.shape[1]
 
     def integrand(sigma):
         # |u|^2 = sigma^2 + c^2 without cancellation next to the foot.

@@ -1,7 +1,6 @@
 """Command line: what it prints, what it writes, and how it fails."""
 
 import csv
-import json
 import os
 import re
 import subprocess
