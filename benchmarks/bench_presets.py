@@ -3,6 +3,11 @@
 Usage: python benchmarks/bench_presets.py [--starts 8,4,3] [--thresholds 2,4,8,12,16,24,32]
                                           [--preset balanced] [--no-table]
                                           [--start grid|quadtree] [--metric rms|area] [--threshold T]
+                                          [--cell S] [--optimize N] [--max-start-nodes N]
+                                          [--levels L] [--qt-tol T] [--cap C] [--max-corners M]
+                                          [--schedule S] [--sweeps K] [--step F] [--budget B]
+                                          [--min-work W] [--small-pixels P] [--mults 0.5,1,..]
+                                          [--no-schedule]
 
 For every bundled photograph and every start cell, one sweep over the
 thresholds (refit per threshold); prints nodes, PSNR, SSIM and the time of
@@ -134,7 +139,7 @@ def main():
     ap.add_argument("--step", type=float, default=None)
     ap.add_argument("--budget", type=float, default=None)
     ap.add_argument("--min-work", type=float, default=None, help="optimize._MIN_WORK")
-    ap.add_argument("--small-pixels", type=int, default=None, help="optimize._SMALL_PIXELS")
+    ap.add_argument("--small-pixels", type=int, default=None, help="optimize.SMALL_IMAGE")
     ap.add_argument("--mults", default=None, help="curve thresholds as multiples of the preset's")
     ap.add_argument("--no-schedule", action="store_true",
                     help="the preset's rounds as given, not optimize.schedule's")
@@ -156,7 +161,7 @@ def main():
     if a.min_work is not None:
         _opt._MIN_WORK = a.min_work
     if a.small_pixels is not None:
-        _opt._SMALL_PIXELS = a.small_pixels
+        _opt.SMALL_IMAGE = a.small_pixels
     if a.mults:
         MULTS[:] = [float(x) for x in a.mults.split(",")]
     print("overrides:", OVERRIDES, SIMPLIFY, OPTIMIZE, "levels", _fit.DEFAULT_LEVELS,

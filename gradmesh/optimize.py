@@ -82,10 +82,9 @@ DEFAULT_BUDGET = 0.25
 # nodes in 2 sweeps, 2^21 matches it in less time, 2^22 gains 0.15-0.3 dB
 # more in 1.5x the time.
 _MIN_WORK = float(2 ** 21)
-# ... and twice that on images of at most _SMALL_PIXELS pixels (362 x 362),
+# ... and twice that on images of at most SMALL_IMAGE pixels (below),
 # falling as 1 / pixels to _MIN_WORK at twice as many (512 x 512 and larger:
 # unchanged).  On the 256^2 samples 2^22 moves about every node.
-_SMALL_PIXELS = 2 ** 17
 # The cheap score of a trial (see _Optimizer.sweep) covers the pixels within
 # _WINDOW * sqrt(smallest incident face area) + _MARGIN of the node (less
 # loses quality: 0.25 and 2 px cost 0.1-0.3 dB on the samples).
@@ -108,7 +107,7 @@ SMALL_IMAGE = 2 ** 17
 
 def _min_work(pixels: int) -> float:
     """The floor of a trial sweep's work on an image of ``pixels`` pixels."""
-    return _MIN_WORK * min(2.0, max(1.0, 2.0 * _SMALL_PIXELS / max(pixels, 1)))
+    return _MIN_WORK * min(2.0, max(1.0, 2.0 * SMALL_IMAGE / max(pixels, 1)))
 
 
 def schedule(height: int, width: int, rounds: int) -> tuple[int, int]:

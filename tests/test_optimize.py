@@ -351,7 +351,7 @@ def test_schedule_refits_after_every_sweep_on_small_images_only():
 def test_small_images_get_a_doubled_work_floor_that_falls_back_to_the_default():
     from gradmesh import optimize as O
 
-    small = O._SMALL_PIXELS
+    small = O.SMALL_IMAGE
     assert O._min_work(1) == O._min_work(small) == 2 * O._MIN_WORK
     assert O._min_work(2 * small) == O._min_work(1024 * 1024) == O._MIN_WORK
     floors = [O._min_work(p) for p in range(small, 2 * small + 1, 997)]
