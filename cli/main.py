@@ -7,6 +7,11 @@ import sys
 import time
 
 import gradmesh
+from gradmesh.pipeline import START_KINDS
+
+# The simplifier's costs (gradmesh.simplify.METRICS; kept here so that
+# parsing the command line does not import numba).
+METRICS = ("rms", "area", "max", "p95")
 
 # A non-convex polygon for the coordinates demo, in the spirit of Figure 3 of
 # the CMV paper.
@@ -125,11 +130,11 @@ def add_vectorize_options(p) -> None:
                            "the quadtree's finest")
     size.add_argument("--grid", type=grid_spec, default=None, metavar="ROWSxCOLS",
                       help="regular grid of ROWS x COLS cells")
-    p.add_argument("--metric", choices=("rms", "area", "max", "p95"), default=None,
+    p.add_argument("--metric", choices=METRICS, default=None,
                    help="simplifier cost of a merged face: its RMS error, the RMS weighted by "
                         "the square root of its share of the image (area), the maximum or "
                         "the 95th percentile (preset default)")
-    p.add_argument("--start", choices=("grid", "quadtree"), default=None,
+    p.add_argument("--start", choices=START_KINDS, default=None,
                    help="start mesh: the regular grid at --cell, or a quadtree with cells that "
                         "small only where a cubic misses the image by more than the threshold "
                         "(at most 8) (default: the preset's; grid with --cell or --grid)")
@@ -205,8 +210,9 @@ def build_parser() -> Parser:
     s.add_argument("--thresholds", type=threshold_list, required=True, metavar="T1,T2,...",
                    help="strictly increasing costs, e.g. 1,2,4,8")
     s.add_argument("--out-dir", required=True, help="output directory (created if missing)")
-    s.add_argument("--metric", choices=("rms", "area", "max", "p95"), default="rms",
-                   help="cost of a face: RMS (default), max or 95th percentile error, in 1/255 "
+    s.add_argument("--metric", choices=METRICS, default="rms",
+                   help="cost of a face: RMS (default), the RMS weighted by the square root of "
+                        "its share of the image (area), max or 95th percentile error, in 1/255 "
                         "of the image's range")
     s.add_argument("--schedule", choices=("interleaved", "sequential"), default="interleaved",
                    help="one queue for removal and straightening (default) or removal first")

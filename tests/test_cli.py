@@ -434,6 +434,24 @@ def test_simplify_help_states_the_library_defaults(capsys):
     assert f"3..1000 (default {DEFAULT_MAX_CORNERS})" in help_text
 
 
+def test_metric_and_start_choices_are_the_library_tables():
+    # The CLI lists the metrics itself (parsing must not import numba); the
+    # parser's choices must stay the simplifier's.
+    from cli.main import build_parser
+    from gradmesh.pipeline import START_KINDS
+    from gradmesh.simplify import METRICS
+
+    choices = {}
+    parser = build_parser()
+    for name in ("vectorize", "batch", "simplify"):
+        sub = parser._subparsers._group_actions[0].choices[name]
+        for action in sub._actions:
+            if action.dest in ("metric", "start"):
+                choices[(name, action.dest)] = tuple(action.choices)
+    assert {choices[(n, "metric")] for n in ("vectorize", "batch", "simplify")} == {tuple(METRICS)}
+    assert {choices[(n, "start")] for n in ("vectorize", "batch")} == {tuple(START_KINDS)}
+
+
 def test_simplify_max_corners_caps_every_face(tmp_path, capsys, fitted_mesh, photo_image):
     out = tmp_path / "s"
     code, _, _ = run(["simplify", fitted_mesh, "--image", photo_image, "--thresholds", "10",
