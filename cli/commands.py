@@ -191,23 +191,28 @@ def rasterize(args) -> None:
 
 
 def export(args) -> None:
-    from gradmesh.export import DEFAULT_TOLERANCE
+    from gradmesh.export import DEFAULT_TOLERANCE, WRITERS
     from gradmesh.export import export as write_vector
+    from gradmesh.export.pdf import color_mesh
     from gradmesh.mesh import load_mesh
 
-    _check_output(args.output, (".pdf", ".svg"), "export output")
+    _check_output(args.output, tuple(WRITERS), "export output")
     t0 = time.perf_counter()
     mesh = load_mesh(args.mesh)
-    if mesh.n_channels not in (1, 3):
-        from .main import UsageError
-
-        raise UsageError(f"{args.mesh}: export needs a gray or RGB mesh, this one has channels "
-                         f"{', '.join(mesh.channels)}")
+    try:
+        colour = color_mesh(mesh)
+    except ValueError as exc:
+        raise _usage(f"{args.mesh}: {exc}") from None
+    print(f"{args.mesh}: {mesh.n_nodes} nodes, {mesh.n_faces} faces, {mesh.width}x{mesh.height}"
+          + ("" if colour is mesh else f"; alpha channel {mesh.channels[-1]} not exported"))
     tolerance = DEFAULT_TOLERANCE if args.tolerance is None else args.tolerance
-    stats = write_vector(mesh, args.output, tolerance=tolerance, dpi=args.dpi)
-    print(f"{args.mesh}: {mesh.n_nodes} nodes, {mesh.n_faces} faces, {mesh.width}x{mesh.height}")
-    print(f"{stats['triangles']} triangles within {tolerance:g}/255 of the mesh "
-          f"({stats['triangles'] / mesh.n_faces:.1f} per face)")
+    ext = os.path.splitext(args.output)[1].lower()
+    options = {"dpi": args.dpi} if ext == ".pdf" else {}
+    _compile_note("export/_kernels", "_raster_kernels", "coords/_cmv_kernels")
+    stats = write_vector(colour, args.output, tolerance=tolerance, **options)
+    parts = ", ".join(f"{stats[key]} {key}" for key in ("tiles", "vertices", "patches")
+                      if key in stats)
+    print(f"{parts}, largest colour error {stats['error']:.2f}/255 (tolerance {tolerance:g})")
     print(f"wrote {args.output} ({stats['bytes']} bytes, {stats['bytes'] / mesh.n_faces:.0f} "
           f"bytes/face), time {time.perf_counter() - t0:.2f} s")
 

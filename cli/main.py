@@ -269,11 +269,13 @@ def build_parser() -> Parser:
     r.set_defaults(func=commands.rasterize)
 
     e = sub.add_parser("export", help="write a mesh as vector PDF or SVG 2 (mesh gradients)")
-    e.add_argument("mesh", help="input mesh (.json or .gmz), gray or RGB")
+    e.add_argument("mesh", help="input mesh (.json or .gmz): gray, RGB or RGBA (alpha is dropped)")
     e.add_argument("-o", "--output", required=True,
-                   help="output .pdf (portable) or .svg (Inkscape; browsers do not draw it)")
-    e.add_argument("--tolerance", type=number(float, 0.01, 255.0), default=None,
-                   help="largest colour error of the shading, 8-bit units, 0.01..255 (default 2)")
+                   help="output by extension: .pdf (portable: MuPDF, poppler, pdf.js) or .svg "
+                        "(Inkscape; browsers do not draw mesh gradients)")
+    e.add_argument("--tolerance", type=number(float, 0.0, 255.0, lo_open=True), default=None,
+                   help="largest colour error of the shading against the mesh at half-pixel "
+                        "steps, 8-bit units, (0, 255] (default 4)")
     e.add_argument("--dpi", type=number(float, 1.0, 10000.0), default=72.0,
                    help="PDF page size: image pixels per inch, 1..10000 (default 72: 1 px = 1 pt)")
     e.set_defaults(func=commands.export)

@@ -482,17 +482,60 @@ def test_gmz_through_every_command(tmp_path, capsys, small_image):
     code, stdout, err = run(["export", str(out / "mesh_t2.gmz"), "-o", str(tmp_path / "m.pdf"),
                              "--tolerance", "2"], capsys)
     assert code == 0, err
-    assert "triangles" in stdout and "bytes/face" in stdout
+    assert "tiles" in stdout and "vertices" in stdout and "bytes/face" in stdout
     assert (tmp_path / "m.pdf").read_bytes().startswith(b"%PDF-")
 
 
-def test_export_rejects_alpha_mesh(tmp_path, capsys):
+@pytest.mark.parametrize("channels", [("C", "M", "Y", "K"), ("R", "G", "B", "A", "X"),
+                                      ("U", "V")])
+def test_export_rejects_other_channel_sets(tmp_path, capsys, channels):
+    m = GradientMesh.regular(10, 10, 2, 2, channels)
+    mp = tmp_path / "m.json"
+    m.to_json(str(mp))
+    for ext in ("pdf", "svg"):
+        code, _, err = run(["export", str(mp), "-o", str(tmp_path / f"o.{ext}")], capsys)
+        assert_one_line_error(code, err, "gray, RGB or RGBA")
+    assert sorted(os.listdir(tmp_path)) == ["m.json"]
+
+
+def test_export_drops_alpha_and_says_so(tmp_path, capsys):
     m = GradientMesh.regular(10, 10, 2, 2, ("R", "G", "B", "A"))
     mp = tmp_path / "m.json"
     m.to_json(str(mp))
-    code, _, err = run(["export", str(mp), "-o", str(tmp_path / "o.pdf")], capsys)
-    assert_one_line_error(code, err, "gray or RGB")
+    code, out, err = run(["export", str(mp), "-o", str(tmp_path / "o.pdf")], capsys)
+    assert code == 0, err
+    assert "alpha channel A not exported" in out
+
+
+@pytest.mark.parametrize("tolerance", ["0", "nan", "-1", "inf"])
+def test_export_rejects_bad_tolerance(tmp_path, capsys, tolerance):
+    mp = tmp_path / "m.json"
+    GradientMesh.regular(10, 10, 2, 2, ("R", "G", "B")).to_json(str(mp))
+    code, _, err = run(["export", str(mp), "-o", str(tmp_path / "o.svg"), "--tolerance",
+                        tolerance], capsys)
+    assert_one_line_error(code, err, "--tolerance")
     assert sorted(os.listdir(tmp_path)) == ["m.json"]
+
+
+def test_export_rejects_unwritable_output(tmp_path, capsys):
+    mp = tmp_path / "m.json"
+    GradientMesh.regular(10, 10, 2, 2, ("R", "G", "B")).to_json(str(mp))
+    (tmp_path / "sub.pdf").mkdir()
+    cases = [(tmp_path / "nodir" / "o.svg", "does not exist"),
+             (mp / "o.pdf", "does not exist"),
+             (tmp_path / "sub.pdf", "is a directory")]
+    if os.geteuid() != 0:   # root writes anywhere
+        locked = tmp_path / "sub.pdf"
+        locked.chmod(0o500)
+        cases.append((locked / "o.pdf", "not writable"))
+    try:
+        for target, pattern in cases:
+            code, _, err = run(["export", str(mp), "-o", str(target)], capsys)
+            assert_one_line_error(code, err, pattern)
+    finally:
+        (tmp_path / "sub.pdf").chmod(0o700)
+    assert sorted(os.listdir(tmp_path)) == ["m.json", "sub.pdf"]
+    assert os.listdir(tmp_path / "sub.pdf") == []
 
 
 def test_max_start_nodes_grows_the_cell_and_says_so(tmp_path, capsys, small_image):

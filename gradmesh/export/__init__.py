@@ -2,29 +2,34 @@
 
 Modules
 -------
-tessellate
-    Faces to linearly shaded triangles within a colour tolerance.
+lattice
+    The image cut into tiles of regular lattices within a colour tolerance.
 pdf
-    One-page PDF with a type 4 (Gouraud triangle) shading.
+    One-page PDF, one type 5 (lattice-form Gouraud) shading per tile.
 svg
-    SVG 2 ``<meshgradient>`` file.
+    SVG 2 file, one ``<meshgradient>`` of bilinear Coons patches per tile.
 """
 
+from .lattice import DEFAULT_TOLERANCE, Lattice, plan
 from .pdf import write_pdf
 from .svg import write_svg
-from .tessellate import DEFAULT_TOLERANCE, Tessellation, tessellate
 
-__all__ = ["write_pdf", "write_svg", "tessellate", "Tessellation", "export", "DEFAULT_TOLERANCE"]
+__all__ = ["write_pdf", "write_svg", "plan", "Lattice", "export", "WRITERS",
+           "DEFAULT_TOLERANCE"]
 
+# Writers by output extension; each takes (mesh, path, tolerance=..., **options).
 WRITERS = {".pdf": write_pdf, ".svg": write_svg}
 
 
-def export(mesh, path, tolerance: float = DEFAULT_TOLERANCE, dpi: float = 72.0) -> dict:
-    """Write ``mesh`` as PDF or SVG, chosen by ``path``'s extension (``dpi``: PDF only)."""
+def export(mesh, path, tolerance: float = DEFAULT_TOLERANCE, **options) -> dict:
+    """Write ``mesh`` in the format named by ``path``'s extension (see ``WRITERS``).
+
+    ``options`` go to the writer (``dpi``: PDF only).
+    """
     import os
 
     ext = os.path.splitext(os.fspath(path))[1].lower()
     if ext not in WRITERS:
-        raise ValueError(f"export file {os.fspath(path)!r} must end in .pdf or .svg")
-    extra = {"dpi": dpi} if ext == ".pdf" else {}
-    return WRITERS[ext](mesh, path, tolerance=tolerance, **extra)
+        raise ValueError(f"export file {os.fspath(path)!r} must end in "
+                         f"{' or '.join(sorted(WRITERS))}")
+    return WRITERS[ext](mesh, path, tolerance=tolerance, **options)

@@ -1,12 +1,14 @@
-"""Vector PDF export: the mesh as one free-form Gouraud-shaded triangle mesh.
+"""Vector PDF export: the mesh as type 5 (lattice-form Gouraud) shadings, one per tile.
 
-Each face is cut into triangles fine enough that their linear colour
-interpolation stays within the tolerance of the mesh's interpolant
-(:func:`gradmesh.export.tessellate.tessellate`), and they go into PDF shadings
-of type 4 (one per block of faces, written side by side by the threads)
-painted in order with ``sh``: every vertex has edge flag 0 (each triangle
-stands alone, which every viewer draws) and the colours are given directly
-(no ``/Function``).  The page is the image, 1 px = 1 pt at 72 dpi.
+:func:`gradmesh.export.lattice.plan` cuts the image into square tiles, each a
+regular lattice of the mesh's colours fine enough that its linear shading
+stays within the tolerance.  Each tile is one shading of type 5 painted with
+``sh``: vertices are shared by the lattice's triangles (one vertex per two
+triangles), coordinates are 8-bit codes mapped by the tile's ``/Decode`` onto
+its grid exactly (the grid's points are multiples of 1/``FINE`` pixel, so
+neighbouring tiles meet without gaps or overlaps), colours are 8-bit (below
+the tolerance's resolution; no ``/Function``).  The page is the image,
+1 px = 1 pt at 72 dpi.
 """
 
 from __future__ import annotations
@@ -18,55 +20,93 @@ import numpy as np
 
 from .._atomic import atomic_path
 from ..mesh import GradientMesh
-from ._kernels import pack_type4
-from .tessellate import DEFAULT_TOLERANCE, map_blocks
+from . import _kernels as K
+from .lattice import DEFAULT_TOLERANCE, Lattice, plan, tile_axis
 
-__all__ = ["COLOR_SPACES", "BITS_PER_COORDINATE", "BITS_PER_COMPONENT", "shading_streams",
-           "write_pdf"]
+__all__ = ["COLOR_SPACES", "BITS_PER_COORDINATE", "BITS_PER_COMPONENT", "color_mesh",
+           "paeth_rows", "pdf_lattice", "shading_records", "write_pdf"]
 
 COLOR_SPACES = {1: "/DeviceGray", 3: "/DeviceRGB"}
-# 24-bit coordinates resolve 2^-24 of the page (6e-5 px on 1024 px); equal
-# vertex positions give equal codes, so shared edges stay shared.
-BITS_PER_COORDINATE = 24
-BITS_PER_COMPONENT = 16
-# Pieces overlap by this much (mesh pixels) so that no viewer leaves a
-# pixel unpainted between them: 1/256 px, 40 times the rounding of the
-# 24-bit coordinates on a 1024 px page, and about 0.1 of an 8-bit level of
-# colour shift at the steepest slopes of a photograph's mesh.
-GROW = 1.0 / 256
-# zlib level 4: measured on the 1024x1024 mesh's streams, 0.3% larger than
-# level 6 at 40% of its time (level 3 and below: 7-9% larger).
-_FLATE_LEVEL = 4
+BITS_PER_COORDINATE = 16
+BITS_PER_COMPONENT = 8
+# Bytes a kept point's component and a tile add to the file, for the tile
+# planner (measured on the bundled samples: Paeth-filtered points deflate to
+# 0.15-0.35 bytes a component; a shading's dictionary, object header,
+# cross-reference entry and paint operator take about 190 bytes).
+_COMPONENT_BYTES, _TILE_BYTES = 0.3, 190.0
+# zlib level 6 (the default): the streams are small.
+_FLATE_LEVEL = 6
 
 
-def check_channels(mesh: GradientMesh) -> None:
-    """Vector export draws gray or RGB meshes only."""
-    if mesh.n_channels not in COLOR_SPACES:
-        raise ValueError(f"vector export needs a gray or RGB mesh, this one has channels "
-                         f"{', '.join(mesh.channels)} (alpha is not exported)")
+def color_mesh(mesh: GradientMesh) -> GradientMesh:
+    """The mesh's colour channels: gray or RGB as they are; gray+alpha and RGBA without alpha.
 
-
-def shading_streams(mesh: GradientMesh,
-                    tolerance: float = DEFAULT_TOLERANCE) -> tuple[list[bytes], int]:
-    """The deflated vertex data of the type 4 shadings and their triangle count.
-
-    One stream per block of :func:`~gradmesh.export.tessellate.map_blocks`
-    (packed and deflated in its thread), painted in order.  Per vertex,
-    big-endian: flag (8 bits, always 0), x and y (24 bits each,
-    ``[0, 2^24 - 1]`` decoded to ``[0, W]`` and ``[0, H]`` in mesh pixels),
-    then each colour component (16 bits, decoded to [0, 1]).
+    Raises ValueError for any other channel set (vector export writes gray
+    or RGB colour; alpha is not exported).
     """
-    check_channels(mesh)
-    rec = 1 + 2 * BITS_PER_COORDINATE // 8 + mesh.n_channels * BITS_PER_COMPONENT // 8
-    w, h = float(mesh.width), float(mesh.height)
+    ch = tuple(c.upper() for c in mesh.channels)
+    if len(ch) in COLOR_SPACES:
+        return mesh
+    if len(ch) - 1 in COLOR_SPACES and ch[-1] == "A":
+        out = mesh.copy()
+        k = len(ch) - 1
+        out.channels = mesh.channels[:k]
+        out.colors = np.ascontiguousarray(mesh.colors[:, :k])
+        out.gradients = np.ascontiguousarray(mesh.gradients[:, :k])
+        return out
+    raise ValueError(f"vector export needs a gray, RGB or RGBA mesh, this one has channels "
+                     f"{', '.join(mesh.channels)}")
 
-    def pack(face, xy, col):
-        out = np.empty(3 * rec * len(face), np.uint8)
-        pack_type4(xy, col, w, h, BITS_PER_COORDINATE, BITS_PER_COMPONENT, GROW, out)
-        return zlib.compress(out, _FLATE_LEVEL), len(face)
 
-    parts = map_blocks(mesh, tolerance, pack)
-    return [p[0] for p in parts], sum(p[1] for p in parts)
+def pdf_lattice(mesh: GradientMesh, tolerance: float = DEFAULT_TOLERANCE) -> Lattice:
+    """The tiles :func:`write_pdf` writes (linear triangles, PDF type 5)."""
+    return plan(color_mesh(mesh), tolerance, K.TRIANGLES,
+                _COMPONENT_BYTES * (4 + mesh.n_channels), _TILE_BYTES)
+
+
+def paeth_rows(rec: np.ndarray) -> bytes:
+    """PNG Paeth filter (type 4) of ``rec (rows, columns, bytes per item)`` uint8, tagged rows.
+
+    The lattice's neighbours differ by a constant step in position and
+    little in colour, so the filtered bytes are mostly repeats that deflate
+    3-4 times smaller (``/DecodeParms`` with ``/Predictor`` >= 10 undoes it).
+    """
+    a = rec.astype(np.int16)
+    left, up, upleft = np.zeros_like(a), np.zeros_like(a), np.zeros_like(a)
+    left[:, 1:], up[1:], upleft[1:, 1:] = a[:, :-1], a[:-1], a[:-1, :-1]
+    p = left + up - upleft
+    pa, pb, pc = np.abs(p - left), np.abs(p - up), np.abs(p - upleft)
+    pred = np.where((pa <= pb) & (pa <= pc), left, np.where(pb <= pc, up, upleft))
+    rows = ((a - pred) & 0xFF).astype(np.uint8).reshape(len(a), -1)
+    return np.hstack([np.full((len(a), 1), 4, np.uint8), rows]).tobytes()
+
+
+def shading_records(lat: Lattice, tile: np.ndarray) -> tuple[np.ndarray, list[float]]:
+    """One tile's vertices ``(rows, columns, 4 + k)`` uint8 and its ``/Decode`` coordinates.
+
+    Per vertex, row by row: x and y (16 bits each, big-endian: the grid index
+    from the tile's first, so ``/Decode`` maps them exactly), then each
+    colour component (8 bits).  Inside the image the lattice reaches one grid
+    step into the tiles to its right and below, which are painted after it
+    and cover that strip: pdf.js leaves the last pixel column of each shading
+    unpainted, and the overlap fills it.
+    """
+    r0, r1, c0, c1, step = (int(v) for v in tile)
+    nr, nc = lat.colors.shape[0] - 1, lat.colors.shape[1] - 1
+    rows, cols = tile_axis(r0, r1, step), tile_axis(c0, c1, step)
+    if r1 < nr:
+        rows = np.append(rows, r1 + 1)
+    if c1 < nc:
+        cols = np.append(cols, c1 + 1)
+    k = lat.colors.shape[2]
+    rec = np.empty((len(rows), len(cols), 4 + k), np.uint8)
+    for axis, idx in ((0, cols - c0), (2, rows - r0)):
+        shape = (1, -1) if axis == 0 else (-1, 1)
+        rec[..., axis] = (idx >> 8).reshape(shape)
+        rec[..., axis + 1] = (idx & 0xFF).reshape(shape)
+    rec[..., 4:] = lat.colors[np.ix_(rows, cols)]
+    f, top = lat.fine, 2 ** BITS_PER_COORDINATE - 1
+    return rec, [c0 / f, (c0 + top) / f, r0 / f, (r0 + top) / f]
 
 
 def write_pdf(mesh: GradientMesh, path: str | os.PathLike,
@@ -77,11 +117,11 @@ def write_pdf(mesh: GradientMesh, path: str | os.PathLike,
     Parameters
     ----------
     mesh : GradientMesh
-        Gray (1 channel) or RGB (3 channels).
+        Gray or RGB; with an alpha channel last, the alpha is not exported.
     path : str or os.PathLike
     tolerance : float, optional
-        Largest colour error of the triangles' shading, 8-bit units; see
-        :func:`~gradmesh.export.tessellate.tessellate`.
+        Largest colour error of the shading, 8-bit units; see
+        :func:`~gradmesh.export.lattice.plan`.
     dpi : float, optional
         Image pixels per inch: the page is ``W * 72 / dpi`` by ``H * 72 / dpi``
         points (default 72: 1 px = 1 pt).
@@ -89,29 +129,40 @@ def write_pdf(mesh: GradientMesh, path: str | os.PathLike,
     Returns
     -------
     dict
-        ``triangles`` and ``bytes`` (the file's size).
+        ``tiles``, ``vertices``, ``triangles`` (two per lattice cell),
+        ``error`` (8-bit units) and ``bytes`` (the file's size).
     """
     import pikepdf
     from pikepdf import Array, Dictionary, Name, Operator
 
     if not (np.isfinite(dpi) and dpi > 0):
         raise ValueError(f"dpi must be a positive number, got {dpi!r}")
-    packed, n_tris = shading_streams(mesh, tolerance)
-    k = mesh.n_channels
+    lat = pdf_lattice(mesh, tolerance)
+    k = lat.colors.shape[2]
     pdf = pikepdf.new()
-    shadings = Dictionary({f"/Sh{i}": pdf.make_stream(
-        z, Filter=Name.FlateDecode, ShadingType=4, ColorSpace=Name(COLOR_SPACES[k]),
-        BitsPerCoordinate=BITS_PER_COORDINATE, BitsPerComponent=BITS_PER_COMPONENT,
-        BitsPerFlag=8, Decode=Array([0, mesh.width, 0, mesh.height] + [0, 1] * k))
-        for i, z in enumerate(packed)})
+    shadings, n_vert, n_tri = {}, 0, 0
+    for i, tile in enumerate(lat.tiles):
+        rec, decode = shading_records(lat, tile)
+        n_rows, per_row = rec.shape[:2]
+        n_vert += n_rows * per_row
+        n_tri += 2 * (n_rows - 1) * (per_row - 1)
+        shadings[f"/S{i}"] = pdf.make_stream(
+            zlib.compress(paeth_rows(rec), _FLATE_LEVEL), Filter=Name.FlateDecode,
+            DecodeParms=Dictionary(Predictor=14, Colors=4 + k, BitsPerComponent=8,
+                                   Columns=per_row),
+            ShadingType=5, ColorSpace=Name(COLOR_SPACES[k]),
+            BitsPerCoordinate=BITS_PER_COORDINATE, BitsPerComponent=BITS_PER_COMPONENT,
+            VerticesPerRow=per_row, Decode=Array(decode + [0, 1] * k))
     s = 72.0 / float(dpi)
     page = pdf.add_blank_page(page_size=(mesh.width * s, mesh.height * s))
-    page.Resources = Dictionary(Shading=shadings)
+    page.Resources = Dictionary(Shading=Dictionary(shadings))
     # Mesh pixels (y down) to page points (y up).
     page.Contents = pdf.make_stream(pikepdf.unparse_content_stream(
         [([], Operator("q")), ([s, 0, 0, -s, 0, mesh.height * s], Operator("cm"))]
-        + [([Name(f"/Sh{i}")], Operator("sh")) for i in range(len(packed))]
+        + [([Name(f"/S{i}")], Operator("sh")) for i in range(len(lat.tiles))]
         + [([], Operator("Q"))]))
     with atomic_path(path) as tmp:
-        pdf.save(tmp, deterministic_id=True, compress_streams=True)
-    return {"triangles": n_tris, "bytes": os.path.getsize(path)}
+        pdf.save(tmp, deterministic_id=True, compress_streams=True,
+                 object_stream_mode=pikepdf.ObjectStreamMode.generate)
+    return {"tiles": len(lat.tiles), "vertices": n_vert, "triangles": n_tri,
+            "error": lat.error, "bytes": os.path.getsize(path)}

@@ -1,11 +1,15 @@
 """SVG 2 export: the mesh as mesh gradients, which Inkscape opens and edits.
 
-Each triangle of :func:`gradmesh.export.tessellate.tessellate` becomes a
-``<meshgradient>`` of one patch whose fourth side has zero length (a Coons
-patch with two equal corners shades its triangle linearly) and a ``<path>``
-filled with it.  Browsers do not draw mesh gradients (they were dropped
-from the SVG 2 candidate recommendation); for a file that every viewer
-draws, export PDF.
+:func:`gradmesh.export.lattice.plan` cuts the image into square tiles, each a
+regular lattice whose bilinear patches stay within the tolerance of the
+mesh's interpolant.  Each tile is one ``<meshgradient>``: a grid of Coons
+patches with straight sides (one per lattice cell) filling a ``<rect>`` of the
+tile.  The rectangles are drawn without anti-aliasing
+(``shape-rendering="crispEdges"``) so the background does not show through the
+seams between tiles.  Inkscape and other renderers built on cairo's mesh
+patterns draw the file; web browsers do not draw mesh gradients (they were
+dropped from the SVG 2 candidate recommendation): for a file that every
+viewer draws, export PDF.
 """
 
 from __future__ import annotations
@@ -16,83 +20,100 @@ import numpy as np
 
 from .._atomic import atomic_write
 from ..mesh import GradientMesh
-from .pdf import GROW, check_channels
-from .tessellate import DEFAULT_TOLERANCE, tessellate
+from . import _kernels as K
+from .lattice import DEFAULT_TOLERANCE, Lattice, plan, tile_axis
+from .pdf import color_mesh
 
-__all__ = ["write_svg"]
+__all__ = ["NOTE", "svg_lattice", "write_svg"]
 
-# How far (px) each mesh gradient patch reaches beyond the path it fills.
-PATCH_PAD = 1.0
-NOTE = ("Gradient mesh exported by gradmesh as SVG 2 mesh gradients, which Inkscape draws and "
-        "edits. Web browsers do not draw mesh gradients: use the PDF export for a portable "
-        "file.")
+NOTE = ("Gradient mesh exported by gradmesh as SVG 2 mesh gradients (one meshgradient of "
+        "bilinear Coons patches per tile). Drawn by Inkscape (1.0 and later), which also edits "
+        "them. Web browsers do not draw mesh gradients: use the PDF export for a portable file.")
+# Estimated bytes of a patch (two stops of about 38 characters) and a tile
+# (the meshgradient's and rect's tags), for the tile planner.
+_PATCH_BYTES, _TILE_BYTES = 76.0, 190.0
 
 
-def _num(v: np.ndarray) -> np.ndarray:
-    """Coordinates as short decimal strings (1/1000 px)."""
-    return np.char.mod("%.3f", v)
+def svg_lattice(mesh: GradientMesh, tolerance: float = DEFAULT_TOLERANCE) -> Lattice:
+    """The tiles :func:`write_svg` writes (bilinear patches)."""
+    return plan(color_mesh(mesh), tolerance, K.BILINEAR, _PATCH_BYTES, _TILE_BYTES)
+
+
+def _num(v: float) -> str:
+    """A grid coordinate (a multiple of 1/FINE pixel) as a short decimal."""
+    return f"{v:.1f}".rstrip("0").rstrip(".")
+
+
+def _mesh_gradient(lat: Lattice, index: int, tile: np.ndarray, bicubic: bool) -> str:
+    r0, r1, c0, c1, step = (int(v) for v in tile)
+    rows, cols = tile_axis(r0, r1, step), tile_axis(c0, c1, step)
+    f = lat.fine
+    dx = [_num(v) for v in np.diff(cols) / f]
+    dy = [_num(v) for v in np.diff(rows) / f]
+    rgb = lat.colors[np.ix_(rows, cols)].astype(np.int64)
+    if rgb.shape[2] == 1:
+        rgb = np.repeat(rgb, 3, axis=2)
+    hexes = np.char.mod("#%06x", (rgb[..., 0] << 16) | (rgb[..., 1] << 8) | rgb[..., 2])
+    kind = ' type="bicubic"' if bicubic else ""
+    out = [f'<meshgradient id="m{index}" gradientUnits="userSpaceOnUse" x="{_num(c0 / f)}" '
+           f'y="{_num(r0 / f)}"{kind}>']
+    # Each stop gives the edge leaving a patch corner (top edge from the
+    # top-left corner, then right, bottom, left) and that corner's colour;
+    # edges shared with the patch above or to the left are not repeated.
+    for i in range(len(rows) - 1):
+        out.append("<meshrow>")
+        for j in range(len(cols) - 1):
+            out.append("<meshpatch>")
+            if i == 0:
+                out.append(f'<stop path="l{dx[j]},0" stop-color="{hexes[i, j]}"/>')
+            out.append(f'<stop path="l0,{dy[i]}" stop-color="{hexes[i, j + 1]}"/>')
+            out.append(f'<stop path="l-{dx[j]},0" stop-color="{hexes[i + 1, j + 1]}"/>')
+            if j == 0:
+                out.append(f'<stop path="l0,-{dy[i]}" stop-color="{hexes[i + 1, j]}"/>')
+            out.append("</meshpatch>")
+        out.append("</meshrow>")
+    out.append("</meshgradient>\n")
+    return "".join(out)
 
 
 def write_svg(mesh: GradientMesh, path: str | os.PathLike,
-              tolerance: float = DEFAULT_TOLERANCE) -> dict:
+              tolerance: float = DEFAULT_TOLERANCE, bicubic: bool = False) -> dict:
     """Write the mesh as an SVG 2 file of mesh gradients (atomically).
 
     Parameters
     ----------
     mesh : GradientMesh
-        Gray (1 channel) or RGB (3 channels).
+        Gray or RGB; with an alpha channel last, the alpha is not exported.
     path : str or os.PathLike
     tolerance : float, optional
-        Largest colour error of the pieces' shading, 8-bit units; see
-        :func:`~gradmesh.export.tessellate.tessellate`.
+        Largest colour error of the patches' bilinear shading, 8-bit units;
+        see :func:`~gradmesh.export.lattice.plan`.
+    bicubic : bool, optional
+        Mark the mesh gradients ``type="bicubic"`` (Inkscape's smoothed
+        colour interpolation) instead of bilinear; the tiles are planned for
+        bilinear patches either way.
 
     Returns
     -------
     dict
-        ``triangles`` and ``bytes`` (the file's size).
+        ``tiles``, ``patches``, ``error`` (8-bit units) and ``bytes``.
     """
-    check_channels(mesh)
-    tess = tessellate(mesh, tolerance)
-    # The patch is the triangle scaled about its centroid until each side
-    # has moved out by PATCH_PAD, with the same linear colours, so the
-    # renderer's soft patch edge falls outside the path, which clips it.
-    p, col = tess.points, tess.colors
-    centre, mean = p.mean(axis=1, keepdims=True), col.mean(axis=1, keepdims=True)
-    side = np.linalg.norm(p - p[:, [1, 2, 0]], axis=2).max(axis=1)
-    e1, e2 = p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]
-    area = 0.5 * np.abs(e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0])
-    scale = (1 + PATCH_PAD * 3 * side / (2 * area))[:, None, None]
-    patch = centre + scale * (p - centre)
-    rgb = np.round(np.clip(mean + scale * (col - mean), 0, 1) * 255).astype(np.int64)
-    if mesh.n_channels == 1:
-        rgb = np.repeat(rgb, 3, axis=2)
-    hexes = np.char.mod("#%06x", (rgb[..., 0] << 16) | (rgb[..., 1] << 8) | rgb[..., 2])
-    d = p - centre
-    grown = p + GROW * d / np.linalg.norm(d, axis=2, keepdims=True)
-    x, y = _num(grown[..., 0]), _num(grown[..., 1])
-    px, py = _num(patch[..., 0]), _num(patch[..., 1])
-    rel = patch - patch[:, [2, 0, 1]]           # side c runs from corner c - 1 to corner c
-    rx, ry = _num(rel[..., 0]), _num(rel[..., 1])
+    lat = svg_lattice(mesh, tolerance)
     parts = [f'<svg xmlns="http://www.w3.org/2000/svg" version="2.0" width="{mesh.width}" '
              f'height="{mesh.height}" viewBox="0 0 {mesh.width} {mesh.height}">\n',
-             f"<!-- {NOTE} -->\n<defs>\n"]
-    for t in range(len(p)):
-        parts.append(
-            f'<meshgradient id="m{t}" gradientUnits="userSpaceOnUse" x="{px[t, 0]}" y="{py[t, 0]}">'
-            f'<meshrow><meshpatch>'
-            f'<stop path="l {rx[t, 1]},{ry[t, 1]}" stop-color="{hexes[t, 0]}"/>'
-            f'<stop path="l {rx[t, 2]},{ry[t, 2]}" stop-color="{hexes[t, 1]}"/>'
-            f'<stop path="l 0,0" stop-color="{hexes[t, 2]}"/>'
-            f'<stop path="l {rx[t, 0]},{ry[t, 0]}" stop-color="{hexes[t, 2]}"/>'
-            f'</meshpatch></meshrow></meshgradient>\n')
-    # Anti-aliased edges of abutting paths let the background show through
-    # every seam; a stroke with the same paint (the patch reaches under it)
-    # covers them.
-    parts.append(f'</defs>\n<g stroke-width="{PATCH_PAD:g}" stroke-linejoin="round">\n')
-    for t in range(len(p)):
-        parts.append(f'<path d="M{x[t, 0]},{y[t, 0]}L{x[t, 1]},{y[t, 1]}L{x[t, 2]},{y[t, 2]}Z" '
-                     f'fill="url(#m{t})" stroke="url(#m{t})"/>\n')
+             f"<!-- {NOTE} -->\n<metadata>{NOTE}</metadata>\n<defs>\n"]
+    rects, patches = [], 0
+    f = lat.fine
+    for i, tile in enumerate(lat.tiles):
+        parts.append(_mesh_gradient(lat, i, tile, bicubic))
+        r0, r1, c0, c1, step = (int(v) for v in tile)
+        patches += (len(tile_axis(r0, r1, step)) - 1) * (len(tile_axis(c0, c1, step)) - 1)
+        rects.append(f'<rect x="{_num(c0 / f)}" y="{_num(r0 / f)}" width="{_num((c1 - c0) / f)}" '
+                     f'height="{_num((r1 - r0) / f)}" fill="url(#m{i})"/>\n')
+    parts.append('</defs>\n<g shape-rendering="crispEdges">\n')
+    parts.extend(rects)
     parts.append("</g>\n</svg>\n")
-    with atomic_write(path, "w") as f:
-        f.write("".join(parts))
-    return {"triangles": len(p), "bytes": os.path.getsize(path)}
+    with atomic_write(path, "w") as fh:
+        fh.write("".join(parts))
+    return {"tiles": len(lat.tiles), "patches": patches, "error": lat.error,
+            "bytes": os.path.getsize(path)}
