@@ -191,7 +191,7 @@ def rasterize(args) -> None:
 
 
 def export(args) -> None:
-    from gradmesh.export import DEFAULT_TOLERANCE, WRITERS
+    from gradmesh.export import TOLERANCES, WRITERS
     from gradmesh.export import export as write_vector
     from gradmesh.export.pdf import color_mesh
     from gradmesh.mesh import load_mesh
@@ -205,8 +205,8 @@ def export(args) -> None:
         raise _usage(f"{args.mesh}: {exc}") from None
     print(f"{args.mesh}: {mesh.n_nodes} nodes, {mesh.n_faces} faces, {mesh.width}x{mesh.height}"
           + ("" if colour is mesh else f"; alpha channel {mesh.channels[-1]} not exported"))
-    tolerance = DEFAULT_TOLERANCE if args.tolerance is None else args.tolerance
     ext = os.path.splitext(args.output)[1].lower()
+    tolerance = TOLERANCES[ext] if args.tolerance is None else args.tolerance
     options = {"dpi": args.dpi} if ext == ".pdf" else {}
     _compile_note("export/_kernels", "_raster_kernels", "coords/_cmv_kernels")
     stats = write_vector(colour, args.output, tolerance=tolerance, **options)

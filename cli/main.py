@@ -275,7 +275,7 @@ def build_parser() -> Parser:
                         "(Inkscape; browsers do not draw mesh gradients)")
     e.add_argument("--tolerance", type=number(float, 0.0, 255.0, lo_open=True), default=None,
                    help="largest colour error of the shading against the mesh at half-pixel "
-                        "steps, 8-bit units, (0, 255] (default 4)")
+                        "steps, 8-bit units, (0, 255] (default 2 for PDF, 8 for SVG)")
     e.add_argument("--dpi", type=number(float, 1.0, 10000.0), default=72.0,
                    help="PDF page size: image pixels per inch, 1..10000 (default 72: 1 px = 1 pt)")
     e.set_defaults(func=commands.export)

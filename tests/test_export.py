@@ -1,19 +1,24 @@
-"""Tests for gradmesh.export: tessellation, PDF (pikepdf, MuPDF, poppler) and SVG (Inkscape)."""
+"""Tests for gradmesh.export: lattice tiles, PDF (pikepdf, MuPDF, poppler) and SVG (Inkscape)."""
 
 import os
 import shutil
-import subprocess
 
 import numpy as np
 import pytest
 
+import viewers
 from cli.commands import PRESETS
+from gradmesh import gmz
 from gradmesh.coords import cmv_interpolate
-from gradmesh.export import export, tessellate, write_pdf, write_svg
+from gradmesh.export import export, plan, write_pdf, write_svg
+from gradmesh.export import _kernels as K
+from gradmesh.export.lattice import sample_grid
+from gradmesh.export.svg import NOTE
 from gradmesh.io import read_image
 from gradmesh.pipeline import VectorizeOptions, start_mesh
 from gradmesh.raster import render
 from gradmesh.simplify import simplify
+from lattice_reference import pdf_pieces, shade, svg_patches, tile_points
 
 from test_gmz import moved_mesh
 
@@ -25,14 +30,39 @@ def psnr(a, b):
     return 10 * np.log10(1.0 / np.mean((np.asarray(a, float) - b) ** 2))
 
 
-def ours(mesh, scale):
-    """``gradmesh rasterize`` at ``scale``: the render clipped and rounded to 8 bits."""
-    return np.round(np.clip(render(mesh, scale=scale), 0, 1) * 255) / 255
+def ours(mesh, scale, shift=(0.0, 0.0)):
+    """``gradmesh rasterize`` at ``scale`` (clipped, 8 bits), sampled ``shift`` device
+    pixels from each pixel centre."""
+    m = mesh.copy()
+    m.positions = m.positions - np.asarray(shift) / scale
+    return np.round(np.clip(render(m, scale=scale), 0, 1) * 255) / 255
+
+
+def reference_colors(mesh, points):
+    """The mesh's interpolant at ``points (n, 2)`` face by face with ``cmv_interpolate``."""
+    from gradmesh.raster import pixel_faces
+
+    out = np.empty((len(points), mesh.n_channels))
+    # Points on the image border belong to the face just inside.
+    inside = np.clip(points, 1e-6, [mesh.width - 1e-6, mesh.height - 1e-6])
+    flat, offsets = mesh.flat_faces()
+    from matplotlib.path import Path
+
+    done = np.zeros(len(points), bool)
+    for f, nodes in enumerate(mesh.faces):
+        sel = ~done & Path(mesh.positions[nodes]).contains_points(inside, radius=1e-9)
+        if sel.any():
+            out[sel] = cmv_interpolate(mesh.positions[nodes], mesh.colors[nodes],
+                                       mesh.gradients[nodes], inside[sel])
+            done |= sel
+    assert done.all()
+    return np.clip(out, 0, 1)
 
 
 @pytest.fixture(scope="module")
 def sample_meshes():
-    """Every bundled sample, centre 64x64 crop, fitted and simplified at the default preset."""
+    """Every bundled sample, centre 64x64 crop, fitted and simplified at the default preset,
+    with its crop."""
     options = VectorizeOptions(**PRESETS["balanced"])
     out = {}
     for name in SAMPLES:
@@ -40,198 +70,135 @@ def sample_meshes():
         h, w = img.pixels.shape[:2]
         px = np.ascontiguousarray(img.pixels[h // 2 - 32:h // 2 + 32, w // 2 - 32:w // 2 + 32])
         mesh = start_mesh(px, options, channels=img.channels)[0]
-        out[name] = simplify(mesh, px, options.threshold, metric=options.metric)[0].mesh
+        out[name] = (simplify(mesh, px, options.threshold, metric=options.metric)[0].mesh, px)
     return out
 
 
-def test_triangles_match_the_interpolant_within_tolerance():
+def test_grid_samples_are_the_interpolant_at_grid_points():
     m = moved_mesh()
-    tol = 2.0
-    t = tessellate(m, tol)
-    rng = np.random.default_rng(5)
+    grid = sample_grid(m, 2)
+    assert grid.shape == (2 * m.height + 1, 2 * m.width + 1, 3)
+    rng = np.random.default_rng(1)
+    r = np.concatenate([[0, 2 * m.height], rng.integers(0, 2 * m.height + 1, 300)])
+    c = np.concatenate([[0, 2 * m.width], rng.integers(0, 2 * m.width + 1, 300)])
+    ref = reference_colors(m, np.column_stack([c, r]) / 2.0)
+    # The border is reached by enlarging the mesh by 1e-7 (far below 1/255).
+    assert np.abs(grid[r, c] - ref).max() < 1e-6
+
+
+@pytest.mark.parametrize("mode", [K.TRIANGLES, K.BILINEAR])
+@pytest.mark.parametrize("tol", [1.0, 6.0])
+def test_tiles_cover_the_grid_once_and_meet_the_tolerance(mode, tol):
+    m = moved_mesh()
+    lat = plan(m, tol, mode, vertex_cost=2.0, tile_cost=100.0)
+    ref = sample_grid(m, 2)
+    nr, nc = ref.shape[0] - 1, ref.shape[1] - 1
+    cover = np.zeros((nr, nc), int)
     worst = 0.0
-    for f in range(m.n_faces):
-        sel = np.flatnonzero(t.face == f)
-        # Pieces tile the face: their areas add up to its area.
-        p = t.points[sel]
-        e1, e2 = p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]
-        areas = 0.5 * np.abs(e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0])
-        assert np.isclose(areas.sum(), m.face_areas()[f], rtol=1e-9)
-        bary = rng.dirichlet(np.ones(3), size=len(sel))
-        pts = np.einsum("sc,scd->sd", bary, p)
-        lin = np.einsum("sc,sck->sk", bary, t.colors[sel])
-        nodes = m.faces[f]
-        ref = cmv_interpolate(m.positions[nodes], m.colors[nodes], m.gradients[nodes], pts)
-        worst = max(worst, np.abs(lin - np.clip(ref, 0, 1)).max() * 255)
-    assert worst <= tol * 1.05
-    assert worst > tol / 8     # the tolerance is used, not wasted
-    assert np.all(np.diff(t.face) >= 0)
+    for tile in lat.tiles:
+        rows, cols = tile_points(tile)
+        cover[rows[0]:rows[-1], cols[0]:cols[-1]] += 1
+        # The tile's shading at every grid point inside it, by hand.
+        gy, gx = np.arange(rows[0], rows[-1] + 1), np.arange(cols[0], cols[-1] + 1)
+        for i in gy:
+            a = min(np.searchsorted(rows, i, side="right") - 1, len(rows) - 2)
+            v = (i - rows[a]) / (rows[a + 1] - rows[a])
+            for j in gx:
+                b = min(np.searchsorted(cols, j, side="right") - 1, len(cols) - 2)
+                u = (j - cols[b]) / (cols[b + 1] - cols[b])
+                q = lat.colors[np.ix_(rows[a:a + 2], cols[b:b + 2])] / 255.0
+                if mode == K.BILINEAR:
+                    val = (1 - v) * ((1 - u) * q[0, 0] + u * q[0, 1]) + v * (
+                        (1 - u) * q[1, 0] + u * q[1, 1])
+                elif u + v <= 1:
+                    val = q[0, 0] + u * (q[0, 1] - q[0, 0]) + v * (q[1, 0] - q[0, 0])
+                else:
+                    val = q[1, 1] + (1 - u) * (q[1, 0] - q[1, 1]) + (1 - v) * (q[0, 1] - q[1, 1])
+                worst = max(worst, np.abs(val - ref[i, j]).max() * 255)
+    assert np.array_equal(cover, np.ones_like(cover))
+    assert worst <= tol + 1e-9
+    assert worst > tol / 4        # the tolerance is used, not wasted
+    assert abs(worst - lat.error) < 1e-9
 
 
-def naive_pieces(m, tol):
-    """The split rule of ``tessellate`` without its bookkeeping: every triangle of a
-    generation evaluates its own three edge midpoints with ``cmv_interpolate``.
-
-    Returns the pieces ``(S, 3, 2)``, their colours ``(S, 3, k)`` and the number of
-    distinct points evaluated (face triangle corners and tested midpoints).
-    """
-    from gradmesh.export import _kernels as K
-
-    flat, offsets = m.flat_faces()
-    corners = m.positions[flat]
-    n_tris = len(flat) - 2 * m.n_faces
-    tris, tri_face = np.empty((n_tris, 3), np.int64), np.empty(n_tris, np.int64)
-    K.triangulate(np.ascontiguousarray(corners), offsets, tris, tri_face)
-    eff = 0.75 * tol / 255
-    pieces, colors, evaluated = [], [], 0
-    for t in range(n_tris):
-        nodes = m.faces[tri_face[t]]
-
-        def value(p):
-            out = cmv_interpolate(m.positions[nodes], m.colors[nodes], m.gradients[nodes],
-                                  p.reshape(-1, 2))
-            return np.clip(out, 0, 1).reshape(p.shape[:-1] + (-1,))
-
-        xy = corners[tris[t]][None]
-        col = value(xy)
-        evaluated += 3
-        for depth in range(K.MAX_DEPTH + 1):
-            if depth == K.MAX_DEPTH:
-                pieces.append(xy)
-                colors.append(col)
-                break
-            mid = 0.5 * (xy + xy[:, [1, 2, 0]])
-            evaluated += len({tuple(p) for p in mid.reshape(-1, 2)})
-            mcol = value(mid)
-            err = np.abs(mcol - 0.5 * (col + col[:, [1, 2, 0]])).max(axis=(1, 2))
-            keep = err <= eff
-            pieces.append(xy[keep])
-            colors.append(col[keep])
-            s = ~keep
-            if not s.any():
-                break
-            p3 = np.concatenate([xy[s], mid[s]], axis=1)
-            c3 = np.concatenate([col[s], mcol[s]], axis=1)
-            # corner children (q, mid q, mid q - 1), then the middle one
-            idx = np.array([[0, 3, 5], [1, 4, 3], [2, 5, 4], [3, 4, 5]])
-            xy = p3[:, idx].reshape(-1, 3, 2)
-            col = c3[:, idx].reshape(-1, 3, m.n_channels)
-    return np.concatenate(pieces), np.concatenate(colors), evaluated
-
-
-def test_pieces_match_the_naive_split_and_each_point_is_evaluated_once():
-    from gradmesh import _raster_kernels as RK
-    from gradmesh.export import _kernels as K
-
+def test_bad_tolerance_and_channels(tmp_path):
     m = moved_mesh()
-    tol = 2.0
-    ref_xy, ref_col, evaluated = naive_pieces(m, tol)
-    t = tessellate(m, tol)
-    assert len(t.face) == len(ref_xy) > 100
-    order_t = np.lexsort(t.points.reshape(-1, 6).T)
-    order_r = np.lexsort(ref_xy.reshape(-1, 6).T)
-    assert np.array_equal(t.points[order_t], ref_xy[order_r])
-    assert np.allclose(t.colors[order_t], ref_col[order_r], rtol=0, atol=1e-9)
-    # The kernel evaluates each distinct point of a face triangle once.
-    flat, offsets = m.flat_faces()
-    corners = np.ascontiguousarray(m.positions[flat])
-    n_tris = len(flat) - 2 * m.n_faces
-    tris, tri_face = np.empty((n_tris, 3), np.int64), np.empty(n_tris, np.int64)
-    K.triangulate(corners, offsets, tris, tri_face)
-    *_, n_eval = K.refine_block(RK.CMV, corners, offsets, flat, *RK.face_frames(corners, offsets),
-                                m.colors, m.gradients, tris, tri_face, 0, n_tris,
-                                0.75 * tol / 255)
-    assert n_eval == evaluated
-
-
-def test_tessellation_does_not_depend_on_the_block_split(monkeypatch):
-    import importlib
-
-    T = importlib.import_module("gradmesh.export.tessellate")   # the module, not the function
-    m = moved_mesh()
-    a = tessellate(m, 1.0)
-    monkeypatch.setattr(T, "_BLOCKS", 3)
-    b = tessellate(m, 1.0)
-    assert all(np.array_equal(x, y) for x, y in zip(a, b))
-
-
-def test_bad_tolerance_and_channels():
-    m = moved_mesh()
-    with pytest.raises(ValueError, match="tolerance"):
-        tessellate(m, 0.0)
-    gray_alpha = m.copy()
-    gray_alpha.channels = ("Y", "A")
-    gray_alpha.colors = gray_alpha.colors[:, :2].copy()
-    gray_alpha.gradients = gray_alpha.gradients[:, :2].copy()
-    with pytest.raises(ValueError, match="gray or RGB"):
-        write_pdf(gray_alpha, "unused.pdf")
+    for tol in (0.0, -1.0, float("nan"), float("inf")):
+        with pytest.raises(ValueError, match="tolerance"):
+            write_pdf(m, tmp_path / "x.pdf", tolerance=tol)
+    cmyk = m.copy()
+    cmyk.channels = ("C", "M", "Y", "K")
+    cmyk.colors = np.column_stack([m.colors, m.colors[:, :1]])
+    cmyk.gradients = np.concatenate([m.gradients, m.gradients[:, :1]], axis=1)
+    for writer in (write_pdf, write_svg):
+        with pytest.raises(ValueError, match="gray, RGB or RGBA"):
+            writer(cmyk, tmp_path / "x.out")
     with pytest.raises(ValueError, match=r"\.pdf or \.svg"):
-        export(m, "out.png")
+        export(m, tmp_path / "out.png")
+    assert os.listdir(tmp_path) == []
 
 
-def decode_type4(shading, width, height, k):
-    """Triangles ``(S, 3, 2)`` and colours ``(S, 3, k)`` from a type 4 shading stream."""
-    raw = np.frombuffer(shading.read_bytes(), np.uint8)
-    rec = 1 + 6 + 2 * k
-    v = raw.reshape(-1, rec).astype(np.int64)
-    assert np.all(v[:, 0] == 0)                       # edge flag 0 everywhere
-    x = (v[:, 1] << 16) | (v[:, 2] << 8) | v[:, 3]
-    y = (v[:, 4] << 16) | (v[:, 5] << 8) | v[:, 6]
-    c = (v[:, 7::2] << 8) | v[:, 8::2]
-    xy = np.column_stack([x * width, y * height]) / (2 ** 24 - 1)
-    return xy.reshape(-1, 3, 2), (c / 65535).reshape(-1, 3, k)
-
-
-def raster_triangles(tris, cols, height, width):
-    """Reference rasterizer: each pixel centre shaded linearly by the last triangle holding it."""
-    out = np.full((height, width, cols.shape[2]), np.nan)
-    for t, c in zip(tris, cols):
-        lo = np.maximum(np.floor(t.min(0) - 0.5).astype(int), 0)
-        hi = np.minimum(np.ceil(t.max(0) + 0.5).astype(int), [width, height])
-        yy, xx = np.mgrid[lo[1]:hi[1], lo[0]:hi[0]] + 0.5
-        a, b, d = t
-        m = np.array([b - a, d - a]).T
-        if abs(np.linalg.det(m)) < 1e-12:
-            continue
-        uv = np.linalg.solve(m, np.stack([xx.ravel() - a[0], yy.ravel() - a[1]]))
-        bary = np.stack([1 - uv[0] - uv[1], uv[0], uv[1]])
-        inside = np.all(bary >= -1e-9, axis=0)
-        val = (bary[:, inside].T @ c)
-        out[(yy.ravel()[inside] - 0.5).astype(int), (xx.ravel()[inside] - 0.5).astype(int)] = val
-    return out
-
-
-def test_pdf_structure_parses_with_pikepdf(tmp_path):
+def test_pdf_shadings_parse_with_pikepdf_and_reproduce_the_mesh(tmp_path):
     import pikepdf
 
     m = moved_mesh()
     path = tmp_path / "m.pdf"
     stats = write_pdf(m, path, tolerance=1.0, dpi=144)
     with pikepdf.open(path) as pdf:
-        assert len(pdf.pages) == 1
-        page = pdf.pages[0]
-        assert [float(v) for v in page.MediaBox] == [0, 0, m.width / 2, m.height / 2]
-        shadings = page.Resources.Shading
-        total, tris = 0, []
-        for name in sorted(shadings.keys(), key=lambda s: int(s[3:])):
-            sh = shadings[name]
-            assert sh.ShadingType == 4 and sh.ColorSpace == pikepdf.Name.DeviceRGB
-            assert (sh.BitsPerCoordinate, sh.BitsPerComponent, sh.BitsPerFlag) == (24, 16, 8)
-            assert "/Function" not in sh
-            assert [float(v) for v in sh.Decode] == [0, m.width, 0, m.height, 0, 1, 0, 1, 0, 1]
-            xy, col = decode_type4(sh, m.width, m.height, 3)
-            total += len(xy)
-            tris.append((xy, col))
-        assert total == stats["triangles"]
-        ops = [str(op) for _, op in pikepdf.parse_content_stream(page)]
-        assert ops == ["q", "cm"] + ["sh"] * len(shadings) + ["Q"]
-    xy = np.concatenate([t[0] for t in tris])
-    col = np.concatenate([t[1] for t in tris])
-    # The file's own triangles, shaded at pixel centres by an independent
-    # rasterizer, reproduce the mesh's render.
-    ref = raster_triangles(xy, col, m.height, m.width)
-    assert not np.isnan(ref).any()
-    assert psnr(ref, np.clip(render(m), 0, 1)) >= 50
+        assert [float(v) for v in pdf.pages[0].MediaBox] == [0, 0, m.width / 2, m.height / 2]
+    pieces, shadings = pdf_pieces(path)
+    assert len(shadings) == stats["tiles"]
+    for sh in shadings:
+        assert sh["/ShadingType"] == 5 and sh["/ColorSpace"] == pikepdf.Name.DeviceRGB
+        assert (sh["/BitsPerCoordinate"], sh["/BitsPerComponent"]) == (16, 8)
+        assert "/Function" not in sh and "/BitsPerFlag" not in sh
+        d = [float(v) for v in sh["/Decode"]]
+        # 16-bit codes in half-pixel steps from the tile's corner.
+        assert d[1] - d[0] == d[3] - d[2] == 65535 / 2 and d[4:] == [0, 1, 0, 1, 0, 1]
+        assert d[0] * 2 == int(d[0] * 2) and d[2] * 2 == int(d[2] * 2)
+        assert sh["/DecodeParms"].Predictor >= 10
+    assert sum(len(ys) * len(xs) for ys, xs, _ in pieces) == stats["vertices"]
+    # Every vertex is a grid point with the interpolant's 8-bit colour.
+    pts = np.concatenate([np.stack(np.meshgrid(xs, ys), -1).reshape(-1, 2) for ys, xs, _ in pieces])
+    cols = np.concatenate([q.reshape(-1, 3) for _, _, q in pieces])
+    assert np.all(pts * 2 == np.round(pts * 2))
+    assert np.abs(cols - reference_colors(m, pts)).max() <= 0.5 / 255 + 1e-6
+    # Painted in order by an independent rasterizer at pixel centres, the
+    # file's lattices cover the page and reproduce the mesh's render.
+    for scale in (1, 4):
+        got = shade(pieces, m.height, m.width, scale)
+        assert not np.isnan(got).any()
+        assert psnr(got, np.clip(render(m, scale=scale), 0, 1)) >= 50
+
+
+def test_svg_patch_corners_are_the_interpolant(tmp_path):
+    m = moved_mesh()
+    tol = 3.0
+    stats = write_svg(m, tmp_path / "m.svg", tolerance=tol)
+    text = (tmp_path / "m.svg").read_text()
+    assert NOTE in text and "Inkscape" in NOTE and "browsers do not draw" in NOTE
+    grads = svg_patches(tmp_path / "m.svg")
+    assert len(grads) == stats["tiles"] and sum(len(c) for c, _, _ in grads) == stats["patches"]
+    corners = np.concatenate([c.reshape(-1, 2) for c, _, _ in grads])
+    colors = np.concatenate([q.reshape(-1, 3) for _, q, _ in grads])
+    assert np.abs(colors - reference_colors(m, corners)).max() <= 0.5 / 255 + 1e-6
+    # The patches tile the image: their areas add up to it.
+    d1, d2 = corners.reshape(-1, 4, 2)[:, 2] - corners.reshape(-1, 4, 2)[:, 0], \
+        corners.reshape(-1, 4, 2)[:, 3] - corners.reshape(-1, 4, 2)[:, 1]
+    area = np.abs(d1[:, 0] * d2[:, 1] - d1[:, 1] * d2[:, 0]).sum() / 2
+    assert np.isclose(area, m.width * m.height)
+    # Bilinear patches within the tolerance at every grid point: at pixel
+    # centres (grid points at FINE = 2) they are close to the render.
+    pieces = []
+    for c, q, _ in grads:
+        xs, ys = np.unique(c[..., 0]), np.unique(c[..., 1])
+        grid = np.empty((len(ys), len(xs), 3))
+        for cell, qc in zip(c, q):
+            for p, col in zip(cell, qc):
+                grid[np.searchsorted(ys, p[1]), np.searchsorted(xs, p[0])] = col
+        pieces.append((ys, xs, grid))
+    got = shade(pieces, m.height, m.width, 1, bilinear=True)
+    assert np.abs(got - np.clip(render(m), 0, 1)).max() * 255 <= tol + 0.5
 
 
 def test_outputs_are_deterministic(tmp_path):
@@ -243,57 +210,50 @@ def test_outputs_are_deterministic(tmp_path):
         assert a.read_bytes() == b.read_bytes(), ext
 
 
-def mupdf_render(path, scale, k):
-    import pymupdf
-
-    with pymupdf.open(path) as doc:
-        pix = doc[0].get_pixmap(matrix=pymupdf.Matrix(scale, scale), alpha=False,
-                                colorspace=pymupdf.csRGB if k == 3 else pymupdf.csGRAY)
-        return np.frombuffer(pix.samples, np.uint8).reshape(pix.height, pix.width, k) / 255
-
-
 @pytest.mark.parametrize("name", SAMPLES)
-def test_pdf_rendered_by_mupdf_matches_our_render(sample_meshes, tmp_path, name):
-    m = sample_meshes[name]
+def test_pdf_file_size_bound(sample_meshes, tmp_path, name):
+    m = sample_meshes[name][0]
+    st = write_pdf(m, tmp_path / "m.pdf")
+    assert st["bytes"] <= 20 * len(gmz.encode(m))
+
+
+# Where each viewer takes a pixel's colour, device pixels from its centre
+# (docs/export.md): MuPDF at the top edge, poppler at the corner its last
+# painted neighbour touches (bottom right: the tiles are painted top-down,
+# left to right).
+CONVENTION = {"mupdf": (0.0, -0.5), "poppler": (0.5, 0.5)}
+
+
+@pytest.mark.parametrize("viewer", ["mupdf", "poppler"])
+@pytest.mark.parametrize("name", SAMPLES)
+def test_pdf_in_viewers_at_1x_and_4x(sample_meshes, tmp_path, name, viewer):
+    if not viewers.have(viewer):
+        pytest.skip(f"{viewer} not installed")
+    m, src = sample_meshes[name]
     path = tmp_path / "m.pdf"
     write_pdf(m, path)
-    at4 = mupdf_render(path, 4, m.n_channels)
-    ref4 = ours(m, 4)
-    # MuPDF's triangle filler paints each pixel row from its top edge, not
-    # its centre (README, "Compact files and vector export").  Against our
-    # render sampled there the file must be faithful; against the centred
-    # render the default preset's sharp meshes lose what that half pixel
-    # costs (measured at cell 4 / threshold 8: 38.4-51.8 dB at 4x, 26.1-50.2
-    # at 1x; the issue's 40 dB is not reached at 1x, nor at 4x on camera
-    # and astronaut).
-    tops = m.copy()
-    tops.positions = tops.positions + np.array([0.0, 0.5 / 4])
-    assert psnr(at4[1:-1, 1:-1], ours(tops, 4)[1:-1, 1:-1]) >= 39.5
-    assert psnr(at4, ref4) >= 37.5
-    # No unpainted pixel between pieces (they would be white).
-    assert np.abs(at4 - ref4).max() < 0.25
-    assert psnr(mupdf_render(path, 1, m.n_channels), ours(m, 1)) >= 25
+    k = m.n_channels
+    own = psnr(ours(m, 1), src)
+    for scale in (1, 4):
+        got = viewers.VIEWERS[viewer](path, scale, k)
+        # The file is faithful under the viewer's sampling convention ...
+        assert psnr(got[1:-1, 1:-1], ours(m, scale, CONVENTION[viewer])[1:-1, 1:-1]) >= 38
+        # ... which is what it costs against our render and the source
+        # (measured floors; at 1x MuPDF is 1.1-3.5 dB below the mesh's own
+        # PSNR on these crops, poppler 1.6-5.2 dB).
+        assert psnr(got, ours(m, scale)) >= (24 if scale == 1 else 34)
+        if scale == 1:
+            bound = psnr(ours(m, 1, CONVENTION[viewer]), src)
+            assert psnr(got, src) >= bound - 0.8
+            assert psnr(got, src) >= own - 6
+    # No unpainted pixel between tiles (it would be white).
+    assert np.abs(viewers.VIEWERS[viewer](path, 4, k) - ours(m, 4)).max() < 0.6
 
 
-@pytest.mark.skipif(shutil.which("pdftoppm") is None, reason="poppler's pdftoppm not installed")
-def test_pdf_rendered_by_poppler(sample_meshes, tmp_path):
-    m = sample_meshes["smooth"]
-    write_pdf(m, tmp_path / "m.pdf")
-    subprocess.run(["pdftoppm", "-r", "288", "-png", "-singlefile", str(tmp_path / "m.pdf"),
-                    str(tmp_path / "pp")], check=True, capture_output=True)
-    got = read_image(str(tmp_path / "pp.png")).pixels[..., :3]
-    assert psnr(got, ours(m, 4)) >= 40
-
-
-@pytest.mark.skipif(shutil.which("inkscape") is None, reason="inkscape not installed")
-def test_svg_rendered_by_inkscape(sample_meshes, tmp_path):
-    m = sample_meshes["smooth"]
-    write_svg(m, tmp_path / "m.svg")
-    text = (tmp_path / "m.svg").read_text()
-    assert "<meshgradient" in text and "browsers do not draw" in text.lower()
-    subprocess.run(["inkscape", str(tmp_path / "m.svg"), "--export-type=png",
-                    f"--export-filename={tmp_path / 'ink.png'}", f"--export-width={m.width}",
-                    "--export-background=white", "--export-background-opacity=1"],
-                   check=True, capture_output=True, timeout=300)
-    got = read_image(str(tmp_path / "ink.png")).pixels[..., :3]
+@pytest.mark.skipif(not viewers.have("inkscape"), reason="inkscape not installed")
+@pytest.mark.parametrize("name", ["smooth", "chelsea"])
+def test_svg_rendered_by_inkscape(sample_meshes, tmp_path, name):
+    m, src = sample_meshes[name]
+    write_svg(m, tmp_path / "m.svg", tolerance=2.0)
+    got = viewers.inkscape(tmp_path / "m.svg", m.width, m.n_channels)
     assert psnr(got, ours(m, 1)) >= 35

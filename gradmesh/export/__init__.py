@@ -10,21 +10,24 @@ svg
     SVG 2 file, one ``<meshgradient>`` of bilinear Coons patches per tile.
 """
 
-from .lattice import DEFAULT_TOLERANCE, Lattice, plan
+from . import pdf, svg
+from .lattice import Lattice, plan
 from .pdf import write_pdf
 from .svg import write_svg
 
-__all__ = ["write_pdf", "write_svg", "plan", "Lattice", "export", "WRITERS",
-           "DEFAULT_TOLERANCE"]
+__all__ = ["write_pdf", "write_svg", "plan", "Lattice", "export", "WRITERS", "TOLERANCES"]
 
 # Writers by output extension; each takes (mesh, path, tolerance=..., **options).
 WRITERS = {".pdf": write_pdf, ".svg": write_svg}
+# Each format's default tolerance, 8-bit units.
+TOLERANCES = {".pdf": pdf.DEFAULT_TOLERANCE, ".svg": svg.DEFAULT_TOLERANCE}
 
 
-def export(mesh, path, tolerance: float = DEFAULT_TOLERANCE, **options) -> dict:
+def export(mesh, path, tolerance: float | None = None, **options) -> dict:
     """Write ``mesh`` in the format named by ``path``'s extension (see ``WRITERS``).
 
-    ``options`` go to the writer (``dpi``: PDF only).
+    ``tolerance`` defaults to the format's (``TOLERANCES``); ``options`` go
+    to the writer (``dpi``: PDF only).
     """
     import os
 
@@ -32,4 +35,5 @@ def export(mesh, path, tolerance: float = DEFAULT_TOLERANCE, **options) -> dict:
     if ext not in WRITERS:
         raise ValueError(f"export file {os.fspath(path)!r} must end in "
                          f"{' or '.join(sorted(WRITERS))}")
-    return WRITERS[ext](mesh, path, tolerance=tolerance, **options)
+    tol = TOLERANCES[ext] if tolerance is None else tolerance
+    return WRITERS[ext](mesh, path, tolerance=tol, **options)

@@ -23,7 +23,7 @@ from .. import _raster_kernels as RK
 from ..mesh import GradientMesh
 from . import _kernels as K
 
-__all__ = ["DEFAULT_TOLERANCE", "FINE", "Lattice", "plan", "sample_grid", "tile_axis"]
+__all__ = ["FINE", "Lattice", "plan", "sample_grid", "tile_axis"]
 
 # Grid points per mesh pixel.  Two puts every pixel centre and corner on the
 # grid (a 1x view samples the lattice's own points) and gives 4x views
@@ -33,10 +33,6 @@ FINE = 2
 MIN_TILE, MAX_TILE = 16, 256
 # Lattice steps in grid steps (0.5 to 64 pixels).
 STEPS = np.array([1, 2, 4, 8, 16, 32, 64, 128], np.int64)
-# 8-bit units, chosen from what viewers show (docs/export.md): at 4 the
-# PDFs of the bundled samples are within 0.1 dB of the mesh's own PSNR
-# against the image when rasterized exactly.
-DEFAULT_TOLERANCE = 4.0
 
 _KINDS = {"cmv": RK.CMV, "mv": RK.MV, "wachspress": RK.WACHSPRESS}
 

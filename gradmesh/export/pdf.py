@@ -21,12 +21,16 @@ import numpy as np
 from .._atomic import atomic_path
 from ..mesh import GradientMesh
 from . import _kernels as K
-from .lattice import DEFAULT_TOLERANCE, Lattice, plan, tile_axis
+from .lattice import Lattice, plan, tile_axis
 
-__all__ = ["COLOR_SPACES", "BITS_PER_COORDINATE", "BITS_PER_COMPONENT", "color_mesh",
-           "paeth_rows", "pdf_lattice", "shading_records", "write_pdf"]
+__all__ = ["DEFAULT_TOLERANCE", "COLOR_SPACES", "BITS_PER_COORDINATE", "BITS_PER_COMPONENT",
+           "color_mesh", "paeth_rows", "pdf_lattice", "shading_records", "write_pdf"]
 
 COLOR_SPACES = {1: "/DeviceGray", 3: "/DeviceRGB"}
+# 8-bit units, chosen from what viewers show (docs/export.md): the 1x views
+# do not change from 1 to 8, MuPDF's 4x view of the smooth sample loses
+# 2.9 dB from 2 to 4, and the photographs' files are the same size from 1 to 4.
+DEFAULT_TOLERANCE = 2.0
 BITS_PER_COORDINATE = 16
 BITS_PER_COMPONENT = 8
 # Bytes a kept point's component and a tile add to the file, for the tile

@@ -21,14 +21,17 @@ import numpy as np
 from .._atomic import atomic_write
 from ..mesh import GradientMesh
 from . import _kernels as K
-from .lattice import DEFAULT_TOLERANCE, Lattice, plan, tile_axis
+from .lattice import Lattice, plan, tile_axis
 from .pdf import color_mesh
 
-__all__ = ["NOTE", "svg_lattice", "write_svg"]
+__all__ = ["DEFAULT_TOLERANCE", "NOTE", "svg_lattice", "write_svg"]
 
 NOTE = ("Gradient mesh exported by gradmesh as SVG 2 mesh gradients (one meshgradient of "
         "bilinear Coons patches per tile). Drawn by Inkscape (1.0 and later), which also edits "
         "them. Web browsers do not draw mesh gradients: use the PDF export for a portable file.")
+# 8-bit units: each patch costs about 110 bytes of text, so the SVG trades
+# fidelity for size sooner than the PDF (figures in docs/export.md).
+DEFAULT_TOLERANCE = 8.0
 # Estimated bytes of a patch (two stops of about 38 characters) and a tile
 # (the meshgradient's and rect's tags), for the tile planner.
 _PATCH_BYTES, _TILE_BYTES = 76.0, 190.0
