@@ -1,27 +1,27 @@
-"""Compact mesh file and vector export: sizes, fidelity and time.
+"""Compact mesh file and vector export: sizes, fidelity in real viewers, and time.
 
 For every bundled sample the mesh is fitted and simplified with the
 ``vectorize`` default preset (taken from ``cli.commands.PRESETS``, so the
 figures follow the preset when it changes), then:
 
 - ``.gmz`` (quantised and ``--exact``) against JSON and gzipped JSON, in bytes
-  per node, with the quantised mesh's render against the float64 mesh's: the
-  change in PSNR against the image and the largest pixel difference;
-- PDF export at the default tolerance: triangles, bytes per face, time, and
-  the render by MuPDF (PyMuPDF) at 1x and 4x against ``gradmesh rasterize``,
-  the pieces rasterized exactly at 4x (pixel centres, no viewer), and our
-  render sampled at the top of each pixel row instead of its centre (where
-  MuPDF's scan converter samples) against our render, which bounds MuPDF at
-  1x; with ``--poppler`` / ``--inkscape`` also poppler's ``pdftoppm`` (4x)
-  and Inkscape's SVG render (1x);
-- with ``--sweep`` the same for tolerances 0.5, 1, 2 and 4;
-- the export time of a 1024x1024 default-preset mesh (``--large``, with the
-  preset's position optimisation), CPU and wall seconds; with ``--before``
-  also ``write_pdf`` as of commit ``BEFORE`` (before the single-pass
-  refinement; ``_revision.py``) in the same run.
+  per node, with the quantised mesh's render against the float64 mesh's;
+- PDF at its default tolerance: bytes (and against the ``.gmz``), bytes per
+  face, export time, and PSNR at 1x and 4x against ``gradmesh rasterize`` and
+  (1x) against the source image, for the file rasterized exactly at pixel
+  centres and for each viewer: MuPDF (PyMuPDF), poppler (``pdftoppm``) and
+  pdf.js (``pdfjs-dist`` under ``.pdfjs/``, in headless Chromium); with the
+  bound each viewer's sampling convention sets (our render sampled where the
+  viewer samples, against the source);
+- SVG at its default tolerance: bytes, time, Inkscape's 1x render and time;
+- with ``--sweep`` the PDF and SVG at several tolerances (bytes and MuPDF /
+  Inkscape PSNR);
+- with ``--large`` the export time of a 1024x1024 default-preset mesh (a
+  bundled sample upscaled with seeded noise), PDF and SVG, CPU and wall
+  seconds.
 
-Run: ``python benchmarks/bench_export.py [--large [--before]] [--sweep] [--poppler]
-[--inkscape]``.
+Run: ``python benchmarks/bench_export.py [--viewers mupdf,poppler,pdfjs,inkscape]
+[--sweep] [--large]``.
 """
 
 from __future__ import annotations
@@ -29,8 +29,6 @@ from __future__ import annotations
 import argparse
 import gzip
 import os
-import shutil
-import subprocess
 import sys
 import tempfile
 import time
@@ -40,11 +38,13 @@ import numpy as np
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
 
-from numba import njit, prange  # noqa: E402
+sys.path.insert(0, os.path.join(ROOT, "tests"))
 
+import viewers  # noqa: E402
 from cli.commands import PRESETS  # noqa: E402
 from gradmesh import gmz  # noqa: E402
-from gradmesh.export import DEFAULT_TOLERANCE, tessellate, write_pdf, write_svg  # noqa: E402
+from gradmesh.export import TOLERANCES, write_pdf, write_svg  # noqa: E402
+from lattice_reference import pdf_pieces, shade  # noqa: E402
 from gradmesh.pipeline import VectorizeOptions, start_mesh  # noqa: E402
 from gradmesh.io import read_image  # noqa: E402
 from gradmesh.metrics import psnr  # noqa: E402
@@ -54,11 +54,9 @@ from gradmesh.simplify import simplify  # noqa: E402
 SAMPLES = ["astronaut", "camera", "chelsea", "coffee", "smooth"]
 PHOTOS = SAMPLES[:4]
 PRESET = "balanced"   # the vectorize default
-# The export before the single-pass refinement (main when the work began).
-BEFORE = "ceab79d"
-# pdftoppm and Inkscape are run on files of at most this many triangles
-# (an SVG holds about 400 bytes per triangle).
-TOOL_LIMIT = 50_000
+# Where each viewer takes a pixel's colour, in device pixels from its
+# centre (measured: docs/export.md).  pdf.js resamples instead (no offset).
+CONVENTION = {"mupdf": (0.0, -0.5), "poppler": (0.5, 0.5), "pdfjs": (0.0, 0.0)}
 
 
 def default_mesh(pixels, channels):
@@ -74,8 +72,11 @@ def default_mesh(pixels, channels):
     return optimize_positions(mesh, pixels, rounds=rounds, sweeps=sweeps)
 
 
-def ours(mesh, scale):
-    return np.round(np.clip(render(mesh, scale=scale), 0, 1) * 255) / 255
+def ours(mesh, scale, shift=(0.0, 0.0)):
+    """Our render at ``scale`` (clipped, 8 bits), sampled ``shift`` device pixels off centre."""
+    m = mesh.copy()
+    m.positions = m.positions - np.asarray(shift) / scale
+    return np.round(np.clip(render(m, scale=scale), 0, 1) * 255) / 255
 
 
 def db(a, b):
@@ -87,61 +88,6 @@ def timed(f):
     c, w = time.process_time(), time.perf_counter()
     out = f()
     return out, time.process_time() - c, time.perf_counter() - w
-
-
-@njit(cache=True, parallel=True)
-def _raster_pieces(xy, col, scale, out):
-    """Shade each pixel centre of ``out (H, W, k)`` linearly by the last piece holding it."""
-    h, w, k = out.shape
-    for band in prange(16):
-        r0, r1 = band * h // 16, (band + 1) * h // 16
-        for t in range(xy.shape[0]):
-            ax, ay = xy[t, 0, 0] * scale, xy[t, 0, 1] * scale
-            bx, by = xy[t, 1, 0] * scale, xy[t, 1, 1] * scale
-            cx, cy = xy[t, 2, 0] * scale, xy[t, 2, 1] * scale
-            y0 = max(r0, int(np.floor(min(ay, by, cy))))
-            y1 = min(r1, int(np.ceil(max(ay, by, cy))))
-            det = (bx - ax) * (cy - ay) - (by - ay) * (cx - ax)
-            if y1 <= y0 or det == 0.0:
-                continue
-            x0 = max(0, int(np.floor(min(ax, bx, cx))))
-            x1 = min(w, int(np.ceil(max(ax, bx, cx))))
-            for r in range(y0, y1):
-                py = r + 0.5
-                for c in range(x0, x1):
-                    px = c + 0.5
-                    u = ((px - ax) * (cy - ay) - (py - ay) * (cx - ax)) / det
-                    v = ((bx - ax) * (py - ay) - (by - ay) * (px - ax)) / det
-                    if u >= -1e-9 and v >= -1e-9 and u + v <= 1 + 1e-9:
-                        for ch in range(k):
-                            out[r, c, ch] = ((1 - u - v) * col[t, 0, ch] + u * col[t, 1, ch]
-                                             + v * col[t, 2, ch])
-
-
-def exact_db(mesh, tolerance, scale=4):
-    """PSNR of the pieces rasterized at pixel centres against our render, at ``scale``."""
-    t = tessellate(mesh, tolerance)
-    ref = np.clip(render(mesh, scale=scale), 0, 1)
-    out = np.full(ref.shape, np.nan)
-    _raster_pieces(t.points, t.colors, float(scale), out)
-    assert not np.isnan(out).any()
-    return db(out, ref)
-
-
-def row_top_db(mesh):
-    """Our render sampled half a pixel up (row tops, as MuPDF samples) against our render."""
-    up = mesh.copy()
-    up.positions = up.positions + np.array([0.0, 0.5])
-    return db(ours(up, 1)[1:], ours(mesh, 1)[1:])
-
-
-def mupdf(path, scale, k):
-    import pymupdf
-
-    with pymupdf.open(path) as doc:
-        pix = doc[0].get_pixmap(matrix=pymupdf.Matrix(scale, scale), alpha=False,
-                                colorspace=pymupdf.csRGB if k == 3 else pymupdf.csGRAY)
-        return np.frombuffer(pix.samples, np.uint8).reshape(pix.height, pix.width, k) / 255
 
 
 def gmz_table(meshes, images):
@@ -172,93 +118,122 @@ def gmz_table(meshes, images):
     print(f"mean over the photographs: {np.mean(per_node):.2f} bytes/node (target <= 24)")
 
 
-def pdf_table(meshes, tmp, poppler, inkscape, tolerances):
-    print("PDF (type 4 shading); MuPDF render vs gradmesh rasterize; exact 4x: the pieces "
-          "rasterized at pixel centres; row tops: our render sampled at pixel row tops (MuPDF's "
-          "convention) vs ours, the bound of MuPDF at 1x")
-    head = (f"{'sample':>10s} {'tol':>4s} {'faces':>6s} {'triangles':>9s} {'bytes':>9s} "
-            f"{'B/face':>7s} {'export s':>8s} {'MuPDF 1x':>8s} {'MuPDF 4x':>8s} {'exact 4x':>8s} "
-            f"{'row tops':>8s}")
-    if poppler:
-        head += f" {'pdftoppm 4x':>11s}"
-    if inkscape:
-        head += f" {'SVG bytes':>10s} {'Inkscape 1x':>11s}"
+def pdf_table(meshes, images, tmp, names):
+    print("PDF at the default tolerance "
+          f"({TOLERANCES['.pdf']:g}): PSNR dB at 1x vs our render / vs the source image, "
+          "and at 4x vs our 4x render; 'exact' is the file rasterized at pixel centres, "
+          "'bound' our render sampled where the viewer samples vs the source")
+    head = (f"{'sample':>10s} {'own':>6s} {'bytes':>8s} {'x gmz':>5s} {'B/face':>6s} "
+            f"{'time s':>6s} {'exact':>17s}")
+    for v in names:
+        head += f" | {v + ' 1x ours/src/bound':>24s} {'4x':>6s} {'s':>5s}"
     print(head)
     for name in SAMPLES:
-        m = meshes[name]
+        m, src = meshes[name], images[name]
         k = m.n_channels
-        top = row_top_db(m)
-        for tol in tolerances:
+        path = os.path.join(tmp, f"{name}.pdf")
+        st, _, sec = timed(lambda: write_pdf(m, path))
+        g = len(gmz.encode(m))
+        r1, r4 = ours(m, 1), ours(m, 4)
+        pieces, _ = pdf_pieces(path)
+        e1 = shade(pieces, m.height, m.width, 1)
+        e4 = shade(pieces, m.height, m.width, 4)
+        line = (f"{name:>10s} {db(r1, src):6.2f} {st['bytes']:8d} {st['bytes'] / g:5.1f} "
+                f"{st['bytes'] / m.n_faces:6.0f} {sec:6.2f} "
+                f"{db(e1, r1):5.1f}/{db(e1, src):5.2f}/{db(e4, r4):4.1f}")
+        for v in names:
+            t0 = time.perf_counter()
+            a1, a4 = viewers.VIEWERS[v](path, 1, k), viewers.VIEWERS[v](path, 4, k)
+            t = time.perf_counter() - t0
+            bound = db(ours(m, 1, CONVENTION[v]), src)
+            line += (f" | {db(a1, r1):7.2f}/{db(a1, src):6.2f}/{bound:6.2f}     "
+                     f"{db(a4, r4):6.2f} {t:5.1f}")
+        print(line, flush=True)
+
+
+def svg_table(meshes, images, tmp, inkscape):
+    print(f"SVG at the default tolerance ({TOLERANCES['.svg']:g}); Inkscape 1x PSNR dB vs our "
+          "render / vs the source image")
+    print(f"{'sample':>10s} {'bytes':>9s} {'x gmz':>6s} {'B/face':>7s} {'patches':>8s} "
+          f"{'time s':>6s} {'Inkscape 1x':>13s} {'Inkscape s':>10s}")
+    for name in SAMPLES:
+        m, src = meshes[name], images[name]
+        path = os.path.join(tmp, f"{name}.svg")
+        st, _, sec = timed(lambda: write_svg(m, path))
+        g = len(gmz.encode(m))
+        line = (f"{name:>10s} {st['bytes']:9d} {st['bytes'] / g:6.1f} "
+                f"{st['bytes'] / m.n_faces:7.0f} {st['patches']:8d} {sec:6.2f}")
+        if inkscape:
+            t0 = time.perf_counter()
+            got = viewers.inkscape(path, m.width, m.n_channels)
+            line += (f" {db(got, ours(m, 1)):6.2f}/{db(got, src):6.2f} "
+                     f"{time.perf_counter() - t0:10.1f}")
+        print(line, flush=True)
+
+
+def sweep(meshes, images, tmp, inkscape):
+    print("Tolerance sweep: bytes (x gmz); PDF exact 4x and MuPDF 1x / 4x vs our render; SVG "
+          "Inkscape 1x vs our render")
+    print(f"{'sample':>10s} {'tol':>4s} {'PDF bytes':>10s} {'x gmz':>5s} {'exact 4x':>8s} "
+          f"{'MuPDF 1x':>8s} {'MuPDF 4x':>8s} {'SVG bytes':>10s} {'x gmz':>6s} "
+          f"{'Inkscape':>8s}")
+    for name in SAMPLES:
+        m = meshes[name]
+        g = len(gmz.encode(m))
+        r1, r4 = ours(m, 1), ours(m, 4)
+        for tol in (1.0, 2.0, 4.0, 8.0, 16.0, 32.0):
             path = os.path.join(tmp, f"{name}.pdf")
-            st, _, sec = timed(lambda: write_pdf(m, path, tolerance=tol))
-            line = (f"{name:>10s} {tol:4g} {m.n_faces:6d} {st['triangles']:9d} {st['bytes']:9d} "
-                    f"{st['bytes'] / m.n_faces:7.0f} {sec:8.2f} "
-                    f"{db(mupdf(path, 1, k), ours(m, 1)):8.2f} "
-                    f"{db(mupdf(path, 4, k), ours(m, 4)):8.2f} {exact_db(m, tol):8.2f} {top:8.2f}")
-            if poppler and st["triangles"] > TOOL_LIMIT:
-                line += f" {'(skipped)':>11s}"
-            elif poppler:
-                subprocess.run(["pdftoppm", "-r", "288", "-png", "-singlefile", path,
-                                os.path.join(tmp, "pp")], check=True, capture_output=True)
-                got = read_image(os.path.join(tmp, "pp.png")).pixels[..., :k]
-                line += f" {db(got, ours(m, 4)):11.2f}"
-            if inkscape and st["triangles"] > TOOL_LIMIT:
-                line += f" {'(skipped)':>10s} {'':>11s}"
-            elif inkscape:
-                svg = os.path.join(tmp, f"{name}.svg")
-                sv = write_svg(m, svg, tolerance=tol)
-                png = os.path.join(tmp, "ink.png")
-                subprocess.run(["inkscape", svg, "--export-type=png", f"--export-filename={png}",
-                                f"--export-width={m.width}", "--export-background=white",
-                                "--export-background-opacity=1"], check=True,
-                               capture_output=True)
-                got = read_image(png).pixels[..., :k]
-                line += f" {sv['bytes']:10d} {db(got, ours(m, 1)):11.2f}"
+            st = write_pdf(m, path, tolerance=tol)
+            pieces, _ = pdf_pieces(path)
+            e4 = shade(pieces, m.height, m.width, 4)
+            sv = write_svg(m, os.path.join(tmp, f"{name}.svg"), tolerance=tol)
+            line = (f"{name:>10s} {tol:4g} {st['bytes']:10d} {st['bytes'] / g:5.1f} "
+                    f"{db(e4, r4):8.2f} {db(viewers.mupdf(path, 1, m.n_channels), r1):8.2f} "
+                    f"{db(viewers.mupdf(path, 4, m.n_channels), r4):8.2f} {sv['bytes']:10d} "
+                    f"{sv['bytes'] / g:6.1f}")
+            if inkscape:
+                got = viewers.inkscape(os.path.join(tmp, f"{name}.svg"), m.width, m.n_channels)
+                line += f" {db(got, r1):8.2f}"
             print(line, flush=True)
 
 
-def large(tmp, before):
-    sys.path.insert(0, os.path.join(ROOT, "benchmarks"))
-    from bench_simplify import large_image
+def large_image():
+    """astronaut.png upscaled to 1024x1024 (bicubic) with seeded noise of 2 levels."""
+    import cv2
 
+    img = read_image(os.path.join(ROOT, "samples", "astronaut.png")).pixels
+    big = cv2.resize(img, (1024, 1024), interpolation=cv2.INTER_CUBIC)
+    noise = np.random.default_rng(0).normal(0.0, 2.0 / 255, big.shape)
+    return np.clip(big + noise, 0, 1).astype(np.float32)
+
+
+def large(tmp):
     px = large_image()
     m, _, sec = timed(lambda: default_mesh(px, ("R", "G", "B")))
+    g = len(gmz.encode(m))
     print(f"1024x1024 {PRESET}: {m.n_nodes} nodes, {m.n_faces} faces (fit, simplify and "
-          f"{PRESETS[PRESET]['optimize']} optimisation rounds {sec:.1f} s), "
-          f"gmz {len(gmz.encode(m)) / m.n_nodes:.2f} B/node; export target <= 5 s")
-    if before:
-        from _revision import modules_before
-
-        old = modules_before(BEFORE, "export", ["_kernels", "tessellate", "pdf"])
-        same = all(np.array_equal(a, b) for a, b in zip(
-            old["tessellate"].tessellate(m, DEFAULT_TOLERANCE), tessellate(m, DEFAULT_TOLERANCE)))
-        print(f"  pieces identical before ({BEFORE}) and after at tolerance "
-              f"{DEFAULT_TOLERANCE:g}: {same}")
-    path = os.path.join(tmp, "large.pdf")
-    for tol in (0.5, 1.0, 2.0, 4.0):
-        line = f"  tolerance {tol:g}:"
-        if before:
-            st, cpu, wall = timed(lambda: old["pdf"].write_pdf(m, path, tolerance=tol))
-            line += (f" before: write_pdf {cpu:.2f} CPU-s {wall:.2f} wall-s "
-                     f"({st['bytes'] / 1e6:.1f} MB);")
-        st, cpu, wall = timed(lambda: write_pdf(m, path, tolerance=tol))
-        print(f"{line} write_pdf {st['triangles']} triangles, {st['bytes'] / 1e6:.1f} MB "
-              f"({st['bytes'] / m.n_faces:.0f} B/face), {cpu:.2f} CPU-s, {wall:.2f} wall-s",
-              flush=True)
+          f"optimisation {sec:.1f} s), gmz {g} B; export target <= 5 s")
+    for ext, writer in ((".pdf", write_pdf), (".svg", write_svg)):
+        path = os.path.join(tmp, "large" + ext)
+        st, cpu, wall = timed(lambda: writer(m, path))
+        print(f"  {ext[1:].upper()} at tolerance {TOLERANCES[ext]:g}: {st['bytes'] / 1e6:.2f} MB "
+              f"({st['bytes'] / g:.1f}x gmz, {st['bytes'] / m.n_faces:.0f} B/face), "
+              f"{st['tiles']} tiles, {cpu:.2f} CPU-s, {wall:.2f} wall-s", flush=True)
 
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--viewers", default="mupdf,poppler,pdfjs,inkscape",
+                    help="comma-separated: mupdf, poppler, pdfjs, inkscape")
+    ap.add_argument("--sweep", action="store_true", help="PDF and SVG at tolerances 1 to 32")
     ap.add_argument("--large", action="store_true", help="also time the 1024x1024 export")
-    ap.add_argument("--before", action="store_true",
-                    help="with --large, also time the export before the single-pass refinement")
-    ap.add_argument("--sweep", action="store_true", help="PDF table at tolerances 0.5, 1, 2, 4")
-    ap.add_argument("--poppler", action="store_true", help="also render with pdftoppm")
-    ap.add_argument("--inkscape", action="store_true", help="also export SVG and render it")
     a = ap.parse_args()
-    for tool, flag in (("pdftoppm", a.poppler), ("inkscape", a.inkscape)):
-        if flag and shutil.which(tool) is None:
-            ap.error(f"{tool} is not installed")
+    names = [v for v in a.viewers.split(",") if v]
+    for v in names:
+        if v not in ("mupdf", "poppler", "pdfjs", "inkscape"):
+            ap.error(f"unknown viewer {v!r}")
+        if not viewers.have(v):
+            ap.error(f"{v} is not installed (pdf.js: npm install --prefix .pdfjs pdfjs-dist)")
     t0 = time.perf_counter()
     meshes, images = {}, {}
     for name in SAMPLES:
@@ -272,10 +247,12 @@ def main():
         write_pdf(meshes["smooth"], os.path.join(tmp, "warm.pdf"))
         print(f"export kernels, first call (numba compile or cache load): "
               f"{time.perf_counter() - t0:.2f} s")
-        pdf_table(meshes, tmp, a.poppler, a.inkscape,
-                  (0.5, 1.0, 2.0, 4.0) if a.sweep else (DEFAULT_TOLERANCE,))
+        pdf_table(meshes, images, tmp, [v for v in names if v != "inkscape"])
+        svg_table(meshes, images, tmp, "inkscape" in names)
+        if a.sweep:
+            sweep(meshes, images, tmp, "inkscape" in names)
         if a.large:
-            large(tmp, a.before)
+            large(tmp)
 
 
 if __name__ == "__main__":

@@ -1,7 +1,6 @@
 """Tests for gradmesh.export: lattice tiles, PDF (pikepdf, MuPDF, poppler) and SVG (Inkscape)."""
 
 import os
-import shutil
 
 import numpy as np
 import pytest
@@ -40,14 +39,11 @@ def ours(mesh, scale, shift=(0.0, 0.0)):
 
 def reference_colors(mesh, points):
     """The mesh's interpolant at ``points (n, 2)`` face by face with ``cmv_interpolate``."""
-    from gradmesh.raster import pixel_faces
+    from matplotlib.path import Path
 
     out = np.empty((len(points), mesh.n_channels))
     # Points on the image border belong to the face just inside.
     inside = np.clip(points, 1e-6, [mesh.width - 1e-6, mesh.height - 1e-6])
-    flat, offsets = mesh.flat_faces()
-    from matplotlib.path import Path
-
     done = np.zeros(len(points), bool)
     for f, nodes in enumerate(mesh.faces):
         sel = ~done & Path(mesh.positions[nodes]).contains_points(inside, radius=1e-9)
@@ -240,12 +236,13 @@ def test_pdf_in_viewers_at_1x_and_4x(sample_meshes, tmp_path, name, viewer):
         assert psnr(got[1:-1, 1:-1], ours(m, scale, CONVENTION[viewer])[1:-1, 1:-1]) >= 38
         # ... which is what it costs against our render and the source
         # (measured floors; at 1x MuPDF is 1.1-3.5 dB below the mesh's own
-        # PSNR on these crops, poppler 1.6-5.2 dB).
+        # PSNR on the photographs' crops, poppler 1.6-5.2 dB).  Near 50 dB
+        # the 8-bit colours and the viewers' integer arithmetic dominate.
         assert psnr(got, ours(m, scale)) >= (24 if scale == 1 else 34)
         if scale == 1:
             bound = psnr(ours(m, 1, CONVENTION[viewer]), src)
-            assert psnr(got, src) >= bound - 0.8
-            assert psnr(got, src) >= own - 6
+            assert psnr(got, src) >= min(bound - 0.8, 45)
+            assert psnr(got, src) >= min(own - 6, 45)
     # No unpainted pixel between tiles (it would be white).
     assert np.abs(viewers.VIEWERS[viewer](path, 4, k) - ours(m, 4)).max() < 0.6
 

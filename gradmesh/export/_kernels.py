@@ -10,7 +10,6 @@ the diagonal from the top-right to the bottom-left corner (the PDF type 5
 rule), or the bilinear patch of an SVG mesh gradient.
 """
 
-import numpy as np
 from numba import njit, prange
 
 TRIANGLES, BILINEAR = 0, 1
