@@ -21,7 +21,7 @@ figures follow the preset when it changes), then:
   seconds.
 
 Run: ``python benchmarks/bench_export.py [--viewers mupdf,poppler,pdfjs,inkscape]
-[--sweep] [--large]``.
+[--sweep] [--large] [--meshes DIR]``.
 """
 
 from __future__ import annotations
@@ -207,9 +207,22 @@ def large_image():
     return np.clip(big + noise, 0, 1).astype(np.float32)
 
 
-def large(tmp):
+def cached(folder, name, make):
+    """The mesh ``folder/name.gmz`` if there, else ``make()`` (saved there when a folder is given)."""
+    from gradmesh.mesh import load_mesh, save_mesh
+
+    path = os.path.join(folder, f"{name}.gmz") if folder else None
+    if path and os.path.exists(path):
+        return load_mesh(path)
+    mesh = make()
+    if path:
+        save_mesh(mesh, path, exact=True)
+    return mesh
+
+
+def large(tmp, folder):
     px = large_image()
-    m, _, sec = timed(lambda: default_mesh(px, ("R", "G", "B")))
+    m, _, sec = timed(lambda: cached(folder, "large", lambda: default_mesh(px, ("R", "G", "B"))))
     g = len(gmz.encode(m))
     print(f"1024x1024 {PRESET}: {m.n_nodes} nodes, {m.n_faces} faces (fit, simplify and "
           f"optimisation {sec:.1f} s), gmz {g} B; export target <= 5 s")
@@ -227,6 +240,9 @@ def main():
                     help="comma-separated: mupdf, poppler, pdfjs, inkscape")
     ap.add_argument("--sweep", action="store_true", help="PDF and SVG at tolerances 1 to 32")
     ap.add_argument("--large", action="store_true", help="also time the 1024x1024 export")
+    ap.add_argument("--meshes", metavar="DIR",
+                    help="load NAME.gmz (exact) from DIR instead of fitting, and save them there "
+                         "when missing (large.gmz: the 1024x1024 mesh)")
     a = ap.parse_args()
     names = [v for v in a.viewers.split(",") if v]
     for v in names:
@@ -239,8 +255,8 @@ def main():
     for name in SAMPLES:
         img = read_image(os.path.join(ROOT, "samples", f"{name}.png"))
         images[name] = img.pixels
-        meshes[name] = default_mesh(img.pixels, img.channels)
-    print(f"fit + simplify of the samples: {time.perf_counter() - t0:.1f} s")
+        meshes[name] = cached(a.meshes, name, lambda: default_mesh(img.pixels, img.channels))
+    print(f"fit + simplify of the samples (or loading them): {time.perf_counter() - t0:.1f} s")
     gmz_table(meshes, images)
     with tempfile.TemporaryDirectory() as tmp:
         t0 = time.perf_counter()
@@ -252,7 +268,7 @@ def main():
         if a.sweep:
             sweep(meshes, images, tmp, "inkscape" in names)
         if a.large:
-            large(tmp)
+            large(tmp, a.meshes)
 
 
 if __name__ == "__main__":

@@ -14,7 +14,7 @@ mesh
 gmz
     The compact binary mesh file.
 export
-    Vector export: PDF (type 4 shading) and SVG 2 mesh gradients.
+    Vector export: PDF (type 5 lattice shadings) and SVG 2 mesh gradients.
 fit
     Least-squares fitting of node colours and gradients to an image.
 raster

@@ -17,18 +17,21 @@ def tile_points(tile):
 def shade(pieces, height, width, scale, bilinear=False):
     """Paint lattices in order at each pixel centre of a ``scale`` x render.
 
-    ``pieces``: ``(ys, xs, colors)`` with increasing vertex coordinates ``ys
-    (m,)``, ``xs (n,)`` in mesh pixels and ``colors (m, n, k)`` in [0, 1]; a
-    later piece paints over an earlier one.  Cells are two linear triangles
+    ``pieces``: ``(ys, xs, colors)`` or ``(ys, xs, colors, bbox)`` with
+    increasing vertex coordinates ``ys (m,)``, ``xs (n,)`` in mesh pixels,
+    ``colors (m, n, k)`` in [0, 1] and an optional clip ``(x0, y0, x1, y1)``;
+    a later piece paints over an earlier one.  Cells are two linear triangles
     split along the top-right to bottom-left diagonal (PDF type 5), or
     bilinear patches.  Returns ``(H, W, k)``, NaN where nothing painted.
     """
     h, w = int(round(height * scale)), int(round(width * scale))
     out = np.full((h, w, pieces[0][2].shape[2]), np.nan)
-    for ys, xs, q in pieces:
+    for ys, xs, q, *clip in pieces:
+        x0, y0, x1, y1 = clip[0] if clip else (xs[0], ys[0], xs[-1], ys[-1])
+        x0, y0, x1, y1 = max(x0, xs[0]), max(y0, ys[0]), min(x1, xs[-1]), min(y1, ys[-1])
         # Pixel centres in [y0, y1] x [x0, x1].
-        py = np.arange(int(np.ceil(ys[0] * scale - 0.5)), int(np.floor(ys[-1] * scale - 0.5)) + 1)
-        px = np.arange(int(np.ceil(xs[0] * scale - 0.5)), int(np.floor(xs[-1] * scale - 0.5)) + 1)
+        py = np.arange(int(np.ceil(y0 * scale - 0.5)), int(np.floor(y1 * scale - 0.5)) + 1)
+        px = np.arange(int(np.ceil(x0 * scale - 0.5)), int(np.floor(x1 * scale - 0.5)) + 1)
         py, px = py[(py >= 0) & (py < h)], px[(px >= 0) & (px < w)]
         gy, gx = (py + 0.5) / scale, (px + 0.5) / scale
         a = np.clip(np.searchsorted(ys, gy, side="right") - 1, 0, len(ys) - 2)
@@ -49,7 +52,8 @@ def shade(pieces, height, width, scale, bilinear=False):
 def pdf_pieces(path):
     """The lattices of every type 5 shading of page 1, in painting order, decoded by hand.
 
-    Returns ``(pieces, shadings)``: pieces as for :func:`shade`, and the
+    Returns ``(pieces, shadings)``: pieces as for :func:`shade` (clipped by
+    each shading's ``/BBox``), and the
     shading stream objects (for checking their dictionaries).
     """
     import pikepdf
@@ -75,7 +79,8 @@ def pdf_pieces(path):
             xs, ys = d[0] + x * (d[1] - d[0]) / top, d[2] + y * (d[3] - d[2]) / top
             # A lattice: x varies along rows only, y down columns only.
             assert np.all(xs == xs[:1]) and np.all(ys == ys[:, :1])
-            out.append((ys[:, 0], xs[0], rec[..., 2 * bc:] / 255.0))
+            bbox = tuple(float(v) for v in sh.BBox)
+            out.append((ys[:, 0], xs[0], rec[..., 2 * bc:] / 255.0, bbox))
     return out, objs
 
 

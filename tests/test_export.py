@@ -134,12 +134,17 @@ def test_bad_tolerance_and_channels(tmp_path):
     assert os.listdir(tmp_path) == []
 
 
-def test_pdf_shadings_parse_with_pikepdf_and_reproduce_the_mesh(tmp_path):
+def test_pdf_shadings_parse_with_pikepdf_and_reproduce_the_mesh(tmp_path, monkeypatch):
+    import importlib
+
     import pikepdf
 
+    # Tiles that pay: the planner splits down to the smallest, so tiles meet inside the page.
+    monkeypatch.setattr(importlib.import_module("gradmesh.export.pdf"), "_TILE_BYTES", -1e9)
     m = moved_mesh()
     path = tmp_path / "m.pdf"
     stats = write_pdf(m, path, tolerance=1.0, dpi=144)
+    assert stats["tiles"] >= 12
     with pikepdf.open(path) as pdf:
         assert [float(v) for v in pdf.pages[0].MediaBox] == [0, 0, m.width / 2, m.height / 2]
     pieces, shadings = pdf_pieces(path)
@@ -153,14 +158,24 @@ def test_pdf_shadings_parse_with_pikepdf_and_reproduce_the_mesh(tmp_path):
         assert d[1] - d[0] == d[3] - d[2] == 65535 / 2 and d[4:] == [0, 1, 0, 1, 0, 1]
         assert d[0] * 2 == int(d[0] * 2) and d[2] * 2 == int(d[2] * 2)
         assert sh["/DecodeParms"].Predictor >= 10
-    assert sum(len(ys) * len(xs) for ys, xs, _ in pieces) == stats["vertices"]
+        assert all(2 * float(v) == int(2 * float(v)) for v in sh["/BBox"])
+    assert sum(len(ys) * len(xs) for ys, xs, _, _ in pieces) == stats["vertices"]
+    # Each lattice reaches one grid point (half a pixel) beyond its /BBox
+    # inside the image, and the boxes tile the page.
+    boxes = np.array([b for *_, b in pieces])
+    assert np.isclose(((boxes[:, 2] - boxes[:, 0]) * (boxes[:, 3] - boxes[:, 1])).sum(),
+                      m.width * m.height)
+    for ys, xs, _, (x0, y0, x1, y1) in pieces:
+        assert xs[0] == max(x0 - 0.5, 0) and xs[-1] == min(x1 + 0.5, m.width)
+        assert ys[0] == max(y0 - 0.5, 0) and ys[-1] == min(y1 + 0.5, m.height)
     # Every vertex is a grid point with the interpolant's 8-bit colour.
-    pts = np.concatenate([np.stack(np.meshgrid(xs, ys), -1).reshape(-1, 2) for ys, xs, _ in pieces])
-    cols = np.concatenate([q.reshape(-1, 3) for _, _, q in pieces])
+    pts = np.concatenate([np.stack(np.meshgrid(xs, ys), -1).reshape(-1, 2)
+                          for ys, xs, *_ in pieces])
+    cols = np.concatenate([q.reshape(-1, 3) for _, _, q, _ in pieces])
     assert np.all(pts * 2 == np.round(pts * 2))
     assert np.abs(cols - reference_colors(m, pts)).max() <= 0.5 / 255 + 1e-6
-    # Painted in order by an independent rasterizer at pixel centres, the
-    # file's lattices cover the page and reproduce the mesh's render.
+    # Clipped and painted in order by an independent rasterizer at pixel
+    # centres, the file's lattices cover the page and reproduce the render.
     for scale in (1, 4):
         got = shade(pieces, m.height, m.width, scale)
         assert not np.isnan(got).any()

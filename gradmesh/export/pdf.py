@@ -6,9 +6,9 @@ stays within the tolerance.  Each tile is one shading of type 5 painted with
 ``sh``: vertices are shared by the lattice's triangles (one vertex per two
 triangles), coordinates are 8-bit codes mapped by the tile's ``/Decode`` onto
 its grid exactly (the grid's points are multiples of 1/``FINE`` pixel, so
-neighbouring tiles meet without gaps or overlaps), colours are 8-bit (below
-the tolerance's resolution; no ``/Function``).  The page is the image,
-1 px = 1 pt at 72 dpi.
+neighbouring tiles meet without gaps), colours are 8-bit (below the
+tolerance's resolution; no ``/Function``), and each shading's ``/BBox`` is
+its tile.  The page is the image, 1 px = 1 pt at 72 dpi.
 """
 
 from __future__ import annotations
@@ -24,7 +24,7 @@ from . import _kernels as K
 from .lattice import Lattice, plan, tile_axis
 
 __all__ = ["DEFAULT_TOLERANCE", "COLOR_SPACES", "BITS_PER_COORDINATE", "BITS_PER_COMPONENT",
-           "color_mesh", "paeth_rows", "pdf_lattice", "shading_records", "write_pdf"]
+           "MARGIN", "color_mesh", "paeth_rows", "pdf_lattice", "shading_records", "write_pdf"]
 
 COLOR_SPACES = {1: "/DeviceGray", 3: "/DeviceRGB"}
 # 8-bit units, chosen from what viewers show (docs/export.md): the 1x views
@@ -40,6 +40,9 @@ BITS_PER_COMPONENT = 8
 _COMPONENT_BYTES, _TILE_BYTES = 0.3, 190.0
 # zlib level 6 (the default): the streams are small.
 _FLATE_LEVEL = 6
+# Grid points of lattice beyond each tile, clipped by its /BBox (measured
+# on camera.png: pdf.js 1x 22.0 dB without, 23.7 with 1 or 2, 20.9 with 4).
+MARGIN = 1
 
 
 def color_mesh(mesh: GradientMesh) -> GradientMesh:
@@ -89,19 +92,22 @@ def shading_records(lat: Lattice, tile: np.ndarray) -> tuple[np.ndarray, list[fl
     """One tile's vertices ``(rows, columns, 4 + k)`` uint8 and its ``/Decode`` coordinates.
 
     Per vertex, row by row: x and y (16 bits each, big-endian: the grid index
-    from the tile's first, so ``/Decode`` maps them exactly), then each
-    colour component (8 bits).  Inside the image the lattice reaches one grid
-    step into the tiles to its right and below, which are painted after it
-    and cover that strip: pdf.js leaves the last pixel column of each shading
-    unpainted, and the overlap fills it.
+    from the lattice's first, so ``/Decode`` maps them exactly), then each
+    colour component (8 bits).  Inside the image the lattice reaches
+    ``MARGIN`` grid points beyond the tile on every side; the shading's
+    ``/BBox`` (the tile) clips that margin away.  pdf.js draws each shading
+    into its own canvas and resamples it, which darkens the canvas's edge
+    pixels; with the margin those fall outside the clip.
     """
     r0, r1, c0, c1, step = (int(v) for v in tile)
     nr, nc = lat.colors.shape[0] - 1, lat.colors.shape[1] - 1
     rows, cols = tile_axis(r0, r1, step), tile_axis(c0, c1, step)
-    if r1 < nr:
-        rows = np.append(rows, r1 + 1)
-    if c1 < nc:
-        cols = np.append(cols, c1 + 1)
+    # The margin beyond the tile (inside the image), clipped away by /BBox.
+    rows = np.concatenate([np.arange(max(r0 - MARGIN, 0), r0), rows,
+                           np.arange(r1 + 1, min(r1 + MARGIN, nr) + 1)])
+    cols = np.concatenate([np.arange(max(c0 - MARGIN, 0), c0), cols,
+                           np.arange(c1 + 1, min(c1 + MARGIN, nc) + 1)])
+    r0, c0 = int(rows[0]), int(cols[0])
     k = lat.colors.shape[2]
     rec = np.empty((len(rows), len(cols), 4 + k), np.uint8)
     for axis, idx in ((0, cols - c0), (2, rows - r0)):
@@ -156,7 +162,9 @@ def write_pdf(mesh: GradientMesh, path: str | os.PathLike,
                                    Columns=per_row),
             ShadingType=5, ColorSpace=Name(COLOR_SPACES[k]),
             BitsPerCoordinate=BITS_PER_COORDINATE, BitsPerComponent=BITS_PER_COMPONENT,
-            VerticesPerRow=per_row, Decode=Array(decode + [0, 1] * k))
+            VerticesPerRow=per_row, Decode=Array(decode + [0, 1] * k),
+            BBox=Array([int(tile[2]) / lat.fine, int(tile[0]) / lat.fine,
+                        int(tile[3]) / lat.fine, int(tile[1]) / lat.fine]))
     s = 72.0 / float(dpi)
     page = pdf.add_blank_page(page_size=(mesh.width * s, mesh.height * s))
     page.Resources = Dictionary(Shading=Dictionary(shadings))
