@@ -59,7 +59,7 @@ def make_images(d: Path, n: int = 16, size: int = 512) -> list[Path]:
 
 
 def gradmesh(*args: str) -> None:
-    subprocess.run([sys.executable, "-m", "cli.main", *args], cwd=ROOT, check=True,
+    subprocess.run([sys.executable, "-m", "gradmesh.cli.main", *args], cwd=ROOT, check=True,
                    stdout=subprocess.DEVNULL)
 
 
@@ -135,7 +135,7 @@ def main() -> None:
               f"over {len(ups)} runs, best-of {best:.2f}x; load average now "
               f"{os.getloadavg()[0]:.2f}; meshes byte-identical: {same}")
 
-        from cli.commands import PRESETS
+        from gradmesh.names import PRESETS
         from gradmesh.batch import local_cluster
         from gradmesh.pipeline import VectorizeOptions
         from distributed import Client

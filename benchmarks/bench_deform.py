@@ -35,7 +35,7 @@ CELLS = [[0, 1, 2, 7, 8, 9], [2, 3, 4, 5, 6, 7]]
 def network(width, height, curved=False):
     """A two-cell network of hexagons covering a width x height image (as the cage of the
     paper's Figure 6 covers its image), and a deformation of it."""
-    from gradmesh.cage import Cage
+    from gradmesh.deform import Cage
 
     w, h = width, height
     rest = np.array([(0.0, 0.0), (0.25, 0.0), (0.5, 0.0), (0.75, 0.0), (1.0, 0.0), (1.0, 1.0),
@@ -96,7 +96,7 @@ def main() -> None:
 
     import numba
 
-    from gradmesh.cage import Cage
+    from gradmesh.deform import Cage
     from gradmesh.deform import deform_image, deform_points
 
     print(f"threads: {numba.get_num_threads()}")

@@ -1,7 +1,7 @@
 """Compact mesh file and vector export: sizes, fidelity and time.
 
 For every bundled sample the mesh is fitted and simplified with the
-``vectorize`` default preset (taken from ``cli.commands.PRESETS``, so the
+``vectorize`` default preset (taken from ``gradmesh.names.PRESETS``, so the
 figures follow the preset when it changes), then:
 
 - ``.gmz`` (quantised and ``--exact``) against JSON and gzipped JSON, in bytes
@@ -42,8 +42,9 @@ sys.path.insert(0, ROOT)
 
 from numba import njit, prange  # noqa: E402
 
-from cli.commands import PRESETS  # noqa: E402
-from gradmesh import gmz  # noqa: E402
+from gradmesh.formats import jsonfile
+from gradmesh.names import PRESETS  # noqa: E402
+from gradmesh.formats import gmz  # noqa: E402
 from gradmesh.export import DEFAULT_TOLERANCE, tessellate, write_pdf, write_svg  # noqa: E402
 from gradmesh.pipeline import VectorizeOptions, start_mesh  # noqa: E402
 from gradmesh.io import read_image  # noqa: E402
@@ -153,7 +154,7 @@ def gmz_table(meshes, images):
     per_node = []
     for name in SAMPLES:
         m, img = meshes[name], images[name]
-        text = m.to_json_text().encode()
+        text = jsonfile.to_text(m).encode()
         t0 = time.perf_counter()
         data = gmz.encode(m)
         t1 = time.perf_counter()

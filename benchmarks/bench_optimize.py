@@ -3,7 +3,7 @@
 Usage: python benchmarks/bench_optimize.py [--before main] [--cell8] [--quick]
 
 For every image in samples/ at the default preset (``balanced`` in
-``cli.commands.PRESETS``; ``--cell8`` adds cell 8, threshold 4, the
+``gradmesh.names.PRESETS``; ``--cell8`` adds cell 8, threshold 4, the
 preset before it changed), then for a 1024x1024 photograph (scikit-image's
 astronaut, upscaled; not with ``--quick``): the simplified and refitted
 mesh (the baseline: same node count, no position optimisation) against the
@@ -38,7 +38,7 @@ def before_optimizer(rev):
 def settings(cell8):
     """(label, start options, rounds) of the settings to run."""
     sys.path.insert(0, ROOT)
-    from cli.commands import PRESETS
+    from gradmesh.names import PRESETS
     from gradmesh.pipeline import VectorizeOptions
 
     balanced = VectorizeOptions(**PRESETS["balanced"])

@@ -16,7 +16,7 @@ start against the old balanced preset (cell 8, threshold 4, 24 corners, no
 optimisation): the PSNR each start reaches at that preset's node count
 (linear interpolation in log node count between the sweep's points).
 
-Then the preset itself (``cli.commands.PRESETS``: start cell grown to its
+Then the preset itself (``gradmesh.names.PRESETS``: start cell grown to its
 start-node budget, optimisation rounds) against the same baseline: its own
 node count, PSNR and time, and its curve (thresholds around its own, each
 snapshot optimised) at the baseline's node count.
@@ -60,7 +60,7 @@ MULTS = [0.5, 1, 1.5, 2, 3, 4, 6, 8, 12]  # the curve's thresholds, times the pr
 
 def preset_row(preset, name, img, nb, pb, t_base):
     """The preset on one image, and its rate-distortion curve at ``nb`` nodes."""
-    from cli.commands import PRESETS
+    from gradmesh.names import PRESETS
     from gradmesh.metrics import psnr
     from gradmesh.optimize import DEFAULT_SWEEPS, optimize_positions, schedule
     from gradmesh.pipeline import VectorizeOptions, start_mesh

@@ -28,7 +28,7 @@ import numpy as np
 def run(argv) -> tuple[float, float]:
     """Wall seconds and peak RSS (MB) of one ``gradmesh`` process (its own rusage, by wait4)."""
     t = time.perf_counter()
-    proc = subprocess.Popen([sys.executable, "-m", "cli.main"] + argv,
+    proc = subprocess.Popen([sys.executable, "-m", "gradmesh.cli.main"] + argv,
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     _, status, usage = os.wait4(proc.pid, 0)
     proc.returncode = os.waitstatus_to_exitcode(status)
@@ -42,6 +42,7 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true")
     args = ap.parse_args()
     from gradmesh.fit import fit_regular
+    from gradmesh.formats import jsonfile
     from gradmesh.mesh import GradientMesh
 
     div = 4 if args.quick else 1
@@ -49,15 +50,15 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as d:
         small = GradientMesh.regular(64, 48, 2, 2, ("R", "G", "B"))
         small.colors[:] = rng.random(small.colors.shape)
-        small.to_json(os.path.join(d, "small.json"))
+        jsonfile.write(small, os.path.join(d, "small.json"))
         side = 12000 // div
         big = GradientMesh.regular(side, side, 2, 2, ("R", "G", "B"))
         big.colors[:] = rng.random(big.colors.shape)
         big.gradients[:] = rng.normal(scale=1e-4, size=big.gradients.shape)
-        big.to_json(os.path.join(d, "big.json"))
+        jsonfile.write(big, os.path.join(d, "big.json"))
         yy, xx = np.mgrid[0:512, 0:512] / 512
         img = np.stack([np.sin(9 * xx) * yy, xx * yy, np.cos(7 * yy)], -1) * 0.5 + 0.5
-        fit_regular(img, cell=8).to_json(os.path.join(d, "m512.json"))
+        jsonfile.write(fit_regular(img, cell=8), os.path.join(d, "m512.json"))
         out = os.path.join(d, "out.png")
         run(["rasterize", os.path.join(d, "small.json"), "-o", out])  # warm-up / compile
         cases = [("interpreter + 64x48 render", ["rasterize", os.path.join(d, "small.json")]),

@@ -6,23 +6,35 @@ coords
     Generalized barycentric coordinates: cubic mean value (CMV), mean value,
     Wachspress, and Warren's coordinates for convex polytopes and smooth
     convex curves.
+names
+    The shared names and tables: interpolants, extensions, metrics, presets.
 io
     Reading and writing images (OpenImageIO).
 mesh
-    The gradient mesh data model and its JSON file format; ``load_mesh`` and
-    ``save_mesh`` read and write ``.json`` or ``.gmz`` by extension.
-gmz
-    The compact binary mesh file.
-export
-    Vector export: PDF (type 4 shading) and SVG 2 mesh gradients.
-fit
-    Least-squares fitting of node colours and gradients to an image.
-raster
-    Rendering a mesh at any resolution.
+    The gradient mesh data model (:class:`~gradmesh.mesh.GradientMesh`).
+formats
+    Mesh files: ``load_mesh`` and ``save_mesh`` read and write ``.json``
+    (:mod:`~gradmesh.formats.jsonfile`) or the compact ``.gmz``
+    (:mod:`~gradmesh.formats.gmz`) by extension.
+fit, quadtree
+    Least-squares fitting of node colours and gradients to an image, on a
+    regular grid or a quadtree start.
 simplify
     Greedy CMV-scored simplification and threshold sweeps.
+optimize
+    Node position optimisation.
+raster
+    Rendering a mesh at any resolution.
+pipeline, batch
+    Image to mesh file in one call; many images on Dask.
+export
+    Vector export: PDF (type 4 shading) and SVG 2 mesh gradients.
+deform
+    Cage deformation of points, images and meshes.
 metrics
     PSNR, SSIM, RMS and the same-size raster baseline.
+cli
+    The ``gradmesh`` command.
 """
 
 import os as _os

@@ -15,7 +15,9 @@ from ._scan import face_rows, polygon_spans_rows
 from .coords._polygon_kernels import (mean_value_point, wachspress_corners,
                                       wachspress_point)
 
-CMV, MV, WACHSPRESS = 0, 1, 2
+from ._codes import INTERPOLANT_CODES
+
+CMV, MV, WACHSPRESS = (INTERPOLANT_CODES[k] for k in ("cmv", "mv", "wachspress"))
 
 
 @njit(cache=True, error_model="numpy")

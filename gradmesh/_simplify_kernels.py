@@ -8,8 +8,9 @@ from ._scan import polygon_pixels
 from ._threads import deal
 from .coords._cmv_kernels import edge_frames
 from .coords._polygon_kernels import wachspress_corners
+from ._codes import METRIC_CODES
 
-RMS, MAX, P95, AREA = 0, 1, 2, 3
+RMS, MAX, P95, AREA = (METRIC_CODES[m] for m in ("rms", "max", "p95", "area"))
 # AREA: the RMS times sqrt(face pixels / (image pixels / AREA_SHARE)), i.e.
 # the square root of the face's squared error per channel per 1/AREA_SHARE of
 # the image: a face of that share scores its RMS, larger faces more.

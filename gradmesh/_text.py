@@ -1,4 +1,4 @@
-"""Quoting user input in one-line error messages."""
+"""One-line error messages: quoting user input, folding multi-line text."""
 
 from __future__ import annotations
 
@@ -15,3 +15,20 @@ def quote(value, limit: int = QUOTE_LIMIT) -> str:
     if len(text) <= limit:
         return text
     return f"{text[:limit]}... ({len(text)} characters)"
+
+
+#: Longest one-line message, in characters (quoted input is already cut to
+#: about QUOTE_LIMIT where it is quoted; this catches anything else).
+MESSAGE_LIMIT = 400
+
+
+def one_line(message, limit: int = MESSAGE_LIMIT) -> str:
+    """``message`` (a string or an exception) as one line of at most about ``limit`` characters.
+
+    Runs of white space, line breaks included, become one space; an exception
+    without a message gives its type's name.
+    """
+    text = " ".join(str(message).split())
+    if not text and isinstance(message, BaseException):
+        text = type(message).__name__
+    return text if len(text) <= limit else text[:limit] + "..."

@@ -44,14 +44,13 @@ from contextlib import AbstractContextManager as ContextManager, contextmanager
 from dataclasses import dataclass
 
 from ._atomic import atomic_write
+from ._text import one_line
+from .names import IMAGE_EXTENSIONS
 from .pipeline import Vectorized, VectorizeOptions, vectorize_image, write_outputs
 
 __all__ = ["ALLOWED_FAILURES", "COLUMNS", "IMAGE_EXTENSIONS", "Job", "available_cores",
            "connect", "local_cluster", "plan", "run_batch", "up_to_date"]
 
-#: File extensions taken as images when listing a directory (case-insensitive).
-IMAGE_EXTENSIONS = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".exr", ".bmp", ".tga", ".webp",
-                    ".hdr", ".ppm", ".pgm", ".pnm", ".jp2")
 
 #: Worker deaths an image survives on a :func:`local_cluster` (Dask's
 #: ``allowed-failures``): it is run at most ``ALLOWED_FAILURES + 1`` times.
@@ -87,11 +86,12 @@ class Job:
     render: str | None
 
 
-def _one_line(exc: BaseException) -> str:
-    text = " ".join(str(exc).split())
-    if isinstance(exc, (ValueError, OSError)) and text:
+def _reason(exc: BaseException) -> str:
+    """A failure's one-line reason; unexpected kinds of error are named."""
+    text = one_line(exc)
+    if isinstance(exc, (ValueError, OSError)) or text == type(exc).__name__:
         return text
-    return f"{type(exc).__name__}: {text}" if text else type(exc).__name__
+    return f"{type(exc).__name__}: {text}"
 
 
 def _images_in(directory: str, recursive: bool) -> list[str]:
@@ -280,7 +280,7 @@ def _task(source: str, options: VectorizeOptions, threads: dict[str, int]) -> Ve
     try:
         return vectorize_image(source, options)
     except Exception as exc:  # one bad image is a failed row, not a failed batch
-        return _one_line(exc)
+        return _reason(exc)
 
 
 def _row(job: Job, status: str, reason: str = "", r: Vectorized | None = None) -> dict:
@@ -332,14 +332,14 @@ def _finish(job: Job, fut, killed_worker: type) -> dict:
     except killed_worker as exc:
         return _row(job, "failed", _killed_reason(exc))
     except Exception as exc:  # lost connection, cancelled, ...
-        return _row(job, "failed", _one_line(exc))
+        return _row(job, "failed", _reason(exc))
     if not isinstance(r, Vectorized):
         return _row(job, "failed", r)
     try:
         os.makedirs(os.path.dirname(job.output) or ".", exist_ok=True)
         write_outputs(r, job.output, job.render)
     except OSError as exc:
-        return _row(job, "failed", f"cannot write output: {_one_line(exc)}")
+        return _row(job, "failed", f"cannot write output: {_reason(exc)}")
     return _row(job, "ok", r=r)
 
 

@@ -35,6 +35,8 @@ import numpy as np
 import OpenImageIO as oiio
 
 from ._atomic import atomic_path
+from ._text import one_line
+from .names import RENDER_BITS
 
 __all__ = ["Image", "read_image", "write_image", "open_image", "ImageWriter", "CHANNEL_NAMES"]
 
@@ -96,13 +98,13 @@ class Image:
         return self.pixels.shape[1]
 
 
-def _one_line(message: str) -> str:
+def _oiio_error(message: str) -> str:
     """OpenImageIO errors may span lines; error messages here are one line."""
-    return " ".join(message.split()) or "unknown OpenImageIO error"
+    return one_line(message) or "unknown OpenImageIO error"
 
 
 def _read_error(path: str, reason: str) -> ValueError:
-    return ValueError(f"cannot read image {path!r}: {_one_line(reason)}")
+    return ValueError(f"cannot read image {path!r}: {_oiio_error(reason)}")
 
 
 def read_image(path: str | os.PathLike) -> Image:
@@ -193,10 +195,10 @@ def _as_pixels(pixels) -> np.ndarray:
 def _output_type(path: str, bits: int) -> tuple[str, np.dtype, float | None]:
     """File sample type, numpy dtype and integer max value for ``path``."""
     ext = os.path.splitext(path)[1].lower()
-    allowed = {".png": (8, 16), ".tif": (8, 16, 32), ".tiff": (8, 16, 32), ".exr": (32,)}
+    allowed = RENDER_BITS
     if ext not in allowed:
         raise ValueError(f"cannot write image {path!r}: unsupported extension {ext!r}; use "
-                         ".png, .tif, .tiff or .exr")
+                         f"{', '.join(allowed)}")
     if ext == ".exr":
         bits = 32  # EXR stores float; the integer depths have no meaning there.
     if bits not in allowed[ext]:
@@ -249,7 +251,7 @@ class ImageWriter:
         y = self.rows_written
         if not self._out.write_scanlines(y, y + rows, 0, data):
             raise ValueError(f"cannot write image {self._path!r}: "
-                             f"{_one_line(self._out.geterror())}")
+                             f"{_oiio_error(self._out.geterror())}")
         self.rows_written += rows
 
 
@@ -291,9 +293,9 @@ def open_image(path: str | os.PathLike, height: int, width: int, k: int,
     with atomic_path(path) as tmp:
         out = oiio.ImageOutput.create(tmp)
         if out is None:
-            raise ValueError(f"cannot write image {path!r}: {_one_line(oiio.geterror())}")
+            raise ValueError(f"cannot write image {path!r}: {_oiio_error(oiio.geterror())}")
         if not out.open(tmp, spec):
-            raise ValueError(f"cannot write image {path!r}: {_one_line(out.geterror())}")
+            raise ValueError(f"cannot write image {path!r}: {_oiio_error(out.geterror())}")
         closed = False
         try:
             writer = ImageWriter(out, path, height, width, k, dtype, maxval)
@@ -304,7 +306,7 @@ def open_image(path: str | os.PathLike, height: int, width: int, k: int,
             closed = True
             # close() flushes; its failure is as bad as a failed write.
             if not out.close():
-                raise ValueError(f"cannot write image {path!r}: {_one_line(out.geterror())}")
+                raise ValueError(f"cannot write image {path!r}: {_oiio_error(out.geterror())}")
         finally:
             if not closed:
                 out.close()

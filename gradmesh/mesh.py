@@ -1,4 +1,4 @@
-"""The gradient mesh data model and its JSON file format (version 1).
+"""The gradient mesh data model.
 
 A gradient mesh tiles the image rectangle ``[0, W] x [0, H]`` with simple
 polygons whose corners ("nodes") carry a colour and a colour gradient per
@@ -11,7 +11,8 @@ Coordinates: ``x`` is the column, ``y`` the row (pointing down); pixel
 listed so that the shoelace formula, computed literally in these
 coordinates, gives a positive area.
 
-The file format is specified in ``docs/mesh-format.md``.
+Files are read and written by :mod:`gradmesh.formats` (JSON and ``.gmz``,
+specified in ``docs/mesh-format.md``).
 
 Classes
 -------
@@ -23,25 +24,15 @@ GradientMesh
 from __future__ import annotations
 
 import itertools
-import json
 import numbers
-import os
 from collections.abc import Sequence
 
 import numpy as np
 
-from ._atomic import atomic_write
 from ._text import quote
+from .names import INTERPOLANTS
 
-__all__ = ["GradientMesh", "INTERPOLANTS", "FORMAT", "VERSION", "MESH_EXTENSIONS", "load_mesh",
-           "save_mesh"]
-
-INTERPOLANTS = ("cmv", "mv", "wachspress")
-FORMAT = "gradmesh"
-VERSION = 1
-# Key order of the file format; files are written in this order.
-_KEYS = ("format", "version", "width", "height", "channels", "interpolant",
-         "positions", "colors", "gradients", "faces")
+__all__ = ["GradientMesh", "MAX_MAGNITUDE", "MAX_SIDE"]
 
 # Relative tolerance of the total-area check (sum of face areas == W * H).
 AREA_RTOL = 1e-9
@@ -57,9 +48,7 @@ _BOOL_TYPES = frozenset({bool, np.bool_})
 MAX_MAGNITUDE = 1e30
 # Largest image side: 2**31 - 1 pixels, the limit of PNG, TIFF and EXR.
 MAX_SIDE = 2 ** 31 - 1
-# Deepest JSON nesting a mesh file may have (it needs 4: gradients); deeper
-# documents are refused before parsing, which would recurse once per level.
-MAX_DEPTH = 32
+
 
 
 def _as_float_array(value, name: str) -> np.ndarray:
@@ -586,182 +575,3 @@ class GradientMesh:
             m = edge[bad]
             raise ValueError(f"face {face_of[m]}: T-junction: node {node[bad]} lies inside edge "
                              f"({a[m]}, {b[m]}); add it to the face's loop")
-
-    # ------------------------------------------------------------------
-    # Serialization
-
-    def to_dict(self) -> dict:
-        """The mesh as plain Python data: the JSON document, keys in file order."""
-        return {
-            "format": FORMAT,
-            "version": VERSION,
-            "width": self.width,
-            "height": self.height,
-            "channels": list(self.channels),
-            "interpolant": self.interpolant,
-            "positions": self.positions.tolist(),
-            "colors": self.colors.tolist(),
-            "gradients": self.gradients.tolist(),
-            "faces": [f.tolist() for f in self.faces],
-        }
-
-    @classmethod
-    def from_dict(cls, data) -> GradientMesh:
-        """Build and validate a mesh from :meth:`to_dict` data.
-
-        Raises
-        ------
-        ValueError
-            For anything that is not a valid version-1 document: not a dict,
-            missing or unknown keys, wrong format or version, wrong types or
-            shapes, or an invalid mesh (see :meth:`validate`).
-        """
-        if not isinstance(data, dict):
-            raise ValueError(f"expected a JSON object at the top level, got {type(data).__name__}")
-        missing = [k for k in _KEYS if k not in data]
-        if missing:
-            raise ValueError(f"missing keys {missing}")
-        unknown = sorted(set(data) - set(_KEYS))
-        if unknown:
-            raise ValueError(f"unknown keys {quote(unknown)}")
-        if data["format"] != FORMAT:
-            raise ValueError(f"format is {quote(data['format'])}, expected {FORMAT!r}")
-        version = data["version"]
-        if type(version) is not int or version != VERSION:
-            raise ValueError(f"unsupported version {quote(version)}; this reader knows version "
-                             f"{VERSION}")
-        # Lists, as JSON gives them; in particular not null, which the
-        # constructor would take as "all zeros" for colors and gradients.
-        for key in ("channels", "positions", "colors", "gradients", "faces"):
-            if not isinstance(data[key], list):
-                raise ValueError(f"{key} must be a list, got {type(data[key]).__name__}")
-        return cls(data["positions"], data["faces"], width=data["width"],
-                   height=data["height"], channels=data["channels"], colors=data["colors"],
-                   gradients=data["gradients"], interpolant=data["interpolant"])
-
-    def to_json(self, path: str | os.PathLike) -> None:
-        """Write the mesh to ``path`` (atomically) in the JSON format v1.
-
-        The text is deterministic: keys in a fixed order, one node or face
-        per line, floats in Python's shortest round-trip ``repr``, UTF-8
-        with ``\\n`` line endings, so save -> load -> save is byte-identical.
-        """
-        with atomic_write(path, "w") as f:
-            f.write(self.to_json_text())
-
-    def to_json_text(self) -> str:
-        """The exact text :meth:`to_json` writes."""
-        lines = []
-        for key, value in self.to_dict().items():
-            if key in ("positions", "colors", "gradients", "faces"):
-                rows = ",\n    ".join(map(json.dumps, value))
-                lines.append(f'  "{key}": [\n    {rows}\n  ]')
-            else:
-                lines.append(f"  {json.dumps(key)}: {json.dumps(value)}")
-        return "{\n" + ",\n".join(lines) + "\n}\n"
-
-    @classmethod
-    def from_json(cls, path: str | os.PathLike) -> GradientMesh:
-        """Load and validate a mesh file.
-
-        Raises
-        ------
-        ValueError
-            ``"cannot load gradient mesh '<path>': <problem>"`` if the file is
-            missing or unreadable, not UTF-8 JSON, has duplicate keys, or is
-            not a valid mesh (see :meth:`from_dict`).
-        """
-        path = os.fspath(path)
-        try:
-            with open(path, encoding="utf-8") as f:
-                text = f.read()
-            _check_depth(text)
-            data = json.loads(text, object_pairs_hook=_no_duplicate_keys)
-            return cls.from_dict(data)
-        except json.JSONDecodeError as exc:
-            reason = f"not valid JSON: {exc}"
-        except RecursionError:  # a safety net: _check_depth should have refused the file
-            reason = "JSON nested too deeply"
-        except (OSError, UnicodeDecodeError, ValueError) as exc:
-            reason = str(exc)
-        raise ValueError(f"cannot load gradient mesh {path!r}: {reason}") from None
-
-
-def _check_depth(text: str) -> None:
-    """Refuse JSON nested deeper than :data:`MAX_DEPTH` without parsing it.
-
-    Strings are blanked first (brackets in them do not count), then the
-    depth is the running count of opening minus closing brackets.
-    """
-    import re
-
-    bare = re.sub(r'"(?:[^"\\]|\\.)*"', '""', text).encode("utf-8", "replace")
-    codes = np.frombuffer(bare, np.uint8)
-    step = (np.isin(codes, (ord("["), ord("{"))).astype(np.int64)
-            - np.isin(codes, (ord("]"), ord("}"))))
-    if codes.size and np.cumsum(step).max() > MAX_DEPTH:
-        raise ValueError(f"JSON nested deeper than {MAX_DEPTH} levels; a mesh file needs 4")
-
-
-def _no_duplicate_keys(pairs: list) -> dict:
-    """``json`` keeps the last of repeated keys silently; a mesh file must not have any."""
-    data = dict(pairs)
-    if len(data) != len(pairs):
-        keys = [k for k, _ in pairs]
-        raise ValueError(f"repeated keys {quote(sorted({k for k in keys if keys.count(k) > 1}))}")
-    return data
-
-
-# ----------------------------------------------------------------------
-# Files by extension
-
-MESH_EXTENSIONS = (".json", ".gmz")
-
-
-def _mesh_kind(path: str) -> str:
-    ext = os.path.splitext(path)[1].lower()
-    if ext not in MESH_EXTENSIONS:
-        raise ValueError(f"mesh file {path!r} must end in {' or '.join(MESH_EXTENSIONS)}")
-    return ext
-
-
-def load_mesh(path: str | os.PathLike) -> GradientMesh:
-    """Load and validate a mesh from a ``.json`` or ``.gmz`` file (by extension).
-
-    Raises
-    ------
-    ValueError
-        ``"cannot load gradient mesh '<path>': <problem>"`` for any unreadable
-        or invalid file, or an unknown extension.
-    """
-    path = os.fspath(path)
-    if _mesh_kind(path) == ".gmz":
-        from . import gmz
-
-        return gmz.read(path)
-    return GradientMesh.from_json(path)
-
-
-def save_mesh(mesh: GradientMesh, path: str | os.PathLike, exact: bool = False) -> int:
-    """Write a mesh atomically as ``.json`` or ``.gmz`` (by extension).
-
-    Parameters
-    ----------
-    mesh : GradientMesh
-    path : str or os.PathLike
-    exact : bool, optional
-        For ``.gmz``: store float64 values losslessly instead of quantising
-        them.  JSON is always lossless.
-
-    Returns
-    -------
-    int
-        The number of bytes written.
-    """
-    path = os.fspath(path)
-    if _mesh_kind(path) == ".gmz":
-        from . import gmz
-
-        return gmz.write(mesh, path, exact=exact)
-    mesh.to_json(path)
-    return os.path.getsize(path)

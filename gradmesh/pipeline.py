@@ -33,13 +33,14 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
+from . import formats
 from ._atomic import atomic_write
+from .names import METRICS, RENDER_EXTENSIONS, START_KINDS
 
-__all__ = ["START_KINDS", "VectorizeOptions", "Vectorized", "start_mesh", "vectorize_image",
+__all__ = ["VectorizeOptions", "Vectorized", "start_mesh", "vectorize_image",
            "write_outputs", "write_render"]
 
 
-START_KINDS = ("grid", "quadtree")
 
 
 @dataclass(frozen=True)
@@ -49,10 +50,12 @@ class VectorizeOptions:
     Attributes
     ----------
     cell : float
-        Regular grid cell size in pixels, 2..4096 (ignored when ``grid`` is set).
+        Start cell size in pixels, 2..4096: the regular grid's, or the
+        quadtree's finest (ignored when ``grid`` is set).
     threshold : float
-        Simplify up to this cost (RMS in 1/255 of the image's range, see
-        :func:`value_scale`; finite, >= 0); 0 keeps the regular mesh.
+        Simplify up to this cost (in 1/255 of the image's range, see
+        :func:`value_scale`, measured by ``metric``; finite, >= 0); 0 keeps
+        the start mesh.
     grid : (int, int) or None
         ``(rows, cols)`` of cells, overriding ``cell``.
     refit : bool
@@ -121,8 +124,9 @@ class VectorizeOptions:
             raise ValueError(f"threshold must be finite and >= 0, got {self.threshold}")
         if self.grid is not None and (len(self.grid) != 2 or min(self.grid) < 1):
             raise ValueError(f"grid must be (rows, cols) with both >= 1, got {self.grid}")
-        if self.render not in (None, ".png", ".tif", ".tiff", ".exr"):
-            raise ValueError(f"render must be .png, .tif, .tiff or .exr, got {self.render!r}")
+        if self.render is not None and self.render not in RENDER_EXTENSIONS:
+            raise ValueError(f"render must be one of {', '.join(RENDER_EXTENSIONS)}, got "
+                             f"{self.render!r}")
         if self.bits not in (None, 8, 16, 32):
             raise ValueError(f"bits must be 8, 16, 32 or None (the input's), got {self.bits}")
         if not (isinstance(self.optimize, int) and 0 <= self.optimize <= 1000):
@@ -130,8 +134,6 @@ class VectorizeOptions:
         if self.max_start_nodes is not None and not (
                 isinstance(self.max_start_nodes, int) and self.max_start_nodes >= 4):
             raise ValueError(f"max_start_nodes must be an integer >= 4, got {self.max_start_nodes}")
-        from .simplify import METRICS
-
         if self.metric not in METRICS:
             raise ValueError(f"metric must be one of {', '.join(METRICS)}, got {self.metric!r}")
         if self.start not in START_KINDS:
@@ -443,12 +445,7 @@ def vectorize_image(path: str | os.PathLike, options: VectorizeOptions, *,
         final_psnr = psnr(img, image.pixels, peak=scale)
     else:
         final_psnr = psnr_from_rms255(done[-1].error, peak=scale)
-    if options.mesh_format == "gmz":
-        from . import gmz
-
-        mesh_bytes = gmz.encode(mesh, exact=options.exact)
-    else:
-        mesh_bytes = mesh.to_json_text().encode()
+    mesh_bytes = formats.mesh_bytes(mesh, options.mesh_format, options.exact)
     render_bytes = None
     if options.render:
         bits = options.bits if options.bits is not None else default_bits(options.render,

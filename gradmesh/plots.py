@@ -148,7 +148,7 @@ def plot_deformation_comparison(image, rest, deformed, path, panels) -> None:
                   cmap="gray" if img.shape[2] == 1 else None, vmin=0, vmax=1,
                   extent=(0, img.shape[1], img.shape[0], 0), interpolation="nearest")
         if cage.kind == "bspline":
-            from .deform import spline_points
+            from .deform.maps import spline_points
 
             curve = spline_points(cage.vertices)
             ax.plot(*np.vstack([curve, curve[:1]]).T, "-", color="tab:blue", lw=1.5)

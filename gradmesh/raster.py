@@ -25,8 +25,8 @@ from . import _raster_kernels as K
 from ._memory import mib
 from ._scan import face_map
 from .mesh import GradientMesh
+from .names import INTERPOLANT_CODES
 
-_KINDS = {"cmv": K.CMV, "mv": K.MV, "wachspress": K.WACHSPRESS}
 
 
 def output_size(mesh: GradientMesh, scale: float | None = None,
@@ -140,7 +140,7 @@ class _Kernel:
         self.frames = K.face_frames(self.corners, offsets)
         self.colors = np.ascontiguousarray(mesh.colors)
         self.gradients = np.ascontiguousarray(mesh.gradients)
-        self.kind = _KINDS[mesh.interpolant]
+        self.kind = INTERPOLANT_CODES[mesh.interpolant]
         self.mesh = mesh
 
     def rows(self, height: int, width: int, row0: int, row1: int) -> np.ndarray:

@@ -37,12 +37,10 @@ import numba
 import numpy as np
 
 from . import _simplify_kernels as K
-from ._raster_kernels import CMV, MV, WACHSPRESS
 from .mesh import GradientMesh
+from .names import INTERPOLANT_CODES, METRIC_CODES, METRICS
 
 REMOVE, STRAIGHTEN = K.REMOVE, K.STRAIGHTEN
-METRICS = {"rms": K.RMS, "area": K.AREA, "max": K.MAX, "p95": K.P95}
-KINDS = {"cmv": CMV, "mv": MV, "wachspress": WACHSPRESS}
 SCHEDULES = ("interleaved", "sequential")
 DEFAULT_CAP = 96
 # Scoring a face costs its samples times its corners, and an operation
@@ -157,8 +155,8 @@ class Simplifier:
                 and max_corners >= 3):
             raise ValueError(f"max_corners must be an integer >= 3, got {max_corners!r}")
         interpolant = interpolant or mesh.interpolant
-        if interpolant not in KINDS:
-            raise ValueError(f"interpolant must be one of {sorted(KINDS)}, got {interpolant!r}")
+        if interpolant not in INTERPOLANT_CODES:
+            raise ValueError(f"interpolant must be one of {sorted(INTERPOLANT_CODES)}, got {interpolant!r}")
         self.mesh = mesh
         self.image = np.ascontiguousarray(img)
         self.metric, self.cap, self.max_corners = metric, int(cap), int(max_corners)
@@ -175,7 +173,7 @@ class Simplifier:
         self._const = (self.pos, self.sides, corner, self.max_corners, buflen,
                        np.ascontiguousarray(mesh.colors, dtype=np.float64),
                        np.ascontiguousarray(mesh.gradients, dtype=np.float64), self.image,
-                       KINDS[interpolant], METRICS[metric], self.cap)
+                       INTERPOLANT_CODES[interpolant], METRIC_CODES[metric], self.cap)
         n = mesh.n_nodes
         self._scr = (np.zeros(n, np.int64), np.zeros((n, self._valence()), np.int64),
                      np.zeros(n, np.int64), np.zeros(n, np.int64), np.zeros(1, np.int64))

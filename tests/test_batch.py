@@ -18,10 +18,10 @@ import dask
 import pytest
 from distributed import Client, WorkerPlugin
 
-from cli.main import main
+from gradmesh.formats import jsonfile
+from gradmesh.cli.main import main
 from gradmesh import batch as batch_mod, pipeline
 from gradmesh.io import read_image, write_image
-from gradmesh.mesh import GradientMesh
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 SAMPLES = os.path.join(ROOT, "samples")
@@ -70,7 +70,7 @@ def assert_only_whole_outputs(out_dir):
         path = os.path.join(out_dir, name)
         assert not name.startswith("."), f"temporary file left: {name}"
         if name.endswith(".json"):
-            GradientMesh.from_json(path)
+            jsonfile.read(path)
         elif name.endswith(".png"):
             read_image(path)
         else:
@@ -99,7 +99,7 @@ def test_batch_outputs_are_byte_identical_to_vectorize(tmp_path, capsys, cluster
         assert mesh_bytes == (one_by_one / f"{name}.json").read_bytes(), name
         assert (out_dir / f"{name}.render.png").read_bytes() == \
             (one_by_one / f"{name}.png").read_bytes(), name
-        row, mesh = rows[f"{name}.png"], GradientMesh.from_json(str(out_dir / f"{name}.json"))
+        row, mesh = rows[f"{name}.png"], jsonfile.read(str(out_dir / f"{name}.json"))
         assert row["status"] == "ok" and row["reason"] == ""
         assert (int(row["width"]), int(row["height"])) == (mesh.width, mesh.height)
         assert (int(row["nodes"]), int(row["faces"])) == (mesh.n_nodes, mesh.n_faces)
@@ -136,8 +136,8 @@ def test_bad_files_are_failed_rows_and_exit_1(tmp_path, capsys, cluster, small_d
             assert not (out_dir / f"{stem}.json").exists()
         else:
             assert row["status"] == "ok" and row["reason"] == "", row
-            assert int(row["nodes"]) == GradientMesh.from_json(str(out_dir / f"{stem}.json")).n_nodes
-    assert GradientMesh.from_json(str(out_dir / "camera.json")).width == good.width
+            assert int(row["nodes"]) == jsonfile.read(str(out_dir / f"{stem}.json")).n_nodes
+    assert jsonfile.read(str(out_dir / "camera.json")).width == good.width
     assert_only_whole_outputs(out_dir)
 
 
@@ -218,7 +218,7 @@ def test_ctrl_c_on_the_local_cluster_leaves_whole_files(tmp_path, capsys, cluste
     for i in range(8):
         shutil.copy(os.path.join(SAMPLES, "coffee.png"), src / f"coffee{i}.png")
     out_dir = tmp_path / "out"
-    proc = subprocess.Popen([sys.executable, "-m", "cli.main", "batch", str(src), "-o", str(out_dir),
+    proc = subprocess.Popen([sys.executable, "-m", "gradmesh.cli.main", "batch", str(src), "-o", str(out_dir),
                              *FAST, "--render", "--workers", "1"], cwd=ROOT, text=True,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True)
     deadline = time.time() + 240

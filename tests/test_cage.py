@@ -5,7 +5,7 @@ import json
 import numpy as np
 import pytest
 
-from gradmesh.cage import Cage, check_pair
+from gradmesh.deform import Cage, check_pair
 
 SQUARES = [(0, 0), (1, 0), (2, 0), (2, 1), (1, 1), (0, 1)]
 CELLS = [[0, 1, 4, 5], [1, 2, 3, 4]]

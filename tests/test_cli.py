@@ -9,8 +9,9 @@ import sys
 import numpy as np
 import pytest
 
-from cli.main import main
-from gradmesh import gmz
+from gradmesh.formats import jsonfile
+from gradmesh.cli.main import main
+from gradmesh.formats import gmz
 from gradmesh.fit import fit_mesh, fit_quadtree, fit_regular
 from gradmesh.io import read_image, write_image
 from gradmesh.mesh import GradientMesh
@@ -75,7 +76,7 @@ def assert_one_line_error(code, err, pattern):
 
 def test_version_and_help_via_console_script():
     exe = os.path.join(os.path.dirname(sys.executable), "gradmesh")
-    cmd = [exe] if os.path.exists(exe) else [sys.executable, "-m", "cli.main"]
+    cmd = [exe] if os.path.exists(exe) else [sys.executable, "-m", "gradmesh.cli.main"]
     out = subprocess.run(cmd + ["--version"], capture_output=True, text=True, check=True)
     assert out.stdout.strip().startswith("gradmesh ")
     out = subprocess.run(cmd + ["--help"], capture_output=True, text=True, check=True)
@@ -98,7 +99,7 @@ def test_vectorize_then_rasterize(tmp_path, capsys, small_image):
     assert "nodes" in stdout and "48x40" in stdout
     pixels = read_image(small_image).pixels
     # The file is the library's fit, through the library's loader.
-    mesh = GradientMesh.from_json(str(mesh_path))
+    mesh = jsonfile.read(str(mesh_path))
     expected = fit_regular(pixels, cell=8)
     assert mesh.n_nodes == 7 * 6
     assert mesh.colors.tobytes() == expected.colors.tobytes()
@@ -167,12 +168,12 @@ def test_simplify_sweep_writes_results(tmp_path, capsys, photo_image, fitted_mes
         rows = list(csv.DictReader(f))
     assert [float(r["threshold"]) for r in rows] == [6.0, 12.0]
     pixels = read_image(photo_image).pixels
-    source = GradientMesh.from_json(fitted_mesh)
+    source = jsonfile.read(fitted_mesh)
     nodes = []
     for r in rows:
         name = f"t{float(r['threshold']):g}"
         path = out / f"mesh_{name}.json"
-        mesh = GradientMesh.from_json(str(path))
+        mesh = jsonfile.read(str(path))
         nodes.append(mesh.n_nodes)
         assert int(r["file_bytes"]) == path.stat().st_size
         assert int(r["gmz_bytes"]) == len(gmz.encode(mesh))
@@ -214,23 +215,23 @@ def test_simplify_options_reach_the_library(tmp_path, capsys, photo_image, fitte
     code, _, err = run(["simplify", fitted_mesh, "--image", photo_image, "--thresholds", "8",
                         "--out-dir", str(out)] + flags, capsys)
     assert code == 0, err
-    source = GradientMesh.from_json(fitted_mesh)
+    source = jsonfile.read(fitted_mesh)
     pixels = read_image(photo_image).pixels
     got = (out / "mesh_t8.json").read_text()
     with_option = simplify(source, pixels, [8], **options)[0].mesh
     default = simplify(source, pixels, [8])[0].mesh
     # The option changes the result here, and the file is the library's result with it.
-    assert with_option.to_json_text() != default.to_json_text()
-    assert got == with_option.to_json_text()
+    assert jsonfile.to_text(with_option) != jsonfile.to_text(default)
+    assert got == jsonfile.to_text(with_option)
     if options == dict(refit=False):
-        mesh = GradientMesh.from_json(str(out / "mesh_t8.json"))
+        mesh = jsonfile.read(str(out / "mesh_t8.json"))
         assert mesh.colors.tobytes() == source.colors[node_index(source, mesh)].tobytes()
 
 
 @pytest.mark.parametrize("refit", [True, False], ids=["refit", "no-refit"])
 @pytest.mark.parametrize("metric", [None, "rms"])
 def test_vectorize_simplifies_as_the_library(tmp_path, capsys, photo_image, refit, metric):
-    from cli.commands import PRESETS
+    from gradmesh.names import PRESETS
     from gradmesh.simplify import simplify
 
     out = tmp_path / "m.json"
@@ -242,7 +243,7 @@ def test_vectorize_simplifies_as_the_library(tmp_path, capsys, photo_image, refi
     pixels = read_image(photo_image).pixels
     expected = simplify(fit_regular(pixels, cell=6), pixels, 8, refit=refit,
                         metric=metric or PRESETS["balanced"]["metric"])[0].mesh
-    assert out.read_text() == expected.to_json_text()
+    assert out.read_text() == jsonfile.to_text(expected)
     assert f"PSNR {psnr_here(render(expected), pixels):.2f} dB" in stdout
 
 
@@ -266,7 +267,7 @@ def test_vectorize_optimize_lowers_the_error(tmp_path, capsys, edge_image):
         assert ("optimised node positions" in stdout) == (rounds != "0")
         psnrs.append(float(stdout.split("PSNR ")[1].split()[0]))
     assert psnrs[1] > psnrs[0] + 1.0
-    a, b = (GradientMesh.from_json(str(tmp_path / f"m{r}.json")) for r in "03")
+    a, b = (jsonfile.read(str(tmp_path / f"m{r}.json")) for r in "03")
     assert a.n_nodes == b.n_nodes and not np.array_equal(a.positions, b.positions)
 
 
@@ -280,7 +281,7 @@ def test_simplify_optimize_keeps_both_curves(tmp_path, capsys, edge_image):
         v = dict(zip(cols, r.split(",")))
         assert float(v["psnr"]) > float(v["psnr_unoptimized"])
     for t in ("1", "4"):
-        GradientMesh.from_json(str(out / f"mesh_t{t}.json"))
+        jsonfile.read(str(out / f"mesh_t{t}.json"))
     assert (out / "sweep.png").stat().st_size > 0
 
 
@@ -334,9 +335,9 @@ def test_bad_input_exits_2_with_one_line_and_no_file(tmp_path, capsys, small_ima
     bad = tmp_path / "bad.json"
     bad.write_text('{"format": "gradmesh", "version": 1}')
     mesh = tmp_path / "mesh.json"              # fits the 48x40 RGB image
-    GradientMesh.regular(48, 40, 2, 2, ("R", "G", "B")).to_json(str(mesh))
+    jsonfile.write(GradientMesh.regular(48, 40, 2, 2, ("R", "G", "B")), str(mesh))
     tall = tmp_path / "tall.json"              # 65536 wide is 6.5e9 pixels for this one
-    GradientMesh.regular(10, 1000, 1, 1, ("Y",)).to_json(str(tall))
+    jsonfile.write(GradientMesh.regular(10, 1000, 1, 1, ("Y",)), str(tall))
     a_file = tmp_path / "a_file"
     a_file.write_text("not a directory")
     (tmp_path / "bad.gmz").write_bytes(b"\x89GMZ")
@@ -351,7 +352,7 @@ def test_bad_input_exits_2_with_one_line_and_no_file(tmp_path, capsys, small_ima
 def test_image_mesh_mismatch_exits_2(tmp_path, capsys, small_image):
     mesh = GradientMesh.regular(10, 10, 2, 2, ("R", "G", "B"))
     mp = tmp_path / "m.json"
-    mesh.to_json(str(mp))
+    jsonfile.write(mesh, str(mp))
     code, _, err = run(["simplify", str(mp), "--image", small_image, "--thresholds", "1",
                         "--out-dir", str(tmp_path / "s")], capsys)
     assert_one_line_error(code, err, "48x40")
@@ -367,7 +368,7 @@ def test_float_rgba_input_survives(tmp_path, capsys):
     code, stdout, err = run(["vectorize", str(src), "-o", str(out), "--cell", "8", "--threshold", "0.5"],
                             capsys)
     assert code == 0, err
-    assert GradientMesh.from_json(str(out)).channels == ("R", "G", "B", "A")
+    assert jsonfile.read(str(out)).channels == ("R", "G", "B", "A")
     # A PNG render of a float input defaults to 16 bits (PNG's most), and likewise the
     # simplify command's renders.
     png = tmp_path / "r.png"
@@ -434,22 +435,37 @@ def test_simplify_help_states_the_library_defaults(capsys):
     assert f"3..1000 (default {DEFAULT_MAX_CORNERS})" in help_text
 
 
-def test_metric_and_start_choices_are_the_library_tables():
-    # The CLI lists the metrics itself (parsing must not import numba); the
-    # parser's choices must stay the simplifier's.
-    from cli.main import build_parser
-    from gradmesh.pipeline import START_KINDS
-    from gradmesh.simplify import METRICS
+def test_every_parser_choice_is_accepted_by_the_library(small_image):
+    # The parser's choices come from gradmesh.names; each one must be a value
+    # the library takes, and the kernels must tell them apart.
+    from gradmesh.cli.parser import build_parser
+    from gradmesh.fit import fit_regular
+    from gradmesh.io import read_image
+    from gradmesh.pipeline import VectorizeOptions
+    from gradmesh.simplify import Simplifier
 
     choices = {}
     parser = build_parser()
     for name in ("vectorize", "batch", "simplify"):
         sub = parser._subparsers._group_actions[0].choices[name]
         for action in sub._actions:
-            if action.dest in ("metric", "start"):
-                choices[(name, action.dest)] = tuple(action.choices)
-    assert {choices[(n, "metric")] for n in ("vectorize", "batch", "simplify")} == {tuple(METRICS)}
-    assert {choices[(n, "start")] for n in ("vectorize", "batch")} == {tuple(START_KINDS)}
+            if action.dest in ("metric", "start", "schedule"):
+                choices.setdefault(action.dest, set()).update(action.choices)
+    assert choices["metric"] and choices["start"] and choices["schedule"]
+    for start in choices["start"]:
+        VectorizeOptions(start=start)
+    image = read_image(small_image).pixels
+    mesh = fit_regular(image, cell=8)
+    first = {}
+    for metric in sorted(choices["metric"]):
+        VectorizeOptions(metric=metric)
+        for schedule in sorted(choices["schedule"]):
+            sim = Simplifier(mesh, image, metric=metric, schedule=schedule)
+            sim.sweep([1e9])
+            assert len(sim.history)
+            first[metric, schedule] = tuple(sim.history[:3, 2])
+    # Each metric scores the first operations its own way.
+    assert len({first[m, "interleaved"] for m in choices["metric"]}) == len(choices["metric"])
 
 
 def test_simplify_max_corners_caps_every_face(tmp_path, capsys, fitted_mesh, photo_image):
@@ -457,12 +473,12 @@ def test_simplify_max_corners_caps_every_face(tmp_path, capsys, fitted_mesh, pho
     code, _, _ = run(["simplify", fitted_mesh, "--image", photo_image, "--thresholds", "10",
                       "--out-dir", str(out), "--max-corners", "5"], capsys)
     assert code == 0
-    faces = GradientMesh.from_json(str(out / "mesh_t10.json")).faces
+    faces = jsonfile.read(str(out / "mesh_t10.json")).faces
     assert max(len(f) for f in faces) <= 5
     code, _, _ = run(["simplify", fitted_mesh, "--image", photo_image, "--thresholds", "10",
                       "--out-dir", str(out)], capsys)
     assert code == 0
-    assert max(len(f) for f in GradientMesh.from_json(str(out / "mesh_t10.json")).faces) > 5
+    assert max(len(f) for f in jsonfile.read(str(out / "mesh_t10.json")).faces) > 5
 
 
 def test_gmz_through_every_command(tmp_path, capsys, small_image):
@@ -489,7 +505,7 @@ def test_gmz_through_every_command(tmp_path, capsys, small_image):
 def test_export_rejects_alpha_mesh(tmp_path, capsys):
     m = GradientMesh.regular(10, 10, 2, 2, ("R", "G", "B", "A"))
     mp = tmp_path / "m.json"
-    m.to_json(str(mp))
+    jsonfile.write(m, str(mp))
     code, _, err = run(["export", str(mp), "-o", str(tmp_path / "o.pdf")], capsys)
     assert_one_line_error(code, err, "gray or RGB")
     assert sorted(os.listdir(tmp_path)) == ["m.json"]
@@ -503,13 +519,13 @@ def test_max_start_nodes_grows_the_cell_and_says_so(tmp_path, capsys, small_imag
     code, stdout, _ = run(["vectorize", small_image, "-o", str(out), "--cell", "2",
                            "--threshold", "0", "--max-start-nodes", "100"], capsys)
     assert code == 0
-    mesh = GradientMesh.from_json(str(out))
+    mesh = jsonfile.read(str(out))
     assert mesh.n_nodes <= 100
     assert mesh.n_nodes == 99
     assert "at most 100 start nodes" in stdout
     code, stdout, _ = run(["vectorize", small_image, "-o", str(out), "--cell", "2",
                            "--threshold", "0"], capsys)
-    assert code == 0 and GradientMesh.from_json(str(out)).n_nodes == 25 * 21
+    assert code == 0 and jsonfile.read(str(out)).n_nodes == 25 * 21
     assert "start nodes" not in stdout
 
 
@@ -519,7 +535,7 @@ def test_quadtree_start_is_the_library_fit_and_is_said(tmp_path, capsys, small_i
                            "--start", "quadtree", "--threshold", "0"], capsys)
     assert code == 0 and "quadtree mesh" in stdout
     pixels = read_image(small_image).pixels
-    mesh = GradientMesh.from_json(str(out))
+    mesh = jsonfile.read(str(out))
     expected = fit_quadtree(pixels, cell=2, tol=0.0)
     assert [list(f) for f in mesh.faces] == [list(f) for f in expected.faces]
     assert mesh.colors.tobytes() == expected.colors.tobytes()
@@ -553,6 +569,6 @@ def test_vectorize_with_optimisation_prints_the_psnr_of_the_written_mesh(tmp_pat
     # A small image: 2 rounds of 4 sweeps become 8 rounds of one (optimize.schedule).
     kept = re.search(r"(\d+) of 8 rounds kept", stdout)
     assert kept and int(kept.group(1)) > 0
-    mesh = GradientMesh.from_json(str(out))
+    mesh = jsonfile.read(str(out))
     pixels = read_image(edge_image).pixels
     assert f"PSNR {psnr_here(render(mesh), pixels):.2f} dB" in stdout

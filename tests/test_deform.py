@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 from matplotlib.path import Path
 
-from gradmesh import _deform_kernels as K
-from gradmesh.cage import Cage
+from gradmesh.deform import _kernels as K
+from gradmesh.deform import Cage
 from gradmesh.coords import cmv_coordinates, mean_value_coordinates
 from gradmesh.deform import (deform_image, deform_mesh, deform_points, intermediate_image,
                              map_jacobian)

@@ -6,7 +6,8 @@ import os
 import numpy as np
 import pytest
 
-from cli.main import main
+from gradmesh.formats import jsonfile
+from gradmesh.cli.main import main
 from gradmesh.io import read_image, write_image
 from gradmesh.mesh import GradientMesh
 
@@ -63,12 +64,12 @@ def test_deform_mesh_to_mesh_and_image(files, capsys):
     mesh = GradientMesh.regular(64, 48, 6, 8, ("R", "G", "B"))
     mesh.colors[:] = np.random.default_rng(1).random(mesh.colors.shape)
     src = str(files["dir"] / "m.json")
-    mesh.to_json(src)
+    jsonfile.write(mesh, src)
     out = str(files["dir"] / "m2.json")
     code, stdout, err = run(["deform", src, "--cage", files["rest"], "--to", files["moved"],
                              "-o", out, "--interpolant", "mv"], capsys)
     assert code == 0, err
-    moved = GradientMesh.from_json(out)
+    moved = jsonfile.read(out)
     assert moved.n_nodes == mesh.n_nodes and not np.allclose(moved.positions, mesh.positions)
     png = str(files["dir"] / "m2.png")
     code, _, err = run(["deform", src, "--cage", files["rest"], "--to", files["moved"], "-o", png],

@@ -7,7 +7,7 @@ import subprocess
 import numpy as np
 import pytest
 
-from cli.commands import PRESETS
+from gradmesh.names import PRESETS
 from gradmesh.coords import cmv_interpolate
 from gradmesh.export import export, tessellate, write_pdf, write_svg
 from gradmesh.io import read_image

@@ -9,14 +9,17 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from cli.main import UsageError, build_parser, one_line
+from gradmesh.formats import jsonfile
+from gradmesh._text import one_line
+from gradmesh.cli.errors import UsageError
+from gradmesh.cli.parser import build_parser
 from gradmesh.coords import cmv_coordinates, mean_value_coordinates
 from gradmesh.mesh import GradientMesh
 
 FUZZ = settings(max_examples=150, deadline=None, derandomize=True,
                 suppress_health_check=[HealthCheck.too_slow])
 
-VALID = GradientMesh.regular(6, 4, 2, 3, ("R", "G", "B")).to_dict()
+VALID = jsonfile.to_dict(GradientMesh.regular(6, 4, 2, 3, ("R", "G", "B")))
 
 json_values = st.recursive(
     st.none() | st.booleans() | st.integers(-10 ** 20, 10 ** 20)
@@ -31,7 +34,7 @@ def load_text(tmp_path, text):
     p = tmp_path / "m.json"
     p.write_text(text)
     try:
-        mesh = GradientMesh.from_json(str(p))
+        mesh = jsonfile.read(str(p))
     except ValueError as exc:
         assert str(exc).startswith("cannot load gradient mesh")
         assert len(str(exc)) < 1000
@@ -81,7 +84,7 @@ def test_loader_on_corrupted_bytes(tmp_path_factory, data, cut):
     p = tmp_path_factory.mktemp("f") / "m.json"
     p.write_bytes(text[:cut] + data + text[cut:])
     try:
-        GradientMesh.from_json(str(p))
+        jsonfile.read(str(p))
     except ValueError:
         pass
 
@@ -91,7 +94,7 @@ def test_loader_mutations_can_fail():
     doc = json.loads(json.dumps(VALID))
     doc["faces"][0][0] = 99
     with pytest.raises(ValueError, match="out of range"):
-        GradientMesh.from_dict(doc)
+        jsonfile.from_dict(doc)
 
 
 coord = st.floats(-1e3, 1e3, allow_nan=False)
@@ -176,10 +179,10 @@ def test_cli_parser_every_option_with_every_odd_value():
 @given(flips=st.lists(st.tuples(st.integers(0, 10 ** 6), st.integers(1, 255)), min_size=1,
                       max_size=4), cut=st.integers(0, 10 ** 6))
 def test_gmz_loader_on_corrupted_files(tmp_path_factory, flips, cut):
-    from gradmesh.mesh import load_mesh, save_mesh
+    from gradmesh.formats import load_mesh, save_mesh
 
     d = tmp_path_factory.mktemp("g")
-    good = GradientMesh.from_dict(VALID)
+    good = jsonfile.from_dict(VALID)
     save_mesh(good, str(d / "m.gmz"))
     data = bytearray((d / "m.gmz").read_bytes())
     for where, xor in flips:

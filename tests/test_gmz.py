@@ -8,8 +8,10 @@ import numpy as np
 import pytest
 import zstandard
 
-from gradmesh import gmz
-from gradmesh.mesh import GradientMesh, load_mesh, save_mesh
+from gradmesh.formats import jsonfile
+from gradmesh.formats import gmz
+from gradmesh.formats import load_mesh, save_mesh
+from gradmesh.mesh import GradientMesh
 from gradmesh.raster import render
 
 import test_mesh
@@ -18,7 +20,7 @@ import test_mesh
 def moved_mesh(seed=3):
     """A 40x30 mesh with random data, 7 interior nodes moved off the lattice
     and one face split into a pentagon (node 20 on a straight side)."""
-    doc = test_mesh.split_top_edge(GradientMesh.regular(40, 30, 3, 4, ("R", "G", "B")).to_dict(),
+    doc = test_mesh.split_top_edge(jsonfile.to_dict(GradientMesh.regular(40, 30, 3, 4, ("R", "G", "B"))),
                                    both_faces=True)
     rng = np.random.default_rng(seed)
     pos = np.array(doc["positions"])
@@ -27,7 +29,7 @@ def moved_mesh(seed=3):
     doc["positions"] = pos.tolist()
     doc["colors"] = rng.uniform(0.05, 0.95, (21, 3)).tolist()
     doc["gradients"] = rng.normal(scale=0.01, size=(21, 3, 2)).tolist()
-    return GradientMesh.from_dict(doc)
+    return jsonfile.from_dict(doc)
 
 
 def face_radius(mesh):
@@ -86,7 +88,7 @@ def test_bytes_are_deterministic_and_small(tmp_path):
     save_mesh(m, tmp_path / "a.gmz")
     save_mesh(m.copy(), tmp_path / "b.gmz")
     assert (tmp_path / "a.gmz").read_bytes() == (tmp_path / "b.gmz").read_bytes()
-    assert len(gmz.encode(m)) < len(gmz.encode(m, exact=True)) < len(m.to_json_text())
+    assert len(gmz.encode(m)) < len(gmz.encode(m, exact=True)) < len(jsonfile.to_text(m))
 
 
 def test_regular_mesh_positions_on_an_uneven_lattice_are_exact():
@@ -100,12 +102,12 @@ def test_rounding_that_would_break_the_mesh_keeps_float_positions(monkeypatch):
     # on nodes 0 and 3 (zero-length edges), so the writer keeps float64.
     monkeypatch.setattr(gmz, "POSITION_STEP", 1.0)
     monkeypatch.setattr(gmz, "_lattice_divisions", lambda values, size: size)
-    doc = GradientMesh.regular(4, 2, 1, 2, ("Y",)).to_dict()
+    doc = jsonfile.to_dict(GradientMesh.regular(4, 2, 1, 2, ("Y",)))
     doc["positions"][1][0] = doc["positions"][4][0] = 0.4
-    m = GradientMesh.from_dict(doc)
+    m = jsonfile.from_dict(doc)
     assert np.array_equal(gmz.decode(gmz.encode(m)).positions, m.positions)
     doc["positions"][1][0] = doc["positions"][4][0] = 1.4   # rounds to a valid mesh
-    m = GradientMesh.from_dict(doc)
+    m = jsonfile.from_dict(doc)
     assert gmz.decode(gmz.encode(m)).positions[1, 0] == 1.0
 
 
@@ -204,10 +206,10 @@ def invalid_mesh(doc):
     test_mesh.nan_color, test_mesh.short_face,
 ])
 def test_invalid_meshes_fail_with_the_json_loaders_message(corrupt):
-    doc = GradientMesh.regular(40, 30, 3, 4, ("R", "G", "B")).to_dict()
+    doc = jsonfile.to_dict(GradientMesh.regular(40, 30, 3, 4, ("R", "G", "B")))
     corrupt(doc)
     with pytest.raises(ValueError) as from_json:
-        GradientMesh.from_dict(json.loads(json.dumps(doc)))
+        jsonfile.from_dict(json.loads(json.dumps(doc)))
     with pytest.raises(ValueError) as from_gmz:
         gmz.decode(gmz.encode(invalid_mesh(doc), exact=True))
     assert str(from_gmz.value) == str(from_json.value)

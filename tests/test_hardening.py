@@ -13,7 +13,8 @@ import cv2
 import numpy as np
 import pytest
 
-from cli.main import main
+from gradmesh.formats import jsonfile
+from gradmesh.cli.main import main
 from gradmesh.io import read_image, write_image
 from gradmesh.mesh import GradientMesh
 from gradmesh.raster import DEFAULT_MAX_MEMORY, _Plan, output_size, render
@@ -41,7 +42,7 @@ def random_mesh(w, h, rows, cols, seed=0, channels=CH):
 @pytest.fixture
 def mesh_file(tmp_path):
     path = tmp_path / "m.json"
-    random_mesh(30, 20, 3, 4).to_json(path)
+    jsonfile.write(random_mesh(30, 20, 3, 4), path)
     return path
 
 
@@ -72,7 +73,7 @@ def test_strip_render_is_byte_identical_to_a_single_strip(tmp_path, capsys, mesh
 def test_strips_equal_the_whole_render(mesh_file):
     from gradmesh.raster import draw_wireframe, render_strips
 
-    mesh = GradientMesh.from_json(mesh_file)
+    mesh = jsonfile.read(mesh_file)
     for scale, wire, budget in ((3.0, True, 100_000), (0.45, False, 16_000), (1.6, True, 20_000)):
         h, w, strips = render_strips(mesh, scale, max_memory=(1 << 20) + budget, wireframe=wire)
         strips = list(strips)
@@ -101,7 +102,7 @@ def test_scale_64_plans_within_the_budget():
 
 def test_render_that_cannot_fit_is_refused_before_any_work(tmp_path, capsys, monkeypatch):
     path = tmp_path / "wide.json"
-    random_mesh(60000, 2, 1, 2).to_json(path)
+    jsonfile.write(random_mesh(60000, 2, 1, 2), path)
     import gradmesh.raster
 
     def no_work(*args, **kwargs):
@@ -168,7 +169,7 @@ def test_float_thresholds_are_relative_to_the_image_range(tmp_path, capsys):
         code, _, err = run(["vectorize", str(src), "-o", str(out), "--cell", "4",
                             "--threshold", "3"], capsys)
         assert code == 0, err
-        sizes.append(GradientMesh.from_json(out).n_nodes)
+        sizes.append(jsonfile.read(out).n_nodes)
     assert sizes[0] == sizes[1] < 9 * 7
 
 
@@ -199,15 +200,15 @@ def test_deeply_nested_json_is_one_line(tmp_path, capsys):
 
 
 def test_brackets_inside_strings_do_not_count_as_depth(tmp_path):
-    doc = random_mesh(4, 4, 1, 1).to_dict()
+    doc = jsonfile.to_dict(random_mesh(4, 4, 1, 1))
     doc["channels"] = ["[[[[" * 20 + '\\"', "G", "B"]
     path = tmp_path / "m.json"
     path.write_text(json.dumps(doc))
-    assert GradientMesh.from_json(path).channels[0].startswith("[[[[")
+    assert jsonfile.read(path).channels[0].startswith("[[[[")
 
 
 def test_huge_quoted_input_is_truncated(tmp_path, capsys):
-    doc = random_mesh(4, 4, 1, 1).to_dict()
+    doc = jsonfile.to_dict(random_mesh(4, 4, 1, 1))
     doc["interpolant"] = "x" * 10_000_000
     path = tmp_path / "m.json"
     path.write_text(json.dumps(doc))
@@ -222,7 +223,7 @@ def test_non_physical_magnitudes_are_rejected_at_load(tmp_path, capsys, key, val
     mesh = random_mesh(40, 30, 2, 2)
     getattr(mesh, key)[3] = value
     path = tmp_path / "m.json"
-    path.write_text(mesh.to_json_text())  # to_json_text does not validate
+    path.write_text(jsonfile.to_text(mesh))  # to_json_text does not validate
     for argv in (["rasterize", str(path), "-o", str(tmp_path / "o.png")],
                  ["simplify", str(path), "--image", str(path), "--thresholds", "1",
                   "--out-dir", str(tmp_path / "s")]):

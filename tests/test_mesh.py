@@ -7,6 +7,7 @@ import re
 import numpy as np
 import pytest
 
+from gradmesh.formats import jsonfile
 from gradmesh.mesh import GradientMesh
 
 RGB = ("R", "G", "B")
@@ -102,9 +103,9 @@ def test_edges_are_unique_and_sorted():
 
 def test_save_load_save_is_byte_identical(mesh, tmp_path):
     first, second = tmp_path / "a.json", tmp_path / "b.json"
-    mesh.to_json(first)
-    loaded = GradientMesh.from_json(first)
-    loaded.to_json(second)
+    jsonfile.write(mesh, first)
+    loaded = jsonfile.read(first)
+    jsonfile.write(loaded, second)
     assert first.read_bytes() == second.read_bytes()
     for name in ("positions", "colors", "gradients"):
         np.testing.assert_array_equal(getattr(loaded, name), getattr(mesh, name))
@@ -114,7 +115,7 @@ def test_save_load_save_is_byte_identical(mesh, tmp_path):
 
 def test_file_layout(mesh, tmp_path):
     path = tmp_path / "m.json"
-    mesh.to_json(path)
+    jsonfile.write(mesh, path)
     text = path.read_text()
     doc = json.loads(text)
     assert list(doc) == ["format", "version", "width", "height", "channels", "interpolant",
@@ -126,35 +127,35 @@ def test_file_layout(mesh, tmp_path):
     assert f"    {json.dumps(mesh.colors[3].tolist())}," in lines
     assert repr(float(mesh.colors[3, 0])) in lines[lines.index('  "colors": [') + 4]
     assert lines[-2:] == ["  ]", "}"] and text.endswith("}\n")
-    assert mesh.to_dict() == doc
+    assert jsonfile.to_dict(mesh) == doc
 
 
 def test_dict_round_trip(mesh):
-    again = GradientMesh.from_dict(mesh.to_dict())
-    assert again.to_dict() == mesh.to_dict()
+    again = jsonfile.from_dict(jsonfile.to_dict(mesh))
+    assert jsonfile.to_dict(again) == jsonfile.to_dict(mesh)
 
 
 def test_polygon_faces_without_t_junction_are_valid(mesh):
-    m = GradientMesh.from_dict(split_top_edge(mesh.to_dict(), both_faces=True))
+    m = jsonfile.from_dict(split_top_edge(jsonfile.to_dict(mesh), both_faces=True))
     assert m.n_faces == 12 and len(m.faces[5]) == 5
     assert m.face_areas()[5] == 100.0
 
 
 def test_nonconvex_face_valid_for_mean_value_only(mesh):
-    doc = mesh.to_dict()
+    doc = jsonfile.to_dict(mesh)
     doc["positions"][6] = [19.0, 19.0]   # face 5 becomes a dart, reflex at node 6
     doc["interpolant"] = "mv"
-    GradientMesh.from_dict(doc)
+    jsonfile.from_dict(doc)
     doc["interpolant"] = "wachspress"
     with pytest.raises(ValueError, match=r"face 5: not strictly convex at node 6"):
-        GradientMesh.from_dict(doc)
+        jsonfile.from_dict(doc)
 
 
 def test_wachspress_rejects_collinear_corner(mesh):
-    doc = split_top_edge(mesh.to_dict(), both_faces=True)
+    doc = split_top_edge(jsonfile.to_dict(mesh), both_faces=True)
     doc["interpolant"] = "wachspress"
     with pytest.raises(ValueError, match=r"face 1: not strictly convex at node 20"):
-        GradientMesh.from_dict(doc)
+        jsonfile.from_dict(doc)
 
 
 def test_copy_is_independent(mesh):
@@ -173,14 +174,14 @@ def test_validate_after_in_place_edit(mesh):
         mesh.validate()
 
 
-def test_to_json_failure_keeps_old_file(mesh, tmp_path):
+def test_to_json_failure_keeps_old_file(mesh, tmp_path, monkeypatch):
     path = tmp_path / "m.json"
-    mesh.to_json(path)
+    jsonfile.write(mesh, path)
     before = path.read_bytes()
     mesh.colors[0, 0] = 0.25
-    mesh.to_json_text = lambda: 1 / 0   # fails inside the atomic write
+    monkeypatch.setattr(jsonfile, "to_text", lambda m: 1 / 0)  # fails inside the atomic write
     with pytest.raises(ZeroDivisionError):
-        mesh.to_json(path)
+        jsonfile.write(mesh, path)
     assert path.read_bytes() == before
     assert sorted(p.name for p in tmp_path.iterdir()) == ["m.json"]
 
@@ -396,11 +397,11 @@ CORRUPTIONS = [
 
 @pytest.mark.parametrize("corrupt, message", CORRUPTIONS, ids=[c.__name__ for c, _ in CORRUPTIONS])
 def test_loader_rejects(mesh, tmp_path, corrupt, message):
-    doc = mesh.to_dict()
+    doc = jsonfile.to_dict(mesh)
     corrupt(doc)
     path = write_doc(tmp_path / "bad.json", doc)
     with pytest.raises(ValueError, match=message) as info:
-        GradientMesh.from_json(path)
+        jsonfile.read(path)
     assert str(info.value).startswith(f"cannot load gradient mesh {str(path)!r}: ")
     assert "\n" not in str(info.value)
 
@@ -416,16 +417,16 @@ def test_loader_rejects_text(tmp_path, text, message):
     path.write_text(text)
     with pytest.raises(ValueError, match=re.escape(f"cannot load gradient mesh {str(path)!r}: ")
                        + message):
-        GradientMesh.from_json(path)
+        jsonfile.read(path)
 
 
 def test_loader_rejects_missing_and_binary_files(tmp_path):
     with pytest.raises(ValueError, match=r"cannot load gradient mesh .*nope\.json"):
-        GradientMesh.from_json(tmp_path / "nope.json")
+        jsonfile.read(tmp_path / "nope.json")
     path = tmp_path / "bin.json"
     path.write_bytes(b"\xff\xfe\x00garbage")
     with pytest.raises(ValueError, match=r"cannot load gradient mesh .*bin\.json"):
-        GradientMesh.from_json(path)
+        jsonfile.read(path)
 
 
 def test_constructor_validates():
@@ -483,6 +484,6 @@ def test_documented_example_is_canonical(tmp_path):
     example = re.search(r"```json\n(.*?)```", doc, re.S).group(1)
     path = tmp_path / "example.json"
     path.write_text(example)
-    mesh = GradientMesh.from_json(path)
+    mesh = jsonfile.read(path)
     assert (mesh.n_nodes, mesh.n_faces, mesh.channels) == (6, 2, ("Y",))
-    assert mesh.to_json_text() == example
+    assert jsonfile.to_text(mesh) == example

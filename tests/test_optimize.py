@@ -6,9 +6,9 @@ import numba
 import numpy as np
 import pytest
 
+from gradmesh.formats import jsonfile
 from gradmesh import _optimize_kernels as K
 from gradmesh.fit import fit_regular
-from gradmesh.mesh import GradientMesh
 from gradmesh.metrics import rms255
 from gradmesh.optimize import optimize_positions
 from gradmesh.raster import render
@@ -106,7 +106,7 @@ def test_error_never_rises_and_every_round_validates():
     for h in history:
         # The error the optimiser accounts face by face is the render's.
         assert h.error == pytest.approx(rms255(render(h.mesh), image), rel=1e-9)
-        GradientMesh.from_dict(h.mesh.to_dict())  # the loader's validation
+        jsonfile.from_dict(jsonfile.to_dict(h.mesh))  # the loader's validation
         p = h.mesh.positions
         assert np.array_equal(p[corner], mesh.positions[corner])
         assert np.array_equal(p[on_x, 0], mesh.positions[on_x, 0])  # border nodes slide along
@@ -132,7 +132,7 @@ def test_round_gaining_too_little_keeps_its_moves_without_a_refit(monkeypatch):
     assert len(history) == 1 and out is history[0].mesh and history[0].moves > 0
     assert np.array_equal(out.colors, mesh.colors) and np.array_equal(out.gradients, mesh.gradients)
     assert not np.array_equal(out.positions, mesh.positions)
-    GradientMesh.from_dict(out.to_dict())
+    jsonfile.from_dict(jsonfile.to_dict(out))
     # Its error, accounted face by face at fixed node data, is the render's, and lower.
     assert history[0].error == pytest.approx(rms255(render(out), image), rel=1e-9)
     assert history[0].error < rms255(render(mesh), image)
@@ -181,7 +181,7 @@ def test_simplified_mesh_with_many_cornered_faces():
     out = optimize_positions(coarse, image, rounds=3, callback=history.append)
     assert history
     for h in history:
-        GradientMesh.from_dict(h.mesh.to_dict())
+        jsonfile.from_dict(jsonfile.to_dict(h.mesh))
     assert rms255(render(out), image) < rms255(render(coarse), image)
     assert [len(f) for f in out.faces] == [len(f) for f in coarse.faces]
 
@@ -190,16 +190,16 @@ def test_deterministic_whatever_the_thread_count():
     xx, yy = _pixel_grid()
     image = _soft_step(np.hypot(xx - 27.4, yy - 35.1) - 17.3, 0.6)
     mesh = fit_regular(image, cell=8)
-    first = optimize_positions(mesh, image, rounds=3).to_json_text()
-    assert optimize_positions(mesh, image, rounds=3).to_json_text() == first
+    first = jsonfile.to_text(optimize_positions(mesh, image, rounds=3))
+    assert jsonfile.to_text(optimize_positions(mesh, image, rounds=3)) == first
     threads = numba.get_num_threads()
     try:
         numba.set_num_threads(1)
-        single = optimize_positions(mesh, image, rounds=3).to_json_text()
+        single = jsonfile.to_text(optimize_positions(mesh, image, rounds=3))
     finally:
         numba.set_num_threads(threads)
     assert single == first
-    assert first != mesh.to_json_text()
+    assert first != jsonfile.to_text(mesh)
 
 
 def test_quadratic_image_stays_exact():
@@ -212,14 +212,14 @@ def test_quadratic_image_stays_exact():
     assert before < 1e-6
     out = optimize_positions(mesh, image, rounds=3, reg=0.0)
     assert rms255(render(out), image) <= max(before, 1e-9)
-    GradientMesh.from_dict(out.to_dict())
+    jsonfile.from_dict(jsonfile.to_dict(out))
 
 
 def test_rounds_zero_and_bad_arguments():
     image = np.full((16, 16, 1), 0.5)
     mesh = fit_regular(image, cell=8)
     same = optimize_positions(mesh, image, rounds=0)
-    assert same is not mesh and same.to_json_text() == mesh.to_json_text()
+    assert same is not mesh and jsonfile.to_text(same) == jsonfile.to_text(mesh)
     for kw, word in [(dict(rounds=-1), "rounds"), (dict(rounds=1.5), "rounds"),
                      (dict(sweeps=0), "sweeps"), (dict(step=0.0), "step"),
                      (dict(gap=float("nan")), "gap"), (dict(budget=0), "budget")]:

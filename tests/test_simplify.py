@@ -4,6 +4,7 @@ independent renders, validity, sweep = single runs, determinism."""
 import numpy as np
 import pytest
 
+from gradmesh.formats import jsonfile
 from gradmesh import simplify as simplify_module
 from gradmesh.mesh import GradientMesh
 from gradmesh.raster import render
@@ -220,7 +221,7 @@ def test_refit_equals_fit_mesh_of_the_snapshot():
     raw = simplify(mesh, img, [2.0, 4.0], refit=False)
     fitted = simplify(mesh, img, [2.0, 4.0], refit=True)
     for a, b in zip(raw, fitted):
-        assert b.mesh.to_json_text() == fit_mesh(a.mesh, img).to_json_text()
+        assert jsonfile.to_text(b.mesh) == jsonfile.to_text(fit_mesh(a.mesh, img))
 
 
 def test_sweep_is_identical_on_one_and_two_threads():
@@ -233,7 +234,7 @@ def test_sweep_is_identical_on_one_and_two_threads():
         for threads in (1, min(2, numba.config.NUMBA_NUM_THREADS)):
             numba.set_num_threads(threads)
             snaps = simplify(mesh, img, [1.0, 3.0], refit=True)
-            out.append([s.mesh.to_json_text() for s in snaps])
+            out.append([jsonfile.to_text(s.mesh) for s in snaps])
     finally:
         numba.set_num_threads(before)
     assert out[0] == out[1]
@@ -246,7 +247,7 @@ def test_outputs_are_valid_and_monotone(schedule):
     nodes = [sn.mesh.n_nodes for sn in snaps]
     assert nodes == sorted(nodes, reverse=True) and nodes[0] > nodes[-1]
     for sn in snaps:
-        again = GradientMesh.from_dict(sn.mesh.to_dict())  # the loader's full validation
+        again = jsonfile.from_dict(jsonfile.to_dict(sn.mesh))  # the loader's full validation
         assert again.n_faces == sn.mesh.n_faces
         corners = {(0.0, 0.0), (W, 0.0), (0.0, H), (W, H)}
         assert corners <= {tuple(p) for p in sn.mesh.positions}
@@ -259,16 +260,16 @@ def test_sweep_snapshots_equal_single_runs(schedule):
     sweep = Simplifier(mesh, img, schedule=schedule).sweep(ts)
     for t, sn in zip(ts, sweep):
         single = Simplifier(mesh, img, schedule=schedule).sweep([t])[0]
-        assert single.mesh.to_json_text() == sn.mesh.to_json_text()
+        assert jsonfile.to_text(single.mesh) == jsonfile.to_text(sn.mesh)
 
 
 def test_small_cost_cache_changes_nothing(monkeypatch):
     # A cache that fills on nearly every operation is emptied again and again; the result
     # must equal a run with the normal cache.
     mesh, img = noisy_scene(8)
-    full = Simplifier(mesh, img).sweep([4.0])[0].mesh.to_json_text()
+    full = jsonfile.to_text(Simplifier(mesh, img).sweep([4.0])[0].mesh)
     monkeypatch.setattr(simplify_module, "_CACHE_SLOTS", 64)
-    assert Simplifier(mesh, img).sweep([4.0])[0].mesh.to_json_text() == full
+    assert jsonfile.to_text(Simplifier(mesh, img).sweep([4.0])[0].mesh) == full
 
 
 def test_quadratic_collapses_and_renders_exactly():

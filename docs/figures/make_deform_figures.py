@@ -13,8 +13,8 @@ import numpy as np
 HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, os.path.dirname(os.path.dirname(HERE)))
 
-from cli.main import main  # noqa: E402
-from gradmesh.cage import Cage  # noqa: E402
+from gradmesh.cli.main import main  # noqa: E402
+from gradmesh.deform import Cage  # noqa: E402
 from gradmesh.deform import deform_image, intermediate_image  # noqa: E402
 from gradmesh.plots import plot_deformation_comparison  # noqa: E402
 

@@ -19,11 +19,14 @@ warren_coordinates
     (Warren, Schaefer, Hirani, Desbrun).
 smooth_convex_coordinates, smooth_convex_interpolate
     Their continuous analogue on a smooth closed convex curve.
+SmoothConvexCurve
+    Such a curve, validated, with signed distances and foot points.
 """
 
 from ._polygon import mean_value_coordinates, wachspress_coordinates
 from ._cmv import CMVCoordinates, cmv_coordinates, cmv_interpolate, cmv_node_weights
-from ._warren import warren_coordinates, smooth_convex_coordinates, smooth_convex_interpolate
+from ._warren import (CurveLocation, SmoothConvexCurve, smooth_convex_coordinates,
+                      smooth_convex_interpolate, warren_coordinates)
 
 __all__ = [
     "mean_value_coordinates",
@@ -35,4 +38,6 @@ __all__ = [
     "warren_coordinates",
     "smooth_convex_coordinates",
     "smooth_convex_interpolate",
+    "SmoothConvexCurve",
+    "CurveLocation",
 ]

@@ -383,6 +383,48 @@ def _curve(control_points, weights, knots) -> _Curve:
                   np.ascontiguousarray(hpow), np.ascontiguousarray(kq), dseg)
 
 
+class CurveLocation(NamedTuple):
+    """Where points lie relative to a :class:`SmoothConvexCurve`."""
+
+    distance: np.ndarray   # (m,) signed distance to the curve: > 0 inside, < 0 outside
+    foot: np.ndarray       # (m, 2) the nearest point of the curve (up to O(distance^2))
+    inside: np.ndarray     # (m,) bool: inside or on the curve, within a relative 1e-12
+
+
+class SmoothConvexCurve:
+    """A closed, convex, periodic quadratic (rational) B-spline curve, validated.
+
+    Parameters
+    ----------
+    control_points : (n, 2) array_like
+        Control polygon, either orientation, ``n >= 3``.
+    weights : (n,) array_like, optional
+        Positive rational weights (default all 1).
+    knots : (n + 1,) array_like, optional
+        Non-decreasing knots, at most double (default uniform).
+
+    Raises
+    ------
+    ValueError
+        If the curve is not convex, not smooth or winds more than once.
+    """
+
+    def __init__(self, control_points, *, weights=None, knots=None):
+        self._curve = _curve(control_points, weights, knots)
+
+    def locate(self, points) -> CurveLocation:
+        """Signed distance, foot point and inside test of ``points`` ((m, 2) array_like)."""
+        c = self._curve
+        pts = np.asarray(points, dtype=np.float64).reshape(-1, 2)
+        frame = np.ascontiguousarray((pts - c.center) / c.radius)
+        dist, seg, tpar = K.curve_distance(frame, c.hpow, c.kq)
+        h = c.hpow[seg]
+        t = tpar[:, None]
+        hom = h[:, 0] + t * (h[:, 1] + t * h[:, 2])
+        foot = c.center + c.radius * hom[:, :2] / hom[:, 2:]
+        return CurveLocation(dist * c.radius, foot, dist >= -_CURVE_TOL)
+
+
 def _chebyshev(num):
     """Chebyshev points of the second kind on ``[0, 1]`` and their barycentric weights."""
     k = np.arange(num)

@@ -19,11 +19,11 @@ import numpy as np
 
 from .. import _raster_kernels as RK
 from ..mesh import GradientMesh
+from ..names import INTERPOLANT_CODES
 from . import _kernels as K
 
 __all__ = ["DEFAULT_TOLERANCE", "Tessellation", "tessellate", "map_blocks"]
 
-_KINDS = {"cmv": RK.CMV, "mv": RK.MV, "wachspress": RK.WACHSPRESS}
 T = TypeVar("T")
 # 8-bit units.  MuPDF's render at 4x is the same from tolerance 0.5 to 2 (its
 # own pixel placement dominates) and the pieces rasterized exactly at 4x are
@@ -75,7 +75,7 @@ def map_blocks(mesh: GradientMesh, tolerance: float,
     tris = np.empty((n_tris, 3), np.int64)
     tri_face = np.empty(n_tris, np.int64)
     K.triangulate(corners, offsets, tris, tri_face)
-    args = (_KINDS[mesh.interpolant], corners, offsets, flat, tau, nrm, elen, wcor,
+    args = (INTERPOLANT_CODES[mesh.interpolant], corners, offsets, flat, tau, nrm, elen, wcor,
             np.ascontiguousarray(mesh.colors), np.ascontiguousarray(mesh.gradients), tris,
             tri_face)
     eff = 0.75 * tolerance / 255.0

@@ -30,8 +30,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ._atomic import atomic_write
-from .coords._validate import find_self_intersection, signed_area
+from .._atomic import atomic_write
+from ..coords import SmoothConvexCurve
+from ..coords._validate import find_self_intersection, signed_area
 
 __all__ = ["Cage", "KINDS", "FORMAT", "VERSION", "check_pair"]
 
@@ -113,9 +114,7 @@ class Cage:
                 raise ValueError("a bspline cage has control points only (no cells or handles)")
             if n < 3:
                 raise ValueError(f"a bspline cage needs at least 3 control points, got {n}")
-            from .coords._warren import _curve
-
-            _curve(verts, None, None)  # convex, smooth, winding once: else a clear ValueError
+            SmoothConvexCurve(verts)  # convex, smooth, winding once: else a clear ValueError
             return
         if isinstance(self.cells, (str, bytes)) or not len(self.cells):
             raise ValueError("a network cage needs a non-empty list of cells")

@@ -8,24 +8,10 @@ import shutil
 import tempfile
 import time
 
+from gradmesh.names import MESH_EXTENSIONS, PRESETS, RENDER_EXTENSIONS
 from gradmesh.pipeline import write_render as _write_render
 
-# Presets: gradmesh.pipeline.VectorizeOptions fields (start cell, threshold,
-# optimisation rounds, most start nodes, start mesh, simplifier metric).  A
-# fine start simplified harder gives more PSNR per node, and the
-# simplifier's time follows the start's size, so on large images the start
-# is held to that many nodes: a quadtree start spends them only where a
-# cubic misses the image, a regular one grows its cell.  Chosen from the
-# README's preset tables.
-PRESETS = {
-    "fast": dict(cell=16.0, threshold=8.0, optimize=0, max_start_nodes=None, start="grid",
-                 metric="rms"),
-    "balanced": dict(cell=4.0, threshold=8.0, optimize=2, max_start_nodes=20_000,
-                     start="quadtree", metric="area"),
-    "quality": dict(cell=4.0, threshold=4.0, optimize=4, max_start_nodes=80_000, start="grid",
-                    metric="rms"),
-}
-
+from .errors import UsageError, check_out_dir, check_output, check_render_output
 
 def _size(path: str) -> str:
     b = os.path.getsize(path)
@@ -36,49 +22,10 @@ def _mesh_size(nbytes: int, nodes: int) -> str:
     return f"{nbytes} bytes, {nbytes / nodes:.1f} bytes/node"
 
 
-def _usage(message: str):
-    from .main import UsageError
-
-    return UsageError(message)
-
-
-def _check_output(path: str, exts: tuple[str, ...], what: str) -> None:
-    """Refuse, before any work, an output path that cannot be written as a file."""
-    if not path.lower().endswith(exts):
-        raise _usage(f"{what} {path[:100]!r} must end in {' or '.join(exts)}")
-    d = os.path.dirname(os.path.abspath(path))
-    if not os.path.isdir(d):
-        raise _usage(f"output directory {d[:100]!r} does not exist")
-    if os.path.isdir(path):
-        raise _usage(f"{what} {path[:100]!r} is a directory")
-    if os.path.exists(path) and not os.path.isfile(path):
-        raise _usage(f"{what} {path[:100]!r} exists and is not a regular file")
-    if not os.access(d, os.W_OK | os.X_OK):
-        raise _usage(f"output directory {d[:100]!r} is not writable")
-
-
-def _check_out_dir(path: str) -> None:
-    """An output directory that exists, or can be created, and is writable."""
-    if os.path.exists(path) and not os.path.isdir(path):
-        raise _usage(f"--out-dir {path[:100]!r} exists and is not a directory")
-    parent = os.path.abspath(path)
-    while not os.path.exists(parent):
-        parent = os.path.dirname(parent)
-    if not os.path.isdir(parent) or not os.access(parent, os.W_OK | os.X_OK):
-        raise _usage(f"--out-dir {path[:100]!r}: {parent[:100]!r} is not a writable directory")
-
-
-_IMAGE_EXTS = (".png", ".tif", ".tiff", ".exr")
-
-
-def _check_render_output(path: str, bits: int) -> None:
-    from gradmesh.io import check_output_type
-
-    _check_output(path, _IMAGE_EXTS, "render output")
-    try:
-        check_output_type(path, bits)
-    except ValueError as exc:
-        raise _usage(str(exc)) from None
+# The kernel modules each command compiles on its first run.
+_PIPELINE_KERNELS = ("_fit_kernels", "_raster_kernels", "_simplify_kernels", "_optimize_kernels",
+                     "_quadtree_kernels", "coords/_cmv_kernels")
+_RENDER_KERNELS = ("_raster_kernels", "coords/_cmv_kernels")
 
 
 def _compile_note(*modules: str) -> None:
@@ -121,7 +68,7 @@ def vectorize_options(args, render: str | None, mesh_format: str | None = None):
     preset = PRESETS[args.preset]
     start_nodes, start = preset["max_start_nodes"], preset["start"]
     if args.grid is not None and args.start == "quadtree":
-        raise _usage("--grid sets a regular start; it cannot be combined with --start quadtree")
+        raise UsageError("--grid sets a regular start; it cannot be combined with --start quadtree")
     if args.start is not None:
         start = args.start
     elif args.cell is not None or args.grid is not None:
@@ -146,14 +93,10 @@ def vectorize_options(args, render: str | None, mesh_format: str | None = None):
 def vectorize(args) -> None:
     from gradmesh.pipeline import vectorize_image, write_outputs
 
-    from gradmesh.mesh import MESH_EXTENSIONS
-
-    _check_output(args.output, MESH_EXTENSIONS, "mesh output")
+    check_output(args.output, MESH_EXTENSIONS, "mesh output")
     if args.render:
-        _check_output(args.render, _IMAGE_EXTS, "render output")
-        if args.bits is not None:
-            _check_render_output(args.render, args.bits)
-    _compile_note("_fit_kernels", "_raster_kernels", "_simplify_kernels", "coords/_cmv_kernels")
+        check_render_output(args.render, args.bits)
+    _compile_note(*_PIPELINE_KERNELS)
     t0 = time.perf_counter()
     options = vectorize_options(args, os.path.splitext(args.render)[1].lower() if args.render
                                 else None, os.path.splitext(args.output)[1].lower()[1:])
@@ -169,18 +112,17 @@ def vectorize(args) -> None:
 
 
 def rasterize(args) -> None:
-    from gradmesh.mesh import load_mesh
+    from gradmesh.formats import load_mesh
     from gradmesh.raster import DEFAULT_MAX_MEMORY, render_to_file
 
-    _check_output(args.output, _IMAGE_EXTS, "output")
     bits = args.bits if args.bits is not None else (8 if args.output.lower().endswith(".png")
                                                     else 32)
-    _check_render_output(args.output, bits)
+    check_render_output(args.output, bits, "output")
     t0 = time.perf_counter()
     mesh = load_mesh(args.mesh)
     print(f"{args.mesh}: {mesh.n_nodes} nodes, {mesh.n_faces} faces, {mesh.width}x{mesh.height}, "
           f"interpolant {mesh.interpolant}")
-    _compile_note("_raster_kernels", "coords/_cmv_kernels")
+    _compile_note(*_RENDER_KERNELS)
     budget = args.max_memory if args.max_memory is not None else DEFAULT_MAX_MEMORY
     stats = render_to_file(mesh, args.output, args.scale, args.width, bits=bits,
                            wireframe=args.wireframe, max_memory=budget, progress=True)
@@ -193,14 +135,12 @@ def rasterize(args) -> None:
 def export(args) -> None:
     from gradmesh.export import DEFAULT_TOLERANCE
     from gradmesh.export import export as write_vector
-    from gradmesh.mesh import load_mesh
+    from gradmesh.formats import load_mesh
 
-    _check_output(args.output, (".pdf", ".svg"), "export output")
+    check_output(args.output, (".pdf", ".svg"), "export output")
     t0 = time.perf_counter()
     mesh = load_mesh(args.mesh)
     if mesh.n_channels not in (1, 3):
-        from .main import UsageError
-
         raise UsageError(f"{args.mesh}: export needs a gray or RGB mesh, this one has channels "
                          f"{', '.join(mesh.channels)}")
     tolerance = DEFAULT_TOLERANCE if args.tolerance is None else args.tolerance
@@ -232,8 +172,7 @@ def simplify_sweep(args) -> None:
     from gradmesh._atomic import atomic_write
     from gradmesh.fit import fit_regular, grid_for_nodes
     from gradmesh.io import read_image
-    from gradmesh import gmz
-    from gradmesh.mesh import load_mesh
+    from gradmesh.formats import load_mesh, mesh_bytes
     from gradmesh._memory import check, fit_bytes
     from gradmesh.metrics import psnr
     from gradmesh.optimize import optimize_positions, schedule
@@ -241,13 +180,11 @@ def simplify_sweep(args) -> None:
     from gradmesh.plots import plot_rate_distortion
     from gradmesh.raster import render
 
-    _check_out_dir(args.out_dir)
+    check_out_dir(args.out_dir)
     t0 = time.perf_counter()
     mesh = load_mesh(args.mesh)
     image = read_image(args.image)
     if image.pixels.shape != (mesh.height, mesh.width, mesh.n_channels):
-        from .main import UsageError
-
         raise UsageError(f"image {args.image!r} is {image.pixels.shape[1]}x{image.pixels.shape[0]} "
                          f"with {image.pixels.shape[2]} channels, the mesh is "
                          f"{mesh.width}x{mesh.height} with {mesh.n_channels}")
@@ -256,7 +193,7 @@ def simplify_sweep(args) -> None:
           + describe(image, scale))
     check(fit_bytes(mesh.height, mesh.width, mesh.n_channels, mesh.n_nodes), args.max_memory,
           f"fitting {mesh.n_nodes} nodes to a {mesh.width}x{mesh.height} image")
-    _compile_note("_fit_kernels", "_raster_kernels", "_simplify_kernels", "coords/_cmv_kernels")
+    _compile_note(*_PIPELINE_KERNELS)
     snaps = simplify_refit(mesh, image, [t * scale for t in args.thresholds],
                            not args.no_refit, metric=args.metric, schedule=args.schedule,
                            **{k: v for k, v in (("cap", args.cap),
@@ -281,8 +218,8 @@ def simplify_sweep(args) -> None:
                                         progress=True)
             s.seconds += time.perf_counter() - t
             img = render(s.mesh)
-        compact = gmz.encode(s.mesh, exact=args.exact)
-        data = compact if args.format == "gmz" else s.mesh.to_json_text().encode()
+        compact = mesh_bytes(s.mesh, "gmz", args.exact)
+        data = compact if args.format == "gmz" else mesh_bytes(s.mesh, "json")
         rows.append({"threshold": s.threshold, "nodes": s.mesh.n_nodes, "faces": s.mesh.n_faces,
                      "scalars": s.mesh.n_scalars, "file_bytes": len(data),
                      "gmz_bytes": len(compact), "psnr": round(psnr(img, image.pixels, peak=scale), 4),
@@ -325,8 +262,29 @@ def simplify_sweep(args) -> None:
           f"({time.perf_counter() - t0:.2f} s)")
 
 
-IMAGE_EXTS = (".png", ".tif", ".tiff", ".exr", ".jpg", ".jpeg")
-MESH_EXTS = (".json", ".gmz")
+# A non-convex polygon for the coordinates demo, in the spirit of Figure 3 of
+# the CMV paper.
+DEMO_POLYGON = [(0.0, 0.0), (4.0, 0.0), (4.0, 3.0), (2.6, 3.0), (2.6, 1.2), (1.4, 1.2),
+                (1.4, 3.0), (0.0, 3.0)]
+
+
+def demo(args) -> None:
+    if args.what == "deform":
+        demo_deform(args)
+        return
+    from gradmesh.plots import plot_cmv_coordinates
+
+    args.output = args.output or "cmv_demo.png"
+    check_output(args.output, (".png",), "demo output")
+    t0 = time.perf_counter()
+    if not 0 <= args.vertex < len(DEMO_POLYGON):
+        raise UsageError(f"--vertex must be in [0, {len(DEMO_POLYGON) - 1}], got {args.vertex}")
+    stats = plot_cmv_coordinates(DEMO_POLYGON, args.vertex, args.output, resolution=args.resolution)
+    print(f"CMV coordinates of vertex {args.vertex} on a {len(DEMO_POLYGON)}-gon, "
+          f"{stats['points']} points inside: value coordinate in "
+          f"[{stats['min']:.3f}, {stats['max']:.3f}]")
+    print(f"wrote {args.output} ({time.perf_counter() - t0:.2f} s)")
+
 
 # The demo's two-cell network on a 400x300 checkerboard: the shared edge
 # (vertices 1 and 4) moves right and shears, stretching the left cell and
@@ -340,28 +298,25 @@ DEMO_CELLS = [[0, 1, 4, 5], [1, 2, 3, 4]]
 
 
 def _is_mesh(path: str) -> bool:
-    return path.lower().endswith(MESH_EXTS)
+    return path.lower().endswith(MESH_EXTENSIONS)
 
 
 def deform(args) -> None:
-    from gradmesh.cage import Cage
-    from gradmesh.deform import deform_image, deform_mesh
-
-    from .main import UsageError
+    from gradmesh.deform import Cage, deform_image, deform_mesh
 
     if _is_mesh(args.output):
         if not _is_mesh(args.input):
             raise UsageError(f"an image input gives an image output, not {args.output!r}")
-        _check_output(args.output, MESH_EXTS, "output")
+        check_output(args.output, MESH_EXTENSIONS, "output")
     else:
-        _check_output(args.output, IMAGE_EXTS[:4], "output")
+        check_output(args.output, RENDER_EXTENSIONS, "output")
     t0 = time.perf_counter()
     rest = Cage.from_json(args.cage)
     deformed = Cage.from_json(args.to)
     what = (f"{len(rest.cells)}-cell network" if rest.kind == "network"
             else f"B-spline cage of {rest.n_vertices} control points")
     if _is_mesh(args.input):
-        from gradmesh.mesh import load_mesh, save_mesh
+        from gradmesh.formats import load_mesh, save_mesh
         from gradmesh.raster import render
 
         mesh = load_mesh(args.input)
@@ -392,13 +347,13 @@ def deform(args) -> None:
 def demo_deform(args) -> None:
     import numpy as np
 
-    from gradmesh.cage import Cage
+    from gradmesh.deform import Cage
     from gradmesh.deform import deform_image
     from gradmesh.plots import plot_deformation_comparison
 
     t0 = time.perf_counter()
     output = args.output or "deform_demo.png"
-    _check_output(output, (".png",), "output")
+    check_output(output, (".png",), "output")
     h, w = DEMO_SIZE
     r, c = np.mgrid[0:h, 0:w]
     board = ((r // 20 + c // 20) % 2).astype(np.float32)

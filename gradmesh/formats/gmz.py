@@ -37,8 +37,9 @@ import zlib
 
 import numpy as np
 
-from ._atomic import atomic_write
-from .mesh import INTERPOLANTS, GradientMesh
+from .._atomic import atomic_write
+from ..mesh import GradientMesh
+from ..names import INTERPOLANTS
 
 __all__ = ["MAGIC", "VERSION", "COLOR_STEP", "POSITION_STEP", "encode", "decode", "write", "read"]
 

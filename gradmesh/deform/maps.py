@@ -1,7 +1,7 @@
 """Cage-based deformation of points, images and gradient meshes.
 
 Two maps from a rest cage to a deformed cage of the same structure
-(:mod:`gradmesh.cage`):
+(:mod:`gradmesh.deform.cage`):
 
 * **Cage networks** (CMV paper, Section 5.1).  Each cell is mapped by
   cubic mean value interpolation of the deformed positions with Hermite data
@@ -45,16 +45,16 @@ from __future__ import annotations
 
 import numpy as np
 
-from . import _deform_kernels as K
+from ..coords import SmoothConvexCurve, smooth_convex_interpolate
+from ..coords._validate import as_points
+from ..mesh import GradientMesh
+from ..names import DEFORM_INTERPOLANTS as INTERPOLANTS
+from . import _kernels as K
 from .cage import Cage, check_pair
-from .coords import smooth_convex_interpolate
-from .coords._validate import as_points
-from .mesh import GradientMesh
 
 __all__ = ["INTERPOLANTS", "GRID_STEP", "deform_points", "deform_image", "deform_mesh",
            "intermediate_image", "map_jacobian", "spline_points"]
 
-INTERPOLANTS = ("cmv", "mv")
 # Relative to the cage's size: a vertex Jacobian fit whose edge directions
 # span less than this is degenerate (collinear edges).
 _COLLINEAR = 1e-9
@@ -213,40 +213,26 @@ class _SplineMap:
     """
 
     def __init__(self, rest: Cage, deformed: Cage):
-        from .coords import _warren
-
         self.ctrl = rest.vertices
         self.values = deformed.vertices
-        self.curve = _warren._curve(self.ctrl, None, None)
+        self.curve = SmoothConvexCurve(self.ctrl)
         self.scale = float(np.ptp(self.ctrl, axis=0).max())
-
-    def _distance(self, pts):
-        from .coords import _warren_kernels as WK
-
-        c = self.curve
-        frame = np.ascontiguousarray((pts - c.center) / c.radius)
-        return WK.curve_distance(frame, c.hpow, c.kq)
 
     def locate(self, pts, edge_distance: bool = False):
         """``(zeros, distance outside the curve in pixels, 0 inside)``, and with
         ``edge_distance`` the distance to the curve (inside or out)."""
-        dist = self._distance(pts)[0] * self.curve.radius
+        dist = self.curve.locate(pts).distance
         out = (np.zeros(len(pts), np.int64), np.maximum(0.0, -dist))
         return out + (np.abs(dist),) if edge_distance else out
 
     def map(self, pts, cell=None):
-        from .coords._warren import _CURVE_TOL
-
-        dist, seg, tpar = self._distance(pts)
-        inside = dist >= -_CURVE_TOL
+        where = self.curve.locate(pts)
+        inside = where.inside
         out = np.empty_like(pts)
         if inside.any():
             out[inside] = smooth_convex_interpolate(self.ctrl, self.values, pts[inside])
         if (~inside).any():
-            h = self.curve.hpow[seg[~inside]]
-            t = tpar[~inside][:, None]
-            hom = h[:, 0] + t * (h[:, 1] + t * h[:, 2])
-            foot = self.curve.center + self.curve.radius * hom[:, :2] / hom[:, 2:]
+            foot = where.foot[~inside]
             out[~inside] = smooth_convex_interpolate(self.ctrl, self.values, foot) \
                 + (pts[~inside] - foot)
         return out
@@ -257,7 +243,7 @@ def _make_map(rest: Cage, deformed: Cage, interpolant: str):
     if interpolant not in INTERPOLANTS:
         raise ValueError(f"interpolant must be one of {INTERPOLANTS}, got {interpolant!r}")
     if not isinstance(rest, Cage) or not isinstance(deformed, Cage):
-        raise ValueError("rest and deformed must be Cage objects (gradmesh.cage.Cage)")
+        raise ValueError("rest and deformed must be Cage objects (gradmesh.deform.Cage)")
     check_pair(rest, deformed)
     if rest.kind == "bspline":
         if interpolant != "cmv":

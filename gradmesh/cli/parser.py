@@ -1,26 +1,21 @@
-"""``gradmesh`` command: argument parsing, error reporting, dispatch."""
+"""The ``gradmesh`` argument parser: one function per command, argument types with range checks.
+
+Parsing imports no numba (only :mod:`gradmesh.names`), so ``--help`` and
+bad arguments answer at once; the commands' code is imported when a
+command runs.
+"""
 
 from __future__ import annotations
 
 import argparse
-import sys
-import time
 
 import gradmesh
-from gradmesh.pipeline import START_KINDS
+from gradmesh._text import quote
+from gradmesh.names import (DEFAULT_PRESET, DEFORM_INTERPOLANTS, METRICS, PRESETS, SCHEDULES,
+                            START_KINDS)
 
-# The simplifier's costs (gradmesh.simplify.METRICS; kept here so that
-# parsing the command line does not import numba).
-METRICS = ("rms", "area", "max", "p95")
-
-# A non-convex polygon for the coordinates demo, in the spirit of Figure 3 of
-# the CMV paper.
-DEMO_POLYGON = [(0.0, 0.0), (4.0, 0.0), (4.0, 3.0), (2.6, 3.0), (2.6, 1.2), (1.4, 1.2),
-                (1.4, 3.0), (0.0, 3.0)]
-
-
-class UsageError(Exception):
-    """Bad arguments or input: reported in one line, exit status 2."""
+from . import commands
+from .errors import UsageError
 
 
 class Parser(argparse.ArgumentParser):
@@ -36,7 +31,7 @@ def number(kind, lo=None, hi=None, lo_open=False):
         except ValueError:
             raise argparse.ArgumentTypeError(f"expected {kind.__name__}, got {text!r}") from None
         if value != value or value in (float("inf"), float("-inf")):
-            raise argparse.ArgumentTypeError(f"must be a finite number, got {text[:100]!r}")
+            raise argparse.ArgumentTypeError(f"must be a finite number, got {quote(text)}")
         if lo is not None and (value < lo or (lo_open and value == lo)):
             raise argparse.ArgumentTypeError(f"must be {'>' if lo_open else '>='} {lo}, got {text}")
         if hi is not None and value > hi:
@@ -54,32 +49,10 @@ def memory_size(text):
         value = float(t[:-1] if unit else t) * (unit or 2 ** 20)
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected a size such as 512M or 2G, got "
-                                         f"{text[:100]!r}") from None
+                                         f"{quote(text)}") from None
     if not (value == value and 2 ** 20 <= value <= 2 ** 50):
-        raise argparse.ArgumentTypeError(f"must be between 1M and 1024T, got {text[:100]!r}")
+        raise argparse.ArgumentTypeError(f"must be between 1M and 1024T, got {quote(text)}")
     return int(value)
-
-
-def cmd_demo(args) -> None:
-    if args.what == "deform":
-        from . import commands
-
-        commands.demo_deform(args)
-        return
-    from gradmesh.plots import plot_cmv_coordinates
-
-    from .commands import _check_output
-
-    args.output = args.output or "cmv_demo.png"
-    _check_output(args.output, (".png",), "demo output")
-    t0 = time.perf_counter()
-    if not 0 <= args.vertex < len(DEMO_POLYGON):
-        raise UsageError(f"--vertex must be in [0, {len(DEMO_POLYGON) - 1}], got {args.vertex}")
-    stats = plot_cmv_coordinates(DEMO_POLYGON, args.vertex, args.output, resolution=args.resolution)
-    print(f"CMV coordinates of vertex {args.vertex} on a {len(DEMO_POLYGON)}-gon, "
-          f"{stats['points']} points inside: value coordinate in "
-          f"[{stats['min']:.3f}, {stats['max']:.3f}]")
-    print(f"wrote {args.output} ({time.perf_counter() - t0:.2f} s)")
 
 
 def grid_spec(text):
@@ -87,9 +60,9 @@ def grid_spec(text):
     try:
         rows, cols = (int(v) for v in text.lower().split("x"))
     except ValueError:
-        raise argparse.ArgumentTypeError(f"expected ROWSxCOLS such as 16x24, got {text!r}") from None
+        raise argparse.ArgumentTypeError(f"expected ROWSxCOLS such as 16x24, got {quote(text)}") from None
     if rows < 1 or cols < 1:
-        raise argparse.ArgumentTypeError(f"rows and columns must be >= 1, got {text!r}")
+        raise argparse.ArgumentTypeError(f"rows and columns must be >= 1, got {quote(text)}")
     return rows, cols
 
 
@@ -98,11 +71,11 @@ def threshold_list(text):
     try:
         ts = [float(v) for v in text.split(",")]
     except ValueError:
-        raise argparse.ArgumentTypeError(f"expected numbers separated by commas, got {text!r}") from None
+        raise argparse.ArgumentTypeError(f"expected numbers separated by commas, got {quote(text)}") from None
     if not all(t == t and t not in (float("inf"), float("-inf")) and t >= 0 for t in ts):
-        raise argparse.ArgumentTypeError(f"thresholds must be finite and >= 0, got {text!r}")
+        raise argparse.ArgumentTypeError(f"thresholds must be finite and >= 0, got {quote(text)}")
     if any(b <= a for a, b in zip(ts, ts[1:])):
-        raise argparse.ArgumentTypeError(f"thresholds must be strictly increasing, got {text!r}")
+        raise argparse.ArgumentTypeError(f"thresholds must be strictly increasing, got {quote(text)}")
     return ts
 
 
@@ -112,17 +85,15 @@ def color_spec(text):
         vals = [float(v) for v in text.split(",")]
     except ValueError:
         raise argparse.ArgumentTypeError(
-            f"expected numbers separated by commas, got {text!r}") from None
+            f"expected numbers separated by commas, got {quote(text)}") from None
     if not 1 <= len(vals) <= 4 or not all(0.0 <= v <= 1.0 for v in vals):
-        raise argparse.ArgumentTypeError(f"expected 1 to 4 values in [0, 1], got {text!r}")
+        raise argparse.ArgumentTypeError(f"expected 1 to 4 values in [0, 1], got {quote(text)}")
     return vals
 
 
 def add_vectorize_options(p) -> None:
-    """The fitting options ``vectorize`` and ``batch`` share (see commands.vectorize_options)."""
-    from .commands import PRESETS
-
-    p.add_argument("--preset", choices=sorted(PRESETS), default="balanced",
+    """The fitting options ``vectorize`` and ``batch`` share (read by commands.vectorize_options)."""
+    p.add_argument("--preset", choices=sorted(PRESETS), default=DEFAULT_PRESET,
                    help="cell size and threshold defaults (default balanced)")
     size = p.add_mutually_exclusive_group()
     size.add_argument("--cell", type=number(float, 2.0, 4096.0), default=None,
@@ -154,26 +125,8 @@ def add_vectorize_options(p) -> None:
                         " images up to 2^17 pixels: 4N rounds of one sweep)")
 
 
-def build_parser() -> Parser:
-    p = Parser(prog="gradmesh", description="Raster image to adaptive gradient mesh and back.")
-    p.add_argument("--version", action="version", version=f"gradmesh {gradmesh.__version__}")
-    p.add_argument("--debug", action="store_true",
-                   help="show the Python traceback of an unexpected error")
-    sub = p.add_subparsers(dest="command", metavar="COMMAND", parser_class=Parser)
-    d = sub.add_parser("demo", help="plot CMV coordinate functions over a non-convex polygon, or "
-                                    "(demo deform) the MV vs CMV cage-network comparison")
-    d.add_argument("what", nargs="?", choices=("coords", "deform"), default="coords",
-                   help="coords: CMV coordinate functions (default); deform: a checkerboard "
-                        "warped through a two-cell network by MV and by CMV")
-    d.add_argument("-o", "--output", default=None,
-                   help="output PNG (default cmv_demo.png, or deform_demo.png)")
-    d.add_argument("--vertex", type=int, default=2, help="marked vertex (default 2)")
-    d.add_argument("--resolution", type=number(int, 16, 4000), default=300,
-                   help="grid points per side, 16..4000 (default 300)")
-    d.set_defaults(func=cmd_demo)
-
-    from . import commands
-
+def _vectorize(sub) -> None:
+    """gradmesh vectorize IMAGE -o MESH"""
     v = sub.add_parser("vectorize", help="fit a gradient mesh to an image")
     v.add_argument("image", help="input image (PNG, JPEG, TIFF, EXR, ...)")
     v.add_argument("-o", "--output", required=True, help="output mesh (.json, or .gmz: compact)")
@@ -184,6 +137,9 @@ def build_parser() -> Parser:
                         "(default: the machine's available memory)")
     v.set_defaults(func=commands.vectorize)
 
+
+def _batch(sub) -> None:
+    """gradmesh batch INPUT... -o DIR"""
     b = sub.add_parser("batch", help="vectorize many images, locally or on a Dask cluster")
     b.add_argument("inputs", nargs="+", metavar="INPUT",
                    help="image files, directories (images found by extension) or glob patterns")
@@ -204,6 +160,9 @@ def build_parser() -> Parser:
                        help="local cluster worker processes, 1..1024 (default one per core)")
     b.set_defaults(func=commands.batch)
 
+
+def _simplify(sub) -> None:
+    """gradmesh simplify MESH --image IMAGE --thresholds T,... --out-dir DIR"""
     s = sub.add_parser("simplify", help="simplify a mesh for a sweep of thresholds")
     s.add_argument("mesh", help="input mesh (.json or .gmz), usually from vectorize --threshold 0")
     s.add_argument("--image", required=True, help="the image the mesh approximates")
@@ -214,7 +173,7 @@ def build_parser() -> Parser:
                    help="cost of a face: RMS (default), the RMS weighted by the square root of "
                         "its share of the image (area), max or 95th percentile error, in 1/255 "
                         "of the image's range")
-    s.add_argument("--schedule", choices=("interleaved", "sequential"), default="interleaved",
+    s.add_argument("--schedule", choices=SCHEDULES, default=SCHEDULES[0],
                    help="one queue for removal and straightening (default) or removal first")
     # The defaults are gradmesh.simplify.DEFAULT_CAP and DEFAULT_MAX_CORNERS
     # (not imported here: it would load numba for --help; a test keeps them in
@@ -236,23 +195,9 @@ def build_parser() -> Parser:
                         "(default: the machine's available memory)")
     s.set_defaults(func=commands.simplify_sweep)
 
-    df = sub.add_parser("deform", help="warp an image or a mesh with a cage")
-    df.add_argument("input", help="input image, or mesh (.json)")
-    df.add_argument("--cage", required=True, metavar="REST.json",
-                    help="rest cage (docs/cage-format.md)")
-    df.add_argument("--to", required=True, metavar="DEFORMED.json",
-                    help="deformed cage, same structure as the rest cage")
-    df.add_argument("-o", "--output", required=True,
-                    help="output image (.png, .tif, .exr), or mesh (.json) for a mesh input")
-    df.add_argument("--interpolant", choices=("cmv", "mv"), default="cmv",
-                    help="network interpolant: cmv (C1 across shared edges, default) or mv")
-    df.add_argument("--background", type=color_spec, default=None, metavar="V[,V...]",
-                    help="colour outside the deformed cage, 1 or k values in [0, 1] (default 0; "
-                         "images with alpha are transparent there)")
-    df.add_argument("--bits", type=int, choices=(8, 16), default=8,
-                    help="PNG bit depth (default 8)")
-    df.set_defaults(func=commands.deform)
 
+def _rasterize(sub) -> None:
+    """gradmesh rasterize MESH -o IMAGE"""
     r = sub.add_parser("rasterize", help="render a gradient mesh to an image")
     r.add_argument("mesh", help="input mesh (.json or .gmz)")
     r.add_argument("-o", "--output", required=True, help="output image (.png, or .exr/.tif)")
@@ -268,6 +213,9 @@ def build_parser() -> Parser:
                         "are made in strips, and a render that cannot fit is refused")
     r.set_defaults(func=commands.rasterize)
 
+
+def _export(sub) -> None:
+    """gradmesh export MESH -o FILE"""
     e = sub.add_parser("export", help="write a mesh as vector PDF or SVG 2 (mesh gradients)")
     e.add_argument("mesh", help="input mesh (.json or .gmz), gray or RGB")
     e.add_argument("-o", "--output", required=True,
@@ -277,59 +225,52 @@ def build_parser() -> Parser:
     e.add_argument("--dpi", type=number(float, 1.0, 10000.0), default=72.0,
                    help="PDF page size: image pixels per inch, 1..10000 (default 72: 1 px = 1 pt)")
     e.set_defaults(func=commands.export)
+
+
+def _deform(sub) -> None:
+    """gradmesh deform INPUT --cage REST --to DEFORMED -o OUT"""
+    df = sub.add_parser("deform", help="warp an image or a mesh with a cage")
+    df.add_argument("input", help="input image, or mesh (.json)")
+    df.add_argument("--cage", required=True, metavar="REST.json",
+                    help="rest cage (docs/cage-format.md)")
+    df.add_argument("--to", required=True, metavar="DEFORMED.json",
+                    help="deformed cage, same structure as the rest cage")
+    df.add_argument("-o", "--output", required=True,
+                    help="output image (.png, .tif, .exr), or mesh (.json) for a mesh input")
+    df.add_argument("--interpolant", choices=DEFORM_INTERPOLANTS, default=DEFORM_INTERPOLANTS[0],
+                    help="network interpolant: cmv (C1 across shared edges, default) or mv")
+    df.add_argument("--background", type=color_spec, default=None, metavar="V[,V...]",
+                    help="colour outside the deformed cage, 1 or k values in [0, 1] (default 0; "
+                         "images with alpha are transparent there)")
+    df.add_argument("--bits", type=int, choices=(8, 16), default=8,
+                    help="PNG bit depth (default 8)")
+    df.set_defaults(func=commands.deform)
+
+
+def _demo(sub) -> None:
+    """gradmesh demo [coords|deform]"""
+    d = sub.add_parser("demo", help="plot CMV coordinate functions over a non-convex polygon, or "
+                                    "(demo deform) the MV vs CMV cage-network comparison")
+    d.add_argument("what", nargs="?", choices=("coords", "deform"), default="coords",
+                   help="coords: CMV coordinate functions (default); deform: a checkerboard "
+                        "warped through a two-cell network by MV and by CMV")
+    d.add_argument("-o", "--output", default=None,
+                   help="output PNG (default cmv_demo.png, or deform_demo.png)")
+    d.add_argument("--vertex", type=int, default=2, help="marked vertex (default 2)")
+    d.add_argument("--resolution", type=number(int, 16, 4000), default=300,
+                   help="grid points per side, 16..4000 (default 300)")
+    d.set_defaults(func=commands.demo)
+
+
+COMMANDS = (_demo, _vectorize, _batch, _simplify, _deform, _rasterize, _export)
+
+
+def build_parser() -> Parser:
+    p = Parser(prog="gradmesh", description="Raster image to adaptive gradient mesh and back.")
+    p.add_argument("--version", action="version", version=f"gradmesh {gradmesh.__version__}")
+    p.add_argument("--debug", action="store_true",
+                   help="show the Python traceback of an unexpected error")
+    sub = p.add_subparsers(dest="command", metavar="COMMAND", parser_class=Parser)
+    for add in COMMANDS:
+        add(sub)
     return p
-
-
-def main(argv=None) -> int:
-    parser = build_parser()
-    argv = sys.argv[1:] if argv is None else list(argv)
-    debug = "--debug" in argv
-    try:
-        args = parser.parse_args(argv)
-        if args.command is None:
-            print(parser.format_usage().strip(), file=sys.stderr)
-            return _fail(2, "no command given (gradmesh --help lists them)")
-        code = args.func(args)
-    except (UsageError, ValueError, OSError) as exc:
-        if debug:
-            raise
-        return _fail(2, one_line(exc))
-    except MemoryError:
-        if debug:
-            raise
-        return _fail(2, "out of memory; try a smaller output or --max-memory")
-    except RecursionError:
-        if debug:
-            raise
-        return _fail(2, "input nested too deeply")
-    except KeyboardInterrupt:
-        print("gradmesh: interrupted", file=sys.stderr)
-        return 130
-    except Exception as exc:  # noqa: BLE001 -- the last line of defence: never a traceback
-        if debug:
-            raise
-        print(f"gradmesh: internal error: {type(exc).__name__}: {one_line(exc)} "
-              "(rerun with --debug for the traceback)", file=sys.stderr)
-        return 1
-    return code or 0
-
-
-# Longest error message printed, in characters (quoted input is already
-# cut to about 100 where it is quoted; this catches anything else).
-MESSAGE_LIMIT = 400
-
-
-def one_line(exc: BaseException) -> str:
-    """The first line of an exception's message, at most MESSAGE_LIMIT characters."""
-    text = str(exc)
-    msg = text.splitlines()[0] if text.strip() else type(exc).__name__
-    return msg if len(msg) <= MESSAGE_LIMIT else msg[:MESSAGE_LIMIT] + "..."
-
-
-def _fail(code: int, message: str) -> int:
-    print(f"gradmesh: error: {message}", file=sys.stderr)
-    return code
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -10,8 +10,8 @@ forward-mapped grid.
 import numpy as np
 from numba import njit, prange
 
-from .coords._cmv_kernels import cmv_coordinates_block, edge_frames
-from .coords._polygon_kernels import mean_value_block, prange_chunk
+from ..coords._cmv_kernels import cmv_coordinates_block, edge_frames
+from ..coords._polygon_kernels import mean_value_block, prange_chunk
 
 
 @njit(cache=True, error_model="numpy", inline="always")
