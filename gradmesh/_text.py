@@ -1,4 +1,4 @@
-"""One-line error messages: quoting user input, folding multi-line text."""
+"""What the user reads: one-line error messages, and progress bars."""
 
 from __future__ import annotations
 
@@ -32,3 +32,15 @@ def one_line(message, limit: int = MESSAGE_LIMIT) -> str:
     if not text and isinstance(message, BaseException):
         text = type(message).__name__
     return text if len(text) <= limit else text[:limit] + "..."
+
+
+def progress_bar(total: int, desc: str, unit: str, enabled: bool = True, **options):
+    """A tqdm bar on standard error that shows only on a terminal and after a second.
+
+    ``enabled=False`` gives a bar that draws nothing (the code stays the
+    same); ``options`` go to tqdm (``bar_format``, ...).
+    """
+    from tqdm import tqdm
+
+    return tqdm(total=total, desc=desc, unit=unit, delay=1.0, leave=False,
+                disable=None if enabled else True, **options)

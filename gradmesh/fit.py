@@ -47,7 +47,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.linalg import splu
 
-from . import _fit_kernels as K
+from . import _checks, _fit_kernels as K
 from ._threads import balanced_order
 from .io import CHANNEL_NAMES
 from .mesh import GradientMesh
@@ -123,9 +123,7 @@ def grid_shape(height: int, width: int, cell: float = DEFAULT_CELL,
             raise ValueError(f"grid (rows, cols) must be in 1..{height} x 1..{width} (at most "
                              f"one cell per pixel) for a {width}x{height} image, got {grid!r}")
         return rows, cols
-    if (isinstance(cell, bool) or not isinstance(cell, numbers.Real)
-            or not math.isfinite(cell) or cell < 1):
-        raise ValueError(f"cell must be a finite number of pixels >= 1, got {cell!r}")
+    cell = _checks.real(cell, "cell", 1, unit="pixels")
     return max(1, round(height / cell)), max(1, round(width / cell))
 
 
@@ -168,9 +166,7 @@ def cell_for_nodes(height: int, width: int, cell: float, max_nodes: int) -> floa
     ValueError
         For ``max_nodes < 4`` or a cell :func:`grid_shape` refuses.
     """
-    if isinstance(max_nodes, bool) or not isinstance(max_nodes, numbers.Integral) \
-            or max_nodes < 4:
-        raise ValueError(f"max_nodes must be an integer >= 4, got {max_nodes!r}")
+    _checks.integer(max_nodes, "max_nodes", 4)
 
     def nodes(c):
         rows, cols = grid_shape(height, width, c)
@@ -331,16 +327,11 @@ def fit_quadtree(pixels, cell: float = DEFAULT_CELL, tol: float = DEFAULT_QUADTR
     img = _as_image(pixels)
     height, width, k = img.shape
     names = _channel_names(channels, k)
-    if (isinstance(cell, bool) or not isinstance(cell, numbers.Real)
-            or not math.isfinite(cell) or cell < 2):
-        raise ValueError(f"cell must be a finite number of pixels >= 2, got {cell!r}")
-    tol = _nonnegative("tol", tol)
-    if isinstance(levels, bool) or not isinstance(levels, numbers.Integral) or not 0 <= levels <= 8:
-        raise ValueError(f"levels must be an integer in 0..8, got {levels!r}")
-    if max_nodes is not None and (isinstance(max_nodes, bool)
-                                  or not isinstance(max_nodes, numbers.Integral)
-                                  or max_nodes < 4):
-        raise ValueError(f"max_nodes must be an integer >= 4, got {max_nodes!r}")
+    _checks.real(cell, "cell", 2, unit="pixels")
+    tol = _checks.real(tol, "tol", 0)
+    _checks.integer(levels, "levels", 0, 8)
+    if max_nodes is not None:
+        _checks.integer(max_nodes, "max_nodes", 4)
     reg, smooth_sigma = _check_weights(reg, smooth_sigma)
     rows0, cols0, levels = quadtree_lattice(height, width, cell, int(levels), max_nodes)
     # Residuals of every level's cells, in the unit of tol.
@@ -443,14 +434,7 @@ def _channel_names(channels, k: int) -> tuple[str, ...]:
 
 
 def _check_weights(reg, smooth_sigma) -> tuple[float, float]:
-    return _nonnegative("reg", reg), _nonnegative("smooth_sigma", smooth_sigma)
-
-
-def _nonnegative(name: str, value) -> float:
-    if (isinstance(value, bool) or not isinstance(value, numbers.Real)
-            or not math.isfinite(value) or value < 0):
-        raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
-    return float(value)
+    return _checks.real(reg, "reg", 0), _checks.real(smooth_sigma, "smooth_sigma", 0)
 
 
 # ----------------------------------------------------------------------

@@ -24,11 +24,11 @@ GradientMesh
 from __future__ import annotations
 
 import itertools
-import numbers
 from collections.abc import Sequence
 
 import numpy as np
 
+from . import _checks
 from ._text import quote
 from .names import INTERPOLANTS
 
@@ -113,12 +113,6 @@ def _as_face(value, i: int) -> np.ndarray:
         raise ValueError(f"face {i}: expected a list of integer node indices, got "
                          f"{quote(value)}")
     return arr.astype(np.int64)
-
-
-def _as_int(value, name: str) -> int:
-    if isinstance(value, bool) or not isinstance(value, numbers.Integral):
-        raise ValueError(f"{name} must be an integer, got {quote(value)}")
-    return int(value)
 
 
 def _cross(u: np.ndarray, v: np.ndarray) -> np.ndarray:
@@ -217,8 +211,8 @@ class GradientMesh:
         """Set everything but the faces (converted, not validated)."""
         if isinstance(channels, str):
             raise ValueError(f"channels must be a sequence of names, got {quote(channels)}")
-        self.width = _as_int(width, "width")
-        self.height = _as_int(height, "height")
+        self.width = _checks.integer(width, "width")
+        self.height = _checks.integer(height, "height")
         self.channels = tuple(channels)
         self.interpolant = interpolant
         self.positions = _as_float_array(positions, "positions")
@@ -260,8 +254,8 @@ class GradientMesh:
             ``i * cols + j`` with nodes ``(i, j), (i, j+1), (i+1, j+1),
             (i+1, j)``: positive shoelace area with y pointing down.
         """
-        width, height = _as_int(width, "width"), _as_int(height, "height")
-        rows, cols = _as_int(rows, "rows"), _as_int(cols, "cols")
+        width, height = _checks.integer(width, "width"), _checks.integer(height, "height")
+        rows, cols = _checks.integer(rows, "rows"), _checks.integer(cols, "cols")
         if rows < 1 or cols < 1:
             raise ValueError(f"rows and cols must be positive, got {rows} x {cols}")
         i, j = np.meshgrid(np.arange(rows + 1), np.arange(cols + 1), indexing="ij")
@@ -372,8 +366,7 @@ class GradientMesh:
     def _validate_header(self) -> None:
         for name in ("width", "height"):
             value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < 1:
-                raise ValueError(f"{name} must be a positive integer, got {quote(value)}")
+            _checks.integer(value, name, 1)
         if (not self.channels or not all(isinstance(c, str) and c for c in self.channels)
                 or len(set(self.channels)) != len(self.channels)):
             raise ValueError("channels must be distinct non-empty names, got "

@@ -18,10 +18,11 @@ baseline_raster
 from __future__ import annotations
 
 import math
-import numbers
 
 import cv2
 import numpy as np
+
+from . import _checks
 
 __all__ = ["psnr", "psnr_from_rms255", "ssim", "rms255", "baseline_size", "baseline_raster", "PSNR_CAP"]
 
@@ -122,8 +123,7 @@ def baseline_size(height: int, width: int, pixels: int) -> tuple[int, int]:
     returned once ``pixels >= height * width``.
     """
     for name, value in (("height", height), ("width", width), ("pixels", pixels)):
-        if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < 1:
-            raise ValueError(f"{name} must be a positive integer, got {value!r}")
+        _checks.integer(value, name, 1)
     if pixels >= height * width:
         return height, width
     h0 = math.sqrt(pixels * height / width)

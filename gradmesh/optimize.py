@@ -56,7 +56,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import _optimize_kernels as K
+from . import _checks, _optimize_kernels as K
+from ._text import progress_bar
 from ._threads import balanced_order
 from .fit import DEFAULT_REG, DEFAULT_SMOOTH_SIGMA, _cmv_mesh_image, fit_mesh
 from .mesh import GradientMesh
@@ -332,19 +333,6 @@ class _Optimizer:
         return moves
 
 
-def _check_count(value, name: str, lo: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < lo:
-        raise ValueError(f"{name} must be an integer >= {lo}, got {value!r}")
-    return int(value)
-
-
-def _check_positive(value, name: str) -> float:
-    if (isinstance(value, bool) or not isinstance(value, numbers.Real)
-            or not math.isfinite(value) or value <= 0):
-        raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
-    return float(value)
-
-
 def optimize_positions(mesh: GradientMesh, image, rounds: int = DEFAULT_ROUNDS, *,
                        sweeps: int = DEFAULT_SWEEPS, step: float = DEFAULT_STEP,
                        gap: float = GAP, budget: float = DEFAULT_BUDGET, reg: float = DEFAULT_REG,
@@ -399,10 +387,10 @@ def optimize_positions(mesh: GradientMesh, image, rounds: int = DEFAULT_ROUNDS, 
         non-finite values, or bad options.
     """
     img = _cmv_mesh_image(mesh, image, "optimize_positions")
-    rounds = _check_count(rounds, "rounds", 0)
-    sweeps = _check_count(sweeps, "sweeps", 1)
-    step = _check_positive(step, "step")
-    gap = _check_positive(gap, "gap")
+    rounds = _checks.integer(rounds, "rounds", 0)
+    sweeps = _checks.integer(sweeps, "sweeps", 1)
+    step = _checks.real(step, "step", 0, lo_open=True)
+    gap = _checks.real(gap, "gap", 0, lo_open=True)
     if not (isinstance(budget, numbers.Real) and not isinstance(budget, bool) and budget > 0):
         raise ValueError(f"budget must be a number > 0, got {budget!r}")
     best = mesh.copy()
@@ -413,10 +401,7 @@ def optimize_positions(mesh: GradientMesh, image, rounds: int = DEFAULT_ROUNDS, 
     error = float(face_err.sum())
     bar = None
     if progress:
-        from tqdm import tqdm
-
-        bar = tqdm(total=rounds, desc="optimize", unit="round", delay=1.0, leave=False,
-                   disable=None)
+        bar = progress_bar(rounds, "optimize", "round")
     try:
         for r in range(rounds):
             t0 = time.perf_counter()

@@ -32,12 +32,19 @@ import tempfile
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 from . import formats
 from ._atomic import atomic_write
+from ._text import progress_bar
 from .names import METRICS, RENDER_EXTENSIONS, START_KINDS
 
-__all__ = ["VectorizeOptions", "Vectorized", "start_mesh", "vectorize_image",
+if TYPE_CHECKING:
+    import numpy as np
+
+    from .simplify import Snapshot
+
+__all__ = ["SweepPoint", "SweepResult", "VectorizeOptions", "Vectorized", "sweep", "start_mesh", "vectorize_image",
            "write_outputs", "write_render"]
 
 
@@ -232,11 +239,8 @@ class StageBar:
     SHARE = {"assemble": (0.0, 0.7), "solve": (0.7, 0.3)}
 
     def __init__(self, desc: str, parts: int = 1):
-        from tqdm import tqdm
-
-        self.bar = tqdm(total=100 * parts, desc=desc, unit="%", delay=1.0, leave=False,
-                        disable=None, bar_format="{desc}: {percentage:3.0f}%|{bar}| "
-                                                 "[{elapsed}<{remaining}]")
+        self.bar = progress_bar(100 * parts, desc, "%", bar_format="{desc}: {percentage:3.0f}%|"
+                                                                   "{bar}| [{elapsed}<{remaining}]")
         self.part = 0
         self.n = 0.0
 
@@ -277,6 +281,110 @@ def simplify_refit(mesh, image, thresholds, refit, progress=True, **options):
             if progress:
                 bar.close()
     return snaps
+
+
+@dataclass
+class SweepPoint:
+    """One threshold of :func:`sweep`: the mesh, its file, its render and its figures."""
+
+    snapshot: Snapshot   # the simplifier's result (mesh optimised if asked)
+    data: bytes          # the mesh file's bytes
+    render: np.ndarray   # (H, W, k) float64
+    row: dict                     # the sweep table's row (see :data:`SWEEP_COLUMNS`)
+
+
+@dataclass
+class SweepResult:
+    """What :func:`sweep` computed; nothing is written."""
+
+    points: list[SweepPoint]
+    regular: list[tuple[int, float]]             # (scalars, PSNR) of same-size regular meshes
+    unoptimized: list[tuple[int, float]] | None  # (scalars, PSNR) before optimisation
+
+
+def _ssim_or_na(a, b, scale: float):
+    """SSIM rounded for the table, or "n/a" where the image is smaller than its 7 x 7 window."""
+    from .metrics import SSIM_MIN_SIDE, ssim
+
+    if min(a.shape[:2]) < SSIM_MIN_SIDE:
+        return "n/a"
+    return round(ssim(a, b, data_range=scale), 5)
+
+
+def sweep(mesh, image, thresholds, *, refit: bool = True, optimize: int = 0,
+          mesh_format: str = "json", exact: bool = False, progress: bool = True,
+          **options) -> SweepResult:
+    """A whole threshold sweep in one pass, with the table and curves ``gradmesh simplify`` writes.
+
+    Parameters
+    ----------
+    mesh : GradientMesh
+        The start mesh, fitted to ``image``.
+    image : gradmesh.io.Image
+    thresholds : sequence of float
+        Strictly increasing costs, in 1/255 of the image's range
+        (:func:`value_scale`).
+    refit : bool
+        Refit node data on each result's topology.
+    optimize : int
+        Rounds of node position optimisation per result
+        (:func:`gradmesh.optimize.schedule`); the row then also has
+        ``psnr_unoptimized`` and ``ssim_unoptimized``.
+    mesh_format : {"json", "gmz"}
+        The format of each point's ``data``.
+    exact : bool
+        ``.gmz``: float64 values losslessly.
+    **options
+        For :class:`gradmesh.simplify.Simplifier` (``metric``, ``schedule``,
+        ``cap``, ``max_corners``).
+
+    Returns
+    -------
+    SweepResult
+        Per threshold, the mesh file's bytes, the render and the table row
+        (threshold, nodes, faces, scalars, file_bytes, gmz_bytes, psnr, ssim,
+        seconds); the regular meshes of the same node counts, the curve to
+        beat.
+    """
+    from .fit import fit_regular, grid_for_nodes
+    from .metrics import psnr
+    from .optimize import optimize_positions, schedule
+    from .raster import render
+
+    scale = value_scale(image)
+    snaps = simplify_refit(mesh, image, [t * scale for t in thresholds], refit, progress,
+                           **options)
+    points, unoptimized = [], []
+    for t, s in zip(thresholds, snaps):
+        s.threshold = t  # reported in the image's units
+        img = render(s.mesh)
+        extra = {}
+        if optimize:
+            # The kept mesh is the optimised one; the curve keeps the other.
+            t0 = time.perf_counter()
+            extra = {"psnr_unoptimized": round(psnr(img, image.pixels, peak=scale), 4),
+                     "ssim_unoptimized": _ssim_or_na(img, image.pixels, scale)}
+            unoptimized.append((s.mesh.n_scalars, extra["psnr_unoptimized"]))
+            rounds, sweeps = schedule(*image.pixels.shape[:2], optimize)
+            s.mesh = optimize_positions(s.mesh, image.pixels, rounds=rounds, sweeps=sweeps,
+                                        progress=progress)
+            s.seconds += time.perf_counter() - t0
+            img = render(s.mesh)
+        compact = formats.mesh_bytes(s.mesh, "gmz", exact)
+        data = compact if mesh_format == "gmz" else formats.mesh_bytes(s.mesh, mesh_format)
+        row = {"threshold": t, "nodes": s.mesh.n_nodes, "faces": s.mesh.n_faces,
+               "scalars": s.mesh.n_scalars, "file_bytes": len(data), "gmz_bytes": len(compact),
+               "psnr": round(psnr(img, image.pixels, peak=scale), 4),
+               "ssim": _ssim_or_na(img, image.pixels, scale), **extra,
+               "seconds": round(s.seconds, 3)}
+        points.append(SweepPoint(s, data, img, row))
+    h, w = image.pixels.shape[:2]
+    regular = []
+    for pt in points:
+        m = fit_regular(image.pixels, grid=grid_for_nodes(h, w, max(4, pt.row["nodes"])),
+                        channels=image.channels)
+        regular.append((m.n_scalars, psnr(render(m), image.pixels, peak=scale)))
+    return SweepResult(points, regular, unoptimized or None)
 
 
 def default_bits(path: str, source_bits: int) -> int:

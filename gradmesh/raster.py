@@ -24,6 +24,7 @@ import numpy as np
 from . import _raster_kernels as K
 from ._memory import mib
 from ._scan import face_map
+from ._text import progress_bar
 from .mesh import GradientMesh
 from .names import INTERPOLANT_CODES
 
@@ -315,7 +316,7 @@ def render_to_file(mesh: GradientMesh, path, scale: float | None = None, width: 
 
     h, w = output_size(mesh, scale, width)
     plan = _Plan(mesh, h, w, max_memory)
-    bar = _bar(progress, h, "render", "row")
+    bar = progress_bar(h, "render", "row", enabled=progress)
     outside = strips = 0
     try:
         with open_image(path, h, w, mesh.n_channels, bits) as out:
@@ -328,13 +329,6 @@ def render_to_file(mesh: GradientMesh, path, scale: float | None = None, width: 
         bar.close()
     return {"height": h, "width": w, "strips": strips, "peak_estimate": plan.peak,
             "clipped": outside / (h * w * mesh.n_channels)}
-
-
-def _bar(enabled: bool, total: int, desc: str, unit: str):
-    from tqdm import tqdm
-
-    return tqdm(total=total, desc=desc, unit=unit, delay=1.0, leave=False,
-                disable=None if enabled else True)
 
 
 def draw_wireframe(image: np.ndarray, mesh: GradientMesh, color=None) -> np.ndarray:

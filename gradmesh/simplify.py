@@ -37,6 +37,7 @@ import numba
 import numpy as np
 
 from . import _simplify_kernels as K
+from ._text import progress_bar
 from .mesh import GradientMesh
 from .names import INTERPOLANT_CODES, METRIC_CODES, METRICS
 
@@ -274,10 +275,7 @@ class Simplifier:
         history = np.zeros((self.mesh.n_nodes + 1, 3))
         bar = None
         if progress:
-            from tqdm import tqdm
-
-            bar = tqdm(total=self.mesh.n_nodes, desc="simplify", unit="op", delay=1.0, leave=False,
-                       disable=None)
+            bar = progress_bar(self.mesh.n_nodes, "simplify", "op")
         try:
             self._rescore_all(st, first_ops, bound)
             out = []

@@ -152,15 +152,6 @@ def export(args) -> None:
           f"bytes/face), time {time.perf_counter() - t0:.2f} s")
 
 
-def _ssim(a, b, scale: float):
-    """SSIM rounded for the table, or "n/a" where the image is smaller than its 7 x 7 window."""
-    from gradmesh.metrics import SSIM_MIN_SIDE, ssim
-
-    if min(a.shape[:2]) < SSIM_MIN_SIDE:
-        return "n/a"
-    return round(ssim(a, b, data_range=scale), 5)
-
-
 def _ssim_text(value) -> str:
     return f"{value:>7s}" if isinstance(value, str) else f"{value:7.4f}"
 
@@ -170,15 +161,11 @@ def simplify_sweep(args) -> None:
     import io as _io
 
     from gradmesh._atomic import atomic_write
-    from gradmesh.fit import fit_regular, grid_for_nodes
-    from gradmesh.io import read_image
-    from gradmesh.formats import load_mesh, mesh_bytes
     from gradmesh._memory import check, fit_bytes
-    from gradmesh.metrics import psnr
-    from gradmesh.optimize import optimize_positions, schedule
-    from gradmesh.pipeline import default_bits, describe, simplify_refit, value_scale
+    from gradmesh.formats import load_mesh
+    from gradmesh.io import read_image
+    from gradmesh.pipeline import default_bits, describe, sweep, value_scale
     from gradmesh.plots import plot_rate_distortion
-    from gradmesh.raster import render
 
     check_out_dir(args.out_dir)
     t0 = time.perf_counter()
@@ -188,51 +175,19 @@ def simplify_sweep(args) -> None:
         raise UsageError(f"image {args.image!r} is {image.pixels.shape[1]}x{image.pixels.shape[0]} "
                          f"with {image.pixels.shape[2]} channels, the mesh is "
                          f"{mesh.width}x{mesh.height} with {mesh.n_channels}")
-    scale = value_scale(image)
     print(f"{args.mesh}: {mesh.n_nodes} nodes, {mesh.n_faces} faces; image "
-          + describe(image, scale))
+          + describe(image, value_scale(image)))
     check(fit_bytes(mesh.height, mesh.width, mesh.n_channels, mesh.n_nodes), args.max_memory,
           f"fitting {mesh.n_nodes} nodes to a {mesh.width}x{mesh.height} image")
     _compile_note(*_PIPELINE_KERNELS)
-    snaps = simplify_refit(mesh, image, [t * scale for t in args.thresholds],
-                           not args.no_refit, metric=args.metric, schedule=args.schedule,
-                           **{k: v for k, v in (("cap", args.cap),
-                                                ("max_corners", args.max_corners))
-                              if v is not None})
-    for t, s in zip(args.thresholds, snaps):
-        s.threshold = t  # reported in the image's units
+    result = sweep(mesh, image, args.thresholds, refit=not args.no_refit, optimize=args.optimize,
+                   mesh_format=args.format, exact=args.exact, metric=args.metric,
+                   schedule=args.schedule,
+                   **{k: v for k, v in (("cap", args.cap), ("max_corners", args.max_corners))
+                      if v is not None})
+    rows = [p.row for p in result.points]
     # Everything is computed before anything is written, and written to a
     # scratch directory first, so an interrupt leaves no partial set of results.
-    rows, renders, unoptimized = [], [], []
-    for s in snaps:
-        img = render(s.mesh)
-        row = {}
-        if args.optimize:
-            # The written mesh is the optimised one; the curve keeps the other.
-            t = time.perf_counter()
-            row = {"psnr_unoptimized": round(psnr(img, image.pixels, peak=scale), 4),
-                   "ssim_unoptimized": _ssim(img, image.pixels, scale)}
-            unoptimized.append((s.mesh.n_scalars, row["psnr_unoptimized"]))
-            rounds, sweeps = schedule(*image.pixels.shape[:2], args.optimize)
-            s.mesh = optimize_positions(s.mesh, image.pixels, rounds=rounds, sweeps=sweeps,
-                                        progress=True)
-            s.seconds += time.perf_counter() - t
-            img = render(s.mesh)
-        compact = mesh_bytes(s.mesh, "gmz", args.exact)
-        data = compact if args.format == "gmz" else mesh_bytes(s.mesh, "json")
-        rows.append({"threshold": s.threshold, "nodes": s.mesh.n_nodes, "faces": s.mesh.n_faces,
-                     "scalars": s.mesh.n_scalars, "file_bytes": len(data),
-                     "gmz_bytes": len(compact), "psnr": round(psnr(img, image.pixels, peak=scale), 4),
-                     "ssim": _ssim(img, image.pixels, scale), **row,
-                     "seconds": round(s.seconds, 3)})
-        renders.append((s, data, img))
-    # The regular mesh of the same size is the curve to beat.
-    h, w = image.pixels.shape[:2]
-    regular = []
-    for r in rows:
-        m = fit_regular(image.pixels, grid=grid_for_nodes(h, w, max(4, r["nodes"])),
-                        channels=image.channels)
-        regular.append((m.n_scalars, psnr(render(m), image.pixels, peak=scale)))
     os.makedirs(args.out_dir, exist_ok=True)
     bits = default_bits(".png", image.bits)
     buf = _io.StringIO()
@@ -240,16 +195,16 @@ def simplify_sweep(args) -> None:
     writer.writeheader()
     writer.writerows(rows)
     with _staged(args.out_dir) as stage:
-        for s, data, img in renders:
-            name = f"t{s.threshold:g}"
+        for p in result.points:
+            name = f"t{p.row['threshold']:g}"
             with atomic_write(os.path.join(stage, f"mesh_{name}.{args.format}")) as f:
-                f.write(data)
+                f.write(p.data)
             if args.render:
-                _write_render(os.path.join(stage, f"render_{name}.png"), img, bits)
+                _write_render(os.path.join(stage, f"render_{name}.png"), p.render, bits)
         with atomic_write(os.path.join(stage, "sweep.csv"), "w") as f:
             f.write(buf.getvalue())
-        plot_rate_distortion(rows, os.path.join(stage, "sweep.png"), baseline=regular,
-                             unoptimized=unoptimized or None)
+        plot_rate_distortion(rows, os.path.join(stage, "sweep.png"), baseline=result.regular,
+                             unoptimized=result.unoptimized)
     extra = f" {'unopt.':>7s}" if args.optimize else ""
     print(f"{'threshold':>9s} {'nodes':>7s} {'faces':>7s} {'scalars':>8s} {'bytes':>9s} "
           f"{'B/node':>6s} {'gmz B':>8s} {'PSNR':>7s}{extra} {'SSIM':>7s} {'s':>7s}")
@@ -368,8 +323,7 @@ def demo_deform(args) -> None:
 
 
 def batch(args) -> int:
-    from tqdm import tqdm
-
+    from gradmesh._text import progress_bar
     from gradmesh.batch import ALLOWED_FAILURES, available_cores, connect, plan, run_batch
 
     t0 = time.perf_counter()
@@ -387,7 +341,7 @@ def batch(args) -> int:
         nonlocal bar
         print(f"{len(jobs)} images: {skipped} up to date (skipped), {todo} to vectorize"
               + (where if todo else ""))
-        bar = tqdm(total=todo, desc="batch", unit="img", delay=1.0, leave=False, disable=None)
+        bar = progress_bar(todo, "batch", "img")
 
     def done(row):
         nonlocal failed
