@@ -1,8 +1,8 @@
 """The ``gradmesh`` argument parser: one function per command, argument types with range checks.
 
-Parsing imports no numba (only :mod:`gradmesh.names`), so ``--help`` and
-bad arguments answer at once; the commands' code is imported when a
-command runs.
+Parsing imports no numba (the tables come from :mod:`gradmesh.names`, and
+:mod:`.commands` imports the library inside each command), so ``--help``
+and bad arguments answer at once.
 """
 
 from __future__ import annotations
