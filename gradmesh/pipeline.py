@@ -474,15 +474,16 @@ def start_mesh(pixels, options: VectorizeOptions, scale: float = 1.0, channels=N
     return mesh, cell
 
 
-def vectorize_image(path: str | os.PathLike, options: VectorizeOptions, *,
+def vectorize_image(path, options: VectorizeOptions, *,
                     log: Callable[[str], None] | None = None,
                     progress: bool = False) -> Vectorized:
     """Vectorize one image file; nothing is written.
 
     Parameters
     ----------
-    path : str or os.PathLike
-        Image file (anything :func:`gradmesh.io.read_image` reads).
+    path : str, os.PathLike or gradmesh.io.Image
+        Image file (anything :func:`gradmesh.io.read_image` reads), or the
+        image already read.
     options : VectorizeOptions
     log : callable, optional
         Called with a line of text as the work proceeds (image description,
@@ -500,14 +501,14 @@ def vectorize_image(path: str | os.PathLike, options: VectorizeOptions, *,
         One line naming the problem, for an unreadable image (see
         :func:`gradmesh.io.read_image`) or a grid that does not fit it.
     """
-    from .io import read_image
+    from .io import Image, read_image
     from .metrics import baseline_raster, psnr, psnr_from_rms255
     from .raster import render
 
     log = log or (lambda line: None)
     done = []  # the optimiser's rounds
     t0 = time.perf_counter()
-    image = read_image(path)
+    image = path if isinstance(path, Image) else read_image(path)
     h, w, k = image.pixels.shape
     scale = value_scale(image)
     log(describe(image, scale))

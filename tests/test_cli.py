@@ -453,12 +453,12 @@ def test_every_parser_choice_is_accepted_by_the_library(small_image):
                 choices.setdefault(action.dest, set()).update(action.choices)
     assert choices["metric"] and choices["start"] and choices["schedule"]
     for start in choices["start"]:
-        VectorizeOptions(start=start)
+        VectorizeOptions(cell=4.0, threshold=8.0, start=start)
     image = read_image(small_image).pixels
     mesh = fit_regular(image, cell=8)
     first = {}
     for metric in sorted(choices["metric"]):
-        VectorizeOptions(metric=metric)
+        VectorizeOptions(cell=4.0, threshold=8.0, metric=metric)
         for schedule in sorted(choices["schedule"]):
             sim = Simplifier(mesh, image, metric=metric, schedule=schedule)
             sim.sweep([1e9])

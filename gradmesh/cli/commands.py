@@ -91,16 +91,18 @@ def vectorize_options(args, render: str | None, mesh_format: str | None = None):
 
 
 def vectorize(args) -> None:
+    from gradmesh.io import read_image
     from gradmesh.pipeline import vectorize_image, write_outputs
 
     check_output(args.output, MESH_EXTENSIONS, "mesh output")
     if args.render:
         check_render_output(args.render, args.bits)
-    _compile_note(*_PIPELINE_KERNELS)
     t0 = time.perf_counter()
     options = vectorize_options(args, os.path.splitext(args.render)[1].lower() if args.render
                                 else None, os.path.splitext(args.output)[1].lower()[1:])
-    r = vectorize_image(args.image, options, log=print, progress=True)
+    image = read_image(args.image)  # a bad input is refused before the compile note
+    _compile_note(*_PIPELINE_KERNELS)
+    r = vectorize_image(image, options, log=print, progress=True)
     write_outputs(r, args.output, args.render)
     print(f"mesh: {r.nodes} nodes, {r.faces} faces, {r.scalars} scalars"
           + (f", simplified at threshold {options.threshold:g}" if options.threshold > 0 else ""))
