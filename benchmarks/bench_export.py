@@ -1,7 +1,7 @@
 """Compact mesh file and vector export: sizes, fidelity in real viewers, and time.
 
 For every bundled sample the mesh is fitted and simplified with the
-``vectorize`` default preset (taken from ``cli.commands.PRESETS``, so the
+``vectorize`` default preset (taken from ``gradmesh.names.PRESETS``, so the
 figures follow the preset when it changes), then:
 
 - ``.gmz`` (quantised and ``--exact``) against JSON and gzipped JSON, in bytes
@@ -41,9 +41,9 @@ sys.path.insert(0, ROOT)
 sys.path.insert(0, os.path.join(ROOT, "tests"))
 
 import viewers  # noqa: E402
-from cli.commands import PRESETS  # noqa: E402
-from gradmesh import gmz  # noqa: E402
 from gradmesh.export import TOLERANCES, write_pdf, write_svg  # noqa: E402
+from gradmesh.formats import gmz, jsonfile  # noqa: E402
+from gradmesh.names import PRESETS  # noqa: E402
 from lattice_reference import pdf_pieces, shade  # noqa: E402
 from gradmesh.pipeline import VectorizeOptions, start_mesh  # noqa: E402
 from gradmesh.io import read_image  # noqa: E402
@@ -99,7 +99,7 @@ def gmz_table(meshes, images):
     per_node = []
     for name in SAMPLES:
         m, img = meshes[name], images[name]
-        text = m.to_json_text().encode()
+        text = jsonfile.to_text(m).encode()
         t0 = time.perf_counter()
         data = gmz.encode(m)
         t1 = time.perf_counter()
@@ -209,7 +209,7 @@ def large_image():
 
 def cached(folder, name, make):
     """The mesh ``folder/name.gmz`` if there, else ``make()`` (saved there when a folder is given)."""
-    from gradmesh.mesh import load_mesh, save_mesh
+    from gradmesh.formats import load_mesh, save_mesh
 
     path = os.path.join(folder, f"{name}.gmz") if folder else None
     if path and os.path.exists(path):

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 import viewers
-from cli.commands import PRESETS
-from gradmesh import gmz
+from gradmesh.formats import gmz
+from gradmesh.names import PRESETS
 from gradmesh.coords import cmv_interpolate
 from gradmesh.export import export, plan, write_pdf, write_svg
 from gradmesh.export import _kernels as K

@@ -21,6 +21,7 @@ import numpy as np
 
 from .. import _raster_kernels as RK
 from ..mesh import GradientMesh
+from ..names import INTERPOLANT_CODES
 from . import _kernels as K
 
 __all__ = ["FINE", "Lattice", "plan", "sample_grid", "tile_axis"]
@@ -33,9 +34,6 @@ FINE = 2
 MIN_TILE, MAX_TILE = 16, 256
 # Lattice steps in grid steps (0.5 to 64 pixels).
 STEPS = np.array([1, 2, 4, 8, 16, 32, 64, 128], np.int64)
-
-_KINDS = {"cmv": RK.CMV, "mv": RK.MV, "wachspress": RK.WACHSPRESS}
-
 
 def sample_grid(mesh: GradientMesh, fine: int = FINE) -> np.ndarray:
     """The interpolant at ``(c / fine, r / fine)``, ``(fine H + 1, fine W + 1, k)`` float64.
@@ -54,7 +52,7 @@ def sample_grid(mesh: GradientMesh, fine: int = FINE) -> np.ndarray:
     out = np.zeros((h * w, mesh.n_channels))
     RK.render_kernel(corners, offsets, flat, *frames, np.ascontiguousarray(mesh.colors),
                      np.ascontiguousarray(mesh.gradients), float(fine), float(fine),
-                     _KINDS[mesh.interpolant], 0, h, w, out)
+                     INTERPOLANT_CODES[mesh.interpolant], 0, h, w, out)
     return np.clip(out, 0.0, 1.0).reshape(h, w, mesh.n_channels)
 
 
