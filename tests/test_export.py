@@ -210,6 +210,9 @@ def test_svg_patch_corners_are_the_interpolant(tmp_path):
         pieces.append((ys, xs, grid))
     got = shade(pieces, m.height, m.width, 1, bilinear=True)
     assert np.abs(got - np.clip(render(m), 0, 1)).max() * 255 <= tol + 0.5
+    assert {t for _, _, t in grads} == {None}
+    write_svg(m, tmp_path / "b.svg", tolerance=tol, bicubic=True)
+    assert {t for _, _, t in svg_patches(tmp_path / "b.svg")} == {"bicubic"}
 
 
 def test_outputs_are_deterministic(tmp_path):

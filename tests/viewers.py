@@ -137,14 +137,19 @@ class _Pipe:
             self.buf += chunk
 
     def close(self):
-        self.proc.kill()
-        self.proc.wait()
+        try:
+            self.call("Browser.close")
+            self.proc.wait(timeout=10)
+        except (OSError, RuntimeError, TimeoutError, subprocess.TimeoutExpired):
+            self.proc.kill()
+            self.proc.wait()
         os.close(self._w)
         os.close(self._r)
 
 
 def pdfjs(path, scale: float, k: int = 3, timeout: float = 300) -> np.ndarray:
-    with tempfile.TemporaryDirectory() as tmp:
+    # Chromium's helper processes may still write to the profile as it exits.
+    with tempfile.TemporaryDirectory(ignore_cleanup_errors=True) as tmp:
         shutil.copy(path, os.path.join(tmp, "doc.pdf"))
         os.symlink(PDFJS, os.path.join(tmp, "pdfjs"))
         with open(os.path.join(tmp, "index.html"), "w") as f:
