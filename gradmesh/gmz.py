@@ -1,27 +1,23 @@
-"""The compact binary mesh file (``.gmz``, version 1).
+"""The compact binary mesh file (``.gmz``, version 2; version 1 files still load).
 
-A ``.gmz`` file holds the same mesh as the JSON format in about a tenth of a
-JSON file's gzipped size: colours and gradients are quantised with steps
-derived from an error budget in 8-bit units, positions are integer lattice
-coordinates with a fixed-point fraction, face loops are delta coded, and the
-whole is compressed with zstandard.  ``exact=True`` stores float64 values
-losslessly instead.  The layout is specified in ``docs/mesh-format.md``.
-
-Error budget of the quantised encoding, per channel and pixel of a render
-(8-bit units, values in [0, 1] = 0..255):
-
-- colours: step ``COLOR_STEP`` = 2^-11 (1/8 level), error <= 1/16 level
-  times the sum of the value weights' magnitudes;
-- gradients: per node a power-of-two step ``<= COLOR_STEP / r``, with r the
-  largest bounding-box diagonal of the node's faces, so a gradient error
-  moves a colour anywhere in those faces by at most about one step;
-- positions: the mesh's own lattice (exact for lattice nodes) refined by
-  ``frac_bits`` so that off-lattice nodes move by at most 1/1024 px.
-
-``benchmarks/bench_export.py`` measures the resulting render error.
+A ``.gmz`` file holds the same picture as the JSON format in a small fraction
+of its size.  Quantised files (the default) choose their steps by
+rate-distortion: the largest steps whose decoded mesh loses at most
+``file_loss`` dB of PSNR against the source image, compared with the float
+mesh, or, without the image, moves the render by at most
+:data:`FALLBACK_RMS` (RMS, in 1/255 of the colour unit) from the float
+mesh's.  Node colours and gradients are predicted from already decoded
+neighbours (the kernel in :mod:`gradmesh._gmz_kernels`), positions from the
+mesh's lattice with quantised offsets, face loops are delta coded, and the
+residual streams, byte plane by byte plane, are compressed with zstandard.
+``exact=True`` stores float64 values losslessly.  The layout is specified
+once in ``docs/mesh-format.md``; ``docs/gmz.md`` has the rate-distortion
+figures.
 
 Functions
 ---------
+quantise
+    The steps a file would use and the mesh it decodes to.
 encode, decode
     Mesh to bytes and back.
 write, read
@@ -32,30 +28,56 @@ from __future__ import annotations
 
 import math
 import os
+import re
 import struct
 import zlib
+from dataclasses import dataclass
 
 import numpy as np
 
 from ._atomic import atomic_write
 from .mesh import INTERPOLANTS, GradientMesh
 
-__all__ = ["MAGIC", "VERSION", "COLOR_STEP", "POSITION_STEP", "encode", "decode", "write", "read"]
+__all__ = ["MAGIC", "VERSION", "DEFAULT_FILE_LOSS", "FALLBACK_RMS", "Quantised", "quantise",
+           "encode", "decode", "write", "read"]
 
 MAGIC = b"\x89GMZ\r\n\x1a\n"
-VERSION = 1
-# magic, version u16, reserved u16, raw payload size u32, compressed size u32
+VERSION = 2
+_VERSIONS = (1, 2)
+# magic, version u16, flags u16 (0), raw payload size u32, compressed size u32
 _HEADER = struct.Struct("<8sHHII")
 _CRC = struct.Struct("<I")
 _MAX_RAW = 1 << 31
 ZSTD_LEVEL = 19
 
-COLOR_STEP = 2.0 ** -11
-POSITION_STEP = 1.0 / 1024
-_MAX_CODE = 2 ** 50          # larger integer codes: store float64 instead
+#: Default PSNR a file may lose against the source image, in dB.
+DEFAULT_FILE_LOSS = 0.1
+#: Without the source image: the largest RMS change of the render from the
+#: float mesh's, in 1/255 of the colour unit (``max(1, colour range)``).
+FALLBACK_RMS = 0.1
+#: Share of the budget spent on positions (the rest on colours and gradients).
+POSITION_SHARE = 0.25
+#: A node's gradient step is at most ``GRADIENT_RATIO * colour step / r``, r
+#: the largest bounding-box diagonal of its faces.
+GRADIENT_RATIO = 8.0
+#: Gradients round towards zero by this much more than to the nearest code
+#: (a dead zone: small gradients cost fewer bits for little error).
+GRADIENT_DEADZONE = 0.0
+# Colour steps tried, in 1/255 of the colour unit (log2 bounds, bisection).
+_STEP_RANGE = (-12.0, 6.0)
+_STEP_ROUNDS = 10
+# Position steps tried: 2^-p px for p in this range.
+_POSITION_BITS = (1, 20)
+_MAX_CODE = 2 ** 40          # larger codes: store float64 instead
 _MAX_LATTICE = 1 << 20
+_MAX_SHIFT = 60
+_REPAIR_BITS = 4              # extra position bits per repair of a face
+_REPAIRS = 200
 
 _MODE_QUANTISED, _MODE_EXACT = 0, 1
+_SEC_END, _SEC_FACES, _SEC_POSITIONS, _SEC_VALUES = 0, 1, 2, 3
+_SEC_OPTIONAL = 0x80          # a reader may skip an unknown section with this bit
+_SECTION = struct.Struct("<BI")
 
 
 # ----------------------------------------------------------------------
@@ -122,6 +144,10 @@ class _Reader:
     def floats(self, count: int, what: str) -> np.ndarray:
         return self.words(count, what).view("<f8").astype(np.float64)
 
+    def done(self, what: str) -> None:
+        if self.pos != len(self.data):
+            raise ValueError(f"corrupt payload: unexpected bytes after {what}")
+
 
 # ----------------------------------------------------------------------
 # Faces: loop lengths, then each loop's first node as a delta from the
@@ -147,9 +173,45 @@ def _faces_from_deltas(lengths: np.ndarray, deltas: np.ndarray) -> list[np.ndarr
 
 
 # ----------------------------------------------------------------------
-# Positions on a lattice: x = W * u / (n * 2^F) for an integer u, computed
-# in that order, reproduces a node of an n-column regular grid (placed at
-# W * j / n, see GradientMesh.regular) bit for bit when u = j * 2^F.
+# The steps: rate-distortion against the source image (or the float mesh).
+
+@dataclass(frozen=True)
+class Quantised:
+    """What :func:`quantise` chose.
+
+    Attributes
+    ----------
+    mesh : GradientMesh
+        The mesh the file decodes to, value for value.
+    position_bits : int or None
+        Offsets from the lattice in steps of ``2^-position_bits`` px (finer
+        where a face needed it); None: float64 positions.
+    color_step : float or None
+        Colour step; None: float64 colours and gradients.
+    loss : float
+        The PSNR lost against the image (dB), or without one the RMS change
+        of the render in 1/255 of the colour unit.
+    """
+
+    mesh: GradientMesh
+    position_bits: int | None
+    color_step: float | None
+    loss: float
+    _positions: tuple | None = None
+    _values: tuple | None = None
+
+
+def _radius(mesh: GradientMesh) -> np.ndarray:
+    """Per node the largest bounding-box diagonal of its faces ``(N,)``."""
+    flat, offsets = mesh.flat_faces()
+    p = mesh.positions[flat]
+    lo = np.minimum.reduceat(p, offsets[:-1], axis=0)
+    hi = np.maximum.reduceat(p, offsets[:-1], axis=0)
+    diag = np.hypot(*(hi - lo).T)
+    r = np.zeros(mesh.n_nodes)
+    np.maximum.at(r, flat, np.repeat(diag, np.diff(offsets)))
+    return r
+
 
 def _lattice_divisions(values: np.ndarray, size: int) -> int:
     """The lattice (divisions of [0, size]) that holds the most values exactly."""
@@ -167,55 +229,266 @@ def _lattice_divisions(values: np.ndarray, size: int) -> int:
     return best
 
 
-def _frac_bits(size: int, n: int) -> int:
-    return max(0, math.ceil(math.log2(size / (n * POSITION_STEP))))
+def _pow2(shift: np.ndarray) -> np.ndarray:
+    return np.ldexp(1.0, -np.asarray(shift, dtype=np.int64))
 
 
-def _quantise_positions(mesh: GradientMesh):
-    """``(divisions, frac_bits, codes)`` per axis; codes ``(N,)`` int64."""
-    out = []
-    for axis, size in ((0, mesh.width), (1, mesh.height)):
-        v = mesh.positions[:, axis]
-        n = _lattice_divisions(v, size)
-        f = _frac_bits(size, n)
-        out.append((n, f, np.round(v * (n * 2 ** f) / size).astype(np.int64)))
-    return out
+def _axis_positions(size: int, n: int, j: np.ndarray, o: np.ndarray, shift: np.ndarray):
+    """``size * j / n + o * 2^-shift``, in float64 in that order."""
+    return (size * j.astype(np.float64)) / float(n) + o.astype(np.float64) * _pow2(shift)
 
 
-def _positions_from_codes(size: int, n: int, f: int, u: np.ndarray) -> np.ndarray:
-    return (size * u).astype(np.float64) / float(n * 2 ** f)
+def _quantise_positions(mesh: GradientMesh, bits: int):
+    """Valid quantised positions at ``2^-bits`` px, with finer steps on the
+    nodes of faces that rounding breaks; None if that does not converge.
+
+    Returns ``(positions (N, 2), axes)`` with per axis ``(n, j, o, extra)``.
+    """
+    extra = np.zeros((mesh.n_nodes, 2), np.int64)
+    lattice = [(size, _lattice_divisions(mesh.positions[:, a], size))
+               for a, size in enumerate((mesh.width, mesh.height))]
+    for _ in range(_REPAIRS):
+        axes, cols = [], []
+        for a, (size, n) in enumerate(lattice):
+            v = mesh.positions[:, a]
+            j = np.round(v * n / size).astype(np.int64)
+            shift = bits + extra[:, a]
+            o = np.round((v - (size * j.astype(np.float64)) / n) / _pow2(shift)).astype(np.int64)
+            extra[o == 0, a] = 0                      # on the lattice: nothing to refine
+            axes.append((n, j, o, extra[:, a].copy()))
+            cols.append(_axis_positions(size, n, j, o, bits + extra[:, a]))
+        pos = np.column_stack(cols)
+        if np.array_equal(pos, mesh.positions):
+            return pos, axes
+        try:
+            GradientMesh(pos, mesh.faces, width=mesh.width, height=mesh.height,
+                         channels=mesh.channels, interpolant=mesh.interpolant)
+            return pos, axes
+        except ValueError as exc:
+            hit = re.match(r"face (\d+):", str(exc))
+            if hit is None:
+                return None
+            nodes = mesh.faces[int(hit.group(1))]
+            grow = (pos[nodes] != mesh.positions[nodes]) & (bits + extra[nodes] < _MAX_SHIFT)
+            if not grow.any():
+                return None
+            extra[nodes] += _REPAIR_BITS * grow
+    return None
 
 
 def _gradient_exponents(mesh: GradientMesh) -> np.ndarray:
-    """Per node the exponent e of its gradient step 2^e <= COLOR_STEP / r."""
-    flat, offsets = mesh.flat_faces()
-    p = mesh.positions[flat]
-    lo = np.minimum.reduceat(p, offsets[:-1], axis=0)
-    hi = np.maximum.reduceat(p, offsets[:-1], axis=0)
-    diag = np.hypot(*(hi - lo).T)
-    r = np.zeros(mesh.n_nodes)
-    np.maximum.at(r, flat, np.repeat(diag, np.diff(offsets)))
-    return np.floor(np.log2(COLOR_STEP / r)).astype(np.int64)
+    """Per node e with ``2^e <= 1 / r`` (r: :func:`_radius`)."""
+    return np.floor(-np.log2(_radius(mesh))).astype(np.int64)
+
+
+def _quantise_values(mesh: GradientMesh, step: float, expo: np.ndarray):
+    """Colour and gradient codes at colour step ``step``; None if too large."""
+    gstep = GRADIENT_RATIO * step * np.ldexp(1.0, expo)
+    ccodes = np.round(mesh.colors / step)
+    x = mesh.gradients / gstep[:, None, None]
+    gcodes = np.sign(x) * np.maximum(0.0, np.floor(np.abs(x) + (0.5 - GRADIENT_DEADZONE)))
+    if max(np.abs(ccodes).max(), np.abs(gcodes).max()) > _MAX_CODE:
+        return None
+    return ccodes.astype(np.int64), gcodes.astype(np.int64), gstep
+
+
+def _with(mesh: GradientMesh, positions=None, colors=None, gradients=None) -> GradientMesh:
+    """A copy of a valid mesh with other node arrays (checked by the caller)."""
+    out = mesh.copy()
+    if positions is not None:
+        out.positions = positions
+    if colors is not None:
+        out.colors, out.gradients = colors, gradients
+    return out
+
+
+class _Judge:
+    """The loss of a candidate mesh: PSNR lost against the image (dB), or
+    without one the RMS change of the render (1/255 of the colour unit)."""
+
+    def __init__(self, mesh: GradientMesh, image, budget: float):
+        from .raster import render
+
+        self.render = render
+        self.reference = render(mesh)
+        if image is not None:
+            image = np.asarray(image, dtype=np.float64)
+            if image.shape != self.reference.shape:
+                raise ValueError(f"image of shape {image.shape} does not match the mesh "
+                                 f"({mesh.height}, {mesh.width}, {mesh.n_channels})")
+            self.image = image
+            self.base = float(np.mean(np.square(self.reference - image)))
+            self.budget = budget
+        else:
+            self.image = None
+            span = float(np.ptp(mesh.colors)) if mesh.colors.size else 0.0
+            self.unit = max(1.0, span) / 255.0
+            self.budget = FALLBACK_RMS
+
+    def loss(self, candidate: GradientMesh) -> float:
+        img = self.render(candidate)
+        if self.image is None:
+            return math.sqrt(float(np.mean(np.square(img - self.reference)))) / self.unit
+        mse = float(np.mean(np.square(img - self.image)))
+        if mse == self.base:
+            return 0.0
+        return math.inf if self.base == 0 else 10.0 * math.log10(mse / self.base)
+
+
+def quantise(mesh: GradientMesh, image=None, file_loss: float = DEFAULT_FILE_LOSS) -> Quantised:
+    """The steps of a quantised ``.gmz`` file and the mesh it decodes to.
+
+    Parameters
+    ----------
+    mesh : GradientMesh
+    image : (H, W, k) float ndarray, optional
+        The source image the mesh approximates.  Steps are the largest that
+        lose at most ``file_loss`` dB of PSNR against it (a share
+        :data:`POSITION_SHARE` of it for positions first, then colours and
+        gradients with a common step, gradients' scaled by
+        :data:`GRADIENT_RATIO` over their faces' size).  Without it, the
+        render may change by an RMS of :data:`FALLBACK_RMS` / 255 of the
+        colour unit.  Steps that cannot meet the budget fall back to float64.
+    file_loss : float, optional
+        In dB, finite and >= 0.
+
+    Returns
+    -------
+    Quantised
+        Deterministic: every loss is measured by the (thread-count
+        independent) renderer on the same arrays.
+    """
+    if not (isinstance(file_loss, (int, float)) and math.isfinite(file_loss) and file_loss >= 0):
+        raise ValueError(f"file_loss must be a finite number of dB >= 0, got {file_loss!r}")
+    judge = _Judge(mesh, image, file_loss)
+
+    def passes(candidate, share):
+        return judge.loss(candidate) <= judge.budget * share
+
+    # Positions: the coarsest step whose loss fits their share.
+    best_pos = None
+    lo, hi = _POSITION_BITS
+    top = _quantise_positions(mesh, hi)
+    if top is not None and passes(_with(mesh, positions=top[0]), POSITION_SHARE):
+        best_pos = (hi, top)
+        while lo < hi:  # invariant: best_pos holds the passing bits hi
+            mid = (lo + hi) // 2
+            q = _quantise_positions(mesh, mid)
+            if q is not None and passes(_with(mesh, positions=q[0]), POSITION_SHARE):
+                best_pos, hi = (mid, q), mid
+            else:
+                lo = mid + 1
+    placed = _with(mesh, positions=best_pos[1][0]) if best_pos else mesh
+
+    # Colours and gradients: the largest common step within the whole budget.
+    expo = _gradient_exponents(mesh)
+    unit = judge.unit if judge.image is None else max(1.0, float(np.ptp(mesh.colors))) / 255.0
+
+    def candidate(log_step):
+        v = _quantise_values(mesh, unit * 2.0 ** log_step, expo)
+        if v is None:
+            return None, None
+        c, g, gstep = v
+        return v, _with(placed, colors=c * (unit * 2.0 ** log_step),
+                        gradients=g * gstep[:, None, None])
+
+    best_val, best_mesh = None, placed
+    lo, hi = _STEP_RANGE
+    v, m = candidate(lo)
+    if v is not None and passes(m, 1.0):
+        best_val, best_mesh, best_log = v, m, lo
+        for _ in range(_STEP_ROUNDS):
+            mid = 0.5 * (lo + hi)
+            v, m = candidate(mid)
+            if v is not None and passes(m, 1.0):
+                best_val, best_mesh, best_log, lo = v, m, mid, mid
+            else:
+                hi = mid
+    return Quantised(mesh=best_mesh, position_bits=best_pos[0] if best_pos else None,
+                     color_step=unit * 2.0 ** best_log if best_val else None,
+                     loss=judge.loss(best_mesh),
+                     _positions=best_pos[1][1] if best_pos else None,
+                     _values=(best_val, expo) if best_val else None)
+
+
+# ----------------------------------------------------------------------
+# Prediction order: the parents of node i are its edge neighbours j < i.
+
+def _parents(faces_flat: np.ndarray, offsets: np.ndarray, n: int):
+    """CSR ``(start (N + 1,), parents)`` of every node's parents, increasing."""
+    a, b = faces_flat, faces_flat[GradientMesh._next(offsets)]
+    key = np.unique(np.maximum(a, b) * n + np.minimum(a, b))
+    child, parent = np.divmod(key, n)
+    start = np.concatenate([[0], np.cumsum(np.bincount(child, minlength=n))])
+    return start.astype(np.int64), parent.astype(np.int64)
+
+
+def _predict(faces, n, positions, step, gradients, c, decode):
+    from ._gmz_kernels import predict_colors
+
+    flat = np.concatenate(faces)
+    offsets = np.concatenate([[0], np.cumsum([len(f) for f in faces])])
+    start, parents = _parents(flat, offsets, n)
+    return predict_colors(start, parents, np.ascontiguousarray(positions), float(step),
+                          np.ascontiguousarray(gradients), np.ascontiguousarray(c), decode)
+
+
+# Channels decorrelated by subtracting a reference channel's residuals
+# (photographs' channels share their texture): the reference is G when
+# there is one, else the first channel.
+
+_NO_REFERENCE = 255
+
+
+def _references(residuals: np.ndarray, channels) -> np.ndarray:
+    """Per channel the reference channel index, or _NO_REFERENCE; residuals ``(N, k, ...)``."""
+    k = residuals.shape[1]
+    ref = list(channels).index("G") if "G" in channels else 0
+    out = np.full(k, _NO_REFERENCE, np.int64)
+    base = np.abs(residuals[:, ref]).sum()
+    for c in range(k):
+        if c != ref and base and np.abs(residuals[:, c] - residuals[:, ref]).sum() < \
+                np.abs(residuals[:, c]).sum():
+            out[c] = ref
+    return out
+
+
+def _decorrelate(residuals: np.ndarray, refs: np.ndarray, sign: int) -> np.ndarray:
+    out = residuals.copy()
+    for c, ref in enumerate(refs):
+        if ref != _NO_REFERENCE:
+            out[:, c] += sign * residuals[:, ref]
+    return out
+
+
+def _read_references(r: _Reader, k: int, what: str) -> np.ndarray:
+    refs = np.frombuffer(r.take(k), np.uint8).astype(np.int64)
+    for c, ref in enumerate(refs):
+        if ref != _NO_REFERENCE and (ref >= k or refs[ref] != _NO_REFERENCE):
+            raise ValueError(f"corrupt payload: {what} channel {c} has reference {ref}")
+    return refs
 
 
 # ----------------------------------------------------------------------
 
-def encode(mesh: GradientMesh, exact: bool = False) -> bytes:
+def encode(mesh: GradientMesh, exact: bool = False, image=None,
+           file_loss: float = DEFAULT_FILE_LOSS) -> bytes:
     """The ``.gmz`` bytes of a mesh.
 
     Parameters
     ----------
     mesh : GradientMesh
     exact : bool, optional
-        Store positions, colours and gradients as float64 (lossless).  By
-        default they are quantised (see the module docstring); positions fall
-        back to float64 if their quantised values would not form a valid
-        mesh, colours and gradients if their codes would not fit in 50 bits.
+        Store positions, colours and gradients as float64 (lossless).
+    image : (H, W, k) float ndarray, optional
+        The source image, for the rate-distortion steps (see :func:`quantise`).
+    file_loss : float, optional
+        PSNR (dB) the file may lose against ``image`` (default 0.1).
 
     Returns
     -------
     bytes
-        Deterministic: the same mesh gives the same bytes.
+        Deterministic: the same mesh (and image) give the same bytes.
     """
     import zstandard
 
@@ -226,64 +499,63 @@ def encode(mesh: GradientMesh, exact: bool = False) -> bytes:
         if len(raw) > 255:
             raise ValueError(f"channel name {name[:20]!r}... is longer than 255 bytes")
         payload.append(struct.pack("<B", len(raw)) + raw)
+    q = None if exact else quantise(mesh, image, file_loss)
     lengths, deltas = _face_deltas(mesh)
-    _put_words(payload, lengths)
-    _put_ints(payload, deltas)
-    payload.append(_encode_positions(mesh, exact))
-    payload.append(_encode_values(mesh, exact))
+    body = []
+    _put_words(body, lengths)
+    _put_ints(body, deltas)
+    payload.append(_section(_SEC_FACES, body))
+    payload.append(_section(_SEC_POSITIONS, _encode_positions(mesh, q)))
+    payload.append(_section(_SEC_VALUES, _encode_values(mesh, q)))
+    payload.append(struct.pack("<B", _SEC_END))
     raw = b"".join(payload)
     frame = zstandard.ZstdCompressor(level=ZSTD_LEVEL).compress(raw)
     head = _HEADER.pack(MAGIC, VERSION, 0, len(raw), len(frame)) + frame
     return head + _CRC.pack(zlib.crc32(head))
 
 
-def _encode_positions(mesh: GradientMesh, exact: bool) -> bytes:
+def _section(tag: int, body: list) -> bytes:
+    data = b"".join(body)
+    return _SECTION.pack(tag, len(data)) + data
+
+
+def _encode_positions(mesh: GradientMesh, q: Quantised | None) -> list:
     out = []
-    if not exact:
-        axes = _quantise_positions(mesh)
-        decoded = np.column_stack([_positions_from_codes(s, n, f, u) for s, (n, f, u)
-                                   in zip((mesh.width, mesh.height), axes)])
-        if not np.array_equal(decoded, mesh.positions):
-            try:
-                GradientMesh(decoded, mesh.faces, width=mesh.width, height=mesh.height,
-                             channels=mesh.channels, interpolant=mesh.interpolant)
-            except ValueError:
-                exact = True   # rounding would fold or overlap a face
-    if exact:
+    if q is None or q._positions is None:
         out.append(struct.pack("<B", _MODE_EXACT))
         _put_floats(out, mesh.positions)
-        return b"".join(out)
-    out.append(struct.pack("<B", _MODE_QUANTISED))
-    for n, f, u in axes:
-        out.append(struct.pack("<IB", n, f))
-        _put_ints(out, np.diff(u >> f, prepend=0))     # lattice steps
-        _put_words(out, u & ((1 << f) - 1))            # fractions (zero on the lattice)
-    return b"".join(out)
+        return out
+    out.append(struct.pack("<BB", _MODE_QUANTISED, q.position_bits))
+    for n, j, o, extra in q._positions:
+        out.append(struct.pack("<I", n))
+        _put_ints(out, np.diff(j, prepend=0))     # lattice steps
+        _put_words(out, extra)                   # extra bits (zero but where repaired)
+        _put_ints(out, o)                        # offsets from the lattice
+    return out
 
 
-def _encode_values(mesh: GradientMesh, exact: bool) -> bytes:
+def _encode_values(mesh: GradientMesh, q: Quantised | None) -> list:
     out = []
-    if not exact:
-        lo = mesh.colors.min(axis=0)
-        ccodes = np.round((mesh.colors - lo) / COLOR_STEP)
-        expo = _gradient_exponents(mesh)
-        gcodes = np.round(mesh.gradients / np.exp2(expo)[:, None, None])
-        exact = max(np.abs(ccodes).max(), np.abs(gcodes).max()) > _MAX_CODE
-    if exact:
+    if q is None or q._values is None:
         out.append(struct.pack("<B", _MODE_EXACT))
         _put_floats(out, mesh.colors)
         _put_floats(out, mesh.gradients)
-        return b"".join(out)
-    out.append(struct.pack("<Bd", _MODE_QUANTISED, COLOR_STEP))
-    out.append(np.ascontiguousarray(lo, dtype="<f8").tobytes())
-    _put_ints(out, np.diff(ccodes.astype(np.int64), axis=0, prepend=0))
+        return out
+    (c, g, _), expo = q._values
+    cres = _predict(mesh.faces, mesh.n_nodes, q.mesh.positions, q.color_step,
+                    q.mesh.gradients, c, False)
+    out.append(struct.pack("<Bdd", _MODE_QUANTISED, q.color_step, GRADIENT_RATIO * q.color_step))
     _put_ints(out, np.diff(expo, prepend=0))
-    _put_ints(out, gcodes.astype(np.int64))
-    return b"".join(out)
+    for res in (g, cres):
+        refs = _references(res, mesh.channels)
+        out.append(refs.astype(np.uint8).tobytes())
+        res = _decorrelate(res, refs, -1)
+        _put_ints(out, np.moveaxis(res, 0, -1))   # channel by channel (x then y)
+    return out
 
 
 def decode(data: bytes) -> GradientMesh:
-    """Read ``.gmz`` bytes into a validated mesh.
+    """Read ``.gmz`` bytes (version 1 or 2) into a validated mesh.
 
     Raises
     ------
@@ -299,12 +571,12 @@ def decode(data: bytes) -> GradientMesh:
     if len(data) < _HEADER.size + _CRC.size:
         raise ValueError(f"truncated: {len(data)} bytes, a .gmz file has at least "
                          f"{_HEADER.size + _CRC.size}")
-    magic, version, reserved, raw_size, comp_size = _HEADER.unpack_from(data)
+    magic, version, flags, raw_size, comp_size = _HEADER.unpack_from(data)
     if magic != MAGIC:
         raise ValueError("not a .gmz file (wrong magic bytes)")
-    if version != VERSION:
-        raise ValueError(f"unsupported .gmz version {version}; this reader knows version "
-                         f"{VERSION}")
+    if version not in _VERSIONS:
+        raise ValueError(f"unsupported .gmz version {version}; this reader knows versions "
+                         f"{', '.join(map(str, _VERSIONS))}")
     expected = _HEADER.size + comp_size + _CRC.size
     if len(data) != expected:
         what = "truncated" if len(data) < expected else "trailing bytes"
@@ -312,7 +584,7 @@ def decode(data: bytes) -> GradientMesh:
     (crc,) = _CRC.unpack_from(data, expected - _CRC.size)
     if zlib.crc32(data[:expected - _CRC.size]) != crc:
         raise ValueError("checksum mismatch: the file is corrupted")
-    if reserved != 0 or raw_size > _MAX_RAW:
+    if flags != 0 or raw_size > _MAX_RAW:
         raise ValueError("corrupt header")
     try:
         raw = zstandard.ZstdDecompressor().decompress(data[_HEADER.size:expected - _CRC.size],
@@ -321,10 +593,10 @@ def decode(data: bytes) -> GradientMesh:
         raise ValueError(f"corrupt compressed data: {exc}") from None
     if len(raw) != raw_size:
         raise ValueError("corrupt compressed data: wrong decompressed size")
-    return _decode_payload(_Reader(raw))
+    return _decode_payload(_Reader(raw), version)
 
 
-def _decode_payload(r: _Reader) -> GradientMesh:
+def _decode_payload(r: _Reader, version: int) -> GradientMesh:
     width, height, n, n_faces, k, interp = r.unpack("IIIIBB")
     if interp >= len(INTERPOLANTS):
         raise ValueError(f"corrupt payload: interpolant code {interp}")
@@ -332,21 +604,109 @@ def _decode_payload(r: _Reader) -> GradientMesh:
         channels = [r.take(r.unpack("B")[0]).decode("utf-8") for _ in range(k)]
     except UnicodeDecodeError:
         raise ValueError("corrupt payload: a channel name is not UTF-8") from None
+    head = dict(width=width, height=height, channels=channels, interpolant=INTERPOLANTS[interp])
+    if version == 1:
+        faces = _decode_faces(r, n_faces)
+        positions = _decode_positions_v1(r, width, height, n)
+        colors, gradients = _decode_values_v1(r, n, k)
+    else:
+        bodies = _sections(r)
+        faces = _decode_faces(bodies[_SEC_FACES], n_faces)
+        positions = _decode_positions(bodies[_SEC_POSITIONS], width, height, n)
+        colors, gradients = _decode_values(bodies[_SEC_VALUES], n, k, faces, positions, head)
+        for tag, body in bodies.items():
+            body.done(f"section {tag}")
+    r.done("the mesh")
+    return GradientMesh(positions, faces, colors=colors, gradients=gradients, **head)
+
+
+def _sections(r: _Reader) -> dict:
+    """The required sections' readers by tag, up to the end tag; unknown
+    optional ones skipped."""
+    bodies = {}
+    while (tag := r.unpack("B")[0]) != _SEC_END:
+        (size,) = r.unpack("I")
+        body = _Reader(r.take(size))
+        if tag & _SEC_OPTIONAL:
+            continue
+        if tag not in (_SEC_FACES, _SEC_POSITIONS, _SEC_VALUES):
+            raise ValueError(f"corrupt payload: unknown section {tag} (a newer writer's?)")
+        if bodies and tag <= max(bodies):
+            raise ValueError(f"corrupt payload: section {tag} out of order or repeated")
+        bodies[tag] = body
+    missing = {_SEC_FACES, _SEC_POSITIONS, _SEC_VALUES} - set(bodies)
+    if missing:
+        raise ValueError(f"corrupt payload: section {min(missing)} is missing")
+    return bodies
+
+
+def _decode_faces(r: _Reader, n_faces: int) -> list[np.ndarray]:
     lengths = r.words(n_faces, "face length").astype(np.int64)
     short = np.flatnonzero(lengths < 3)
     if short.size:  # the constructor's message, before the loops are split
         raise ValueError(f"face {short[0]}: has {lengths[short[0]]} nodes, needs at least 3")
     corners = int(lengths.sum()) if n_faces else 0
-    faces = _faces_from_deltas(lengths, r.ints(corners, "face node"))
-    positions = _decode_positions(r, width, height, n)
-    colors, gradients = _decode_values(r, n, k)
-    if r.pos != len(r.data):
-        raise ValueError("corrupt payload: unexpected bytes after the mesh")
-    return GradientMesh(positions, faces, width=width, height=height, channels=channels,
-                        colors=colors, gradients=gradients, interpolant=INTERPOLANTS[interp])
+    return _faces_from_deltas(lengths, r.ints(corners, "face node"))
 
 
 def _decode_positions(r: _Reader, width: int, height: int, n: int) -> np.ndarray:
+    (mode,) = r.unpack("B")
+    if mode == _MODE_EXACT:
+        return r.floats(2 * n, "position").reshape(n, 2)
+    if mode != _MODE_QUANTISED:
+        raise ValueError(f"corrupt payload: position mode {mode}")
+    (bits,) = r.unpack("B")
+    axes = []
+    for size, what in ((width, "x"), (height, "y")):
+        (div,) = r.unpack("I")
+        if not 1 <= div <= _MAX_LATTICE:
+            raise ValueError(f"corrupt payload: {what} lattice of {div} divisions")
+        j = np.cumsum(r.ints(n, f"{what} lattice"))
+        shift = bits + r.words(n, f"{what} extra bits").astype(np.int64)
+        o = r.ints(n, f"{what} offset")
+        if n and (shift.max() > _MAX_SHIFT or np.abs(j).max() > _MAX_CODE
+                  or np.abs(o).max() > _MAX_CODE):
+            raise ValueError(f"corrupt payload: {what} position codes out of range")
+        axes.append(_axis_positions(size, div, j, o, shift))
+    return np.column_stack(axes) if n else np.zeros((0, 2))
+
+
+def _decode_values(r: _Reader, n: int, k: int, faces, positions, head):
+    (mode,) = r.unpack("B")
+    if mode == _MODE_EXACT:
+        return (r.floats(n * k, "colour").reshape(n, k),
+                r.floats(n * k * 2, "gradient").reshape(n, k, 2))
+    if mode != _MODE_QUANTISED:
+        raise ValueError(f"corrupt payload: value mode {mode}")
+    step, gbase = r.unpack("dd")
+    if not (math.isfinite(step) and step > 0 and math.isfinite(gbase) and gbase > 0):
+        raise ValueError("corrupt payload: value steps")
+    expo = np.cumsum(r.ints(n, "gradient step"))
+    if n and np.abs(expo).max() > 1000:
+        raise ValueError("corrupt payload: gradient step out of range")
+    grefs = _read_references(r, k, "gradient")
+    g = _decorrelate(np.moveaxis(r.ints(n * k * 2, "gradient").reshape(k, 2, n), -1, 0), grefs, 1)
+    crefs = _read_references(r, k, "colour")
+    cres = _decorrelate(r.ints(n * k, "colour").reshape(k, n).T, crefs, 1)
+    if n and max(np.abs(g).max(), np.abs(cres).max()) > _MAX_CODE:
+        raise ValueError("corrupt payload: value codes out of range")
+    flat = np.concatenate(faces) if faces else np.zeros(0, np.int64)
+    if flat.size and (flat.min() < 0 or flat.max() >= n):
+        GradientMesh(positions, faces, **head)   # the loader's message for the index
+    gradients = g * (gbase * np.ldexp(1.0, expo))[:, None, None]
+    c = _predict(faces, n, positions, step, gradients, cres, True)
+    return c * step, gradients
+
+
+# ----------------------------------------------------------------------
+# Version 1 (read only): lattice positions u = j * 2^f + r, colours on one
+# step from the channel minima, gradients on per-node power-of-two steps.
+
+def _positions_from_codes(size: int, n: int, f: int, u: np.ndarray) -> np.ndarray:
+    return (size * u).astype(np.float64) / float(n * 2 ** f)
+
+
+def _decode_positions_v1(r: _Reader, width: int, height: int, n: int) -> np.ndarray:
     (mode,) = r.unpack("B")
     if mode == _MODE_EXACT:
         return r.floats(2 * n, "position").reshape(n, 2)
@@ -363,7 +723,7 @@ def _decode_positions(r: _Reader, width: int, height: int, n: int) -> np.ndarray
     return np.column_stack(axes) if n else np.zeros((0, 2))
 
 
-def _decode_values(r: _Reader, n: int, k: int) -> tuple[np.ndarray, np.ndarray]:
+def _decode_values_v1(r: _Reader, n: int, k: int) -> tuple[np.ndarray, np.ndarray]:
     (mode,) = r.unpack("B")
     if mode == _MODE_EXACT:
         return (r.floats(n * k, "colour").reshape(n, k),
@@ -380,9 +740,11 @@ def _decode_values(r: _Reader, n: int, k: int) -> tuple[np.ndarray, np.ndarray]:
     return colors, gradients
 
 
-def write(mesh: GradientMesh, path: str | os.PathLike, exact: bool = False) -> int:
-    """Write ``encode(mesh, exact)`` to ``path`` atomically; return the byte count."""
-    data = encode(mesh, exact)
+def write(mesh: GradientMesh, path: str | os.PathLike, exact: bool = False, image=None,
+          file_loss: float = DEFAULT_FILE_LOSS) -> int:
+    """Write ``encode(mesh, exact, image, file_loss)`` to ``path`` atomically; return the
+    byte count."""
+    data = encode(mesh, exact, image, file_loss)
     with atomic_write(path, "wb") as f:
         f.write(data)
     return len(data)
