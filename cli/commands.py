@@ -140,7 +140,7 @@ def vectorize_options(args, render: str | None, mesh_format: str | None = None):
         grid=args.grid, refit=not args.no_refit, render=render, bits=args.bits,
         max_memory=getattr(args, "max_memory", None),
         mesh_format=mesh_format or getattr(args, "format", "json"),
-        exact=getattr(args, "exact", False))
+        exact=getattr(args, "exact", False), file_loss=args.file_loss)
 
 
 def vectorize(args) -> None:
@@ -281,7 +281,8 @@ def simplify_sweep(args) -> None:
                                         progress=True)
             s.seconds += time.perf_counter() - t
             img = render(s.mesh)
-        compact = gmz.encode(s.mesh, exact=args.exact)
+        compact = gmz.encode(s.mesh, exact=args.exact, image=image.pixels,
+                             file_loss=args.file_loss)
         data = compact if args.format == "gmz" else s.mesh.to_json_text().encode()
         rows.append({"threshold": s.threshold, "nodes": s.mesh.n_nodes, "faces": s.mesh.n_faces,
                      "scalars": s.mesh.n_scalars, "file_bytes": len(data),

@@ -118,6 +118,13 @@ def color_spec(text):
     return vals
 
 
+def add_file_loss(p) -> None:
+    """``--file-loss``: the PSNR a quantised .gmz may lose (gradmesh.gmz.DEFAULT_FILE_LOSS)."""
+    p.add_argument("--file-loss", type=number(float, 0.0, 10.0), default=0.1, metavar="DB",
+                   help=".gmz output: PSNR against the image that quantising may lose, in dB, "
+                        "0..10 (default 0.1); --exact keeps everything")
+
+
 def add_vectorize_options(p) -> None:
     """The fitting options ``vectorize`` and ``batch`` share (see commands.vectorize_options)."""
     from .commands import PRESETS
@@ -149,6 +156,7 @@ def add_vectorize_options(p) -> None:
                         "--metric; >= 0; preset default); 0 keeps the start mesh")
     p.add_argument("--no-refit", action="store_true", help="keep fitted node data after simplifying")
     p.add_argument("--exact", action="store_true", help=".gmz output: keep float64 values losslessly")
+    add_file_loss(p)
     p.add_argument("--optimize", type=number(int, 0, 1000), default=None, metavar="N",
                    help="then N rounds of node position optimisation, 0..1000 (preset default;"
                         " images up to 2^17 pixels: 4N rounds of one sweep)")
@@ -228,6 +236,7 @@ def build_parser() -> Parser:
     s.add_argument("--format", choices=("json", "gmz"), default="json",
                    help="format of DIR/mesh_tT.* (default json)")
     s.add_argument("--exact", action="store_true", help="gmz: keep float64 values losslessly")
+    add_file_loss(s)
     s.add_argument("--optimize", type=number(int, 0, 1000), default=0, metavar="N",
                    help="N rounds of node position optimisation per result, 0..1000 (default 0;"
                         " images up to 2^17 pixels: 4N rounds of one sweep)")

@@ -56,13 +56,10 @@ DEFAULT_FILE_LOSS = 0.1
 #: float mesh's, in 1/255 of the colour unit (``max(1, colour range)``).
 FALLBACK_RMS = 0.1
 #: Share of the budget spent on positions (the rest on colours and gradients).
-POSITION_SHARE = 0.25
+POSITION_SHARE = 0.3
 #: A node's gradient step is at most ``GRADIENT_RATIO * colour step / r``, r
 #: the largest bounding-box diagonal of its faces.
-GRADIENT_RATIO = 8.0
-#: Gradients round towards zero by this much more than to the nearest code
-#: (a dead zone: small gradients cost fewer bits for little error).
-GRADIENT_DEADZONE = 0.0
+GRADIENT_RATIO = 16.0
 # Colour steps tried, in 1/255 of the colour unit (log2 bounds, bisection).
 _STEP_RANGE = (-12.0, 6.0)
 _STEP_ROUNDS = 10
@@ -199,6 +196,17 @@ class Quantised:
     loss: float
     _positions: tuple | None = None
     _values: tuple | None = None
+    against_image: bool = True
+
+    def summary(self) -> str:
+        """One line: the steps and the loss."""
+        pos = (f"positions to 2^-{self.position_bits} px" if self.position_bits is not None
+               else "float64 positions")
+        val = (f"colour step {self.color_step:.3g}" if self.color_step is not None
+               else "float64 colours and gradients")
+        loss = (f"PSNR loss {self.loss:.3f} dB against the image" if self.against_image
+                else f"render moved by an RMS of {self.loss:.3f}/255 of the colour unit")
+        return f"{pos}, {val}: {loss}"
 
 
 def _radius(mesh: GradientMesh) -> np.ndarray:
@@ -285,8 +293,7 @@ def _quantise_values(mesh: GradientMesh, step: float, expo: np.ndarray):
     """Colour and gradient codes at colour step ``step``; None if too large."""
     gstep = GRADIENT_RATIO * step * np.ldexp(1.0, expo)
     ccodes = np.round(mesh.colors / step)
-    x = mesh.gradients / gstep[:, None, None]
-    gcodes = np.sign(x) * np.maximum(0.0, np.floor(np.abs(x) + (0.5 - GRADIENT_DEADZONE)))
+    gcodes = np.round(mesh.gradients / gstep[:, None, None])
     if max(np.abs(ccodes).max(), np.abs(gcodes).max()) > _MAX_CODE:
         return None
     return ccodes.astype(np.int64), gcodes.astype(np.int64), gstep
@@ -408,7 +415,8 @@ def quantise(mesh: GradientMesh, image=None, file_loss: float = DEFAULT_FILE_LOS
                      color_step=unit * 2.0 ** best_log if best_val else None,
                      loss=judge.loss(best_mesh),
                      _positions=best_pos[1][1] if best_pos else None,
-                     _values=(best_val, expo) if best_val else None)
+                     _values=(best_val, expo) if best_val else None,
+                     against_image=judge.image is not None)
 
 
 # ----------------------------------------------------------------------
@@ -472,7 +480,7 @@ def _read_references(r: _Reader, k: int, what: str) -> np.ndarray:
 # ----------------------------------------------------------------------
 
 def encode(mesh: GradientMesh, exact: bool = False, image=None,
-           file_loss: float = DEFAULT_FILE_LOSS) -> bytes:
+           file_loss: float = DEFAULT_FILE_LOSS, plan: Quantised | None = None) -> bytes:
     """The ``.gmz`` bytes of a mesh.
 
     Parameters
@@ -484,6 +492,9 @@ def encode(mesh: GradientMesh, exact: bool = False, image=None,
         The source image, for the rate-distortion steps (see :func:`quantise`).
     file_loss : float, optional
         PSNR (dB) the file may lose against ``image`` (default 0.1).
+    plan : Quantised, optional
+        ``quantise(mesh, image, file_loss)`` if already made (``image`` and
+        ``file_loss`` are then not used).
 
     Returns
     -------
@@ -499,14 +510,37 @@ def encode(mesh: GradientMesh, exact: bool = False, image=None,
         if len(raw) > 255:
             raise ValueError(f"channel name {name[:20]!r}... is longer than 255 bytes")
         payload.append(struct.pack("<B", len(raw)) + raw)
-    q = None if exact else quantise(mesh, image, file_loss)
-    lengths, deltas = _face_deltas(mesh)
+    q = None if exact else plan if plan is not None else quantise(mesh, image, file_loss)
+    streams, refs = _streams(mesh, q)
     body = []
-    _put_words(body, lengths)
-    _put_ints(body, deltas)
+    _put_words(body, streams["face length"])
+    _put_ints(body, streams["face node"])
     payload.append(_section(_SEC_FACES, body))
-    payload.append(_section(_SEC_POSITIONS, _encode_positions(mesh, q)))
-    payload.append(_section(_SEC_VALUES, _encode_values(mesh, q)))
+    body = []
+    if "x offset" not in streams:
+        body.append(struct.pack("<B", _MODE_EXACT))
+        _put_floats(body, mesh.positions)
+    else:
+        body.append(struct.pack("<BB", _MODE_QUANTISED, q.position_bits))
+        for axis, (n, *_) in zip("xy", q._positions):
+            body.append(struct.pack("<I", n))
+            _put_ints(body, streams[f"{axis} lattice"])
+            _put_words(body, streams[f"{axis} extra bits"])
+            _put_ints(body, streams[f"{axis} offset"])
+    payload.append(_section(_SEC_POSITIONS, body))
+    body = []
+    if "colour" not in streams:
+        body.append(struct.pack("<B", _MODE_EXACT))
+        _put_floats(body, mesh.colors)
+        _put_floats(body, mesh.gradients)
+    else:
+        body.append(struct.pack("<Bdd", _MODE_QUANTISED, q.color_step,
+                                GRADIENT_RATIO * q.color_step))
+        _put_ints(body, streams["gradient step"])
+        for name in ("gradient", "colour"):
+            body.append(refs[name].astype(np.uint8).tobytes())
+            _put_ints(body, streams[name])
+    payload.append(_section(_SEC_VALUES, body))
     payload.append(struct.pack("<B", _SEC_END))
     raw = b"".join(payload)
     frame = zstandard.ZstdCompressor(level=ZSTD_LEVEL).compress(raw)
@@ -519,39 +553,26 @@ def _section(tag: int, body: list) -> bytes:
     return _SECTION.pack(tag, len(data)) + data
 
 
-def _encode_positions(mesh: GradientMesh, q: Quantised | None) -> list:
-    out = []
-    if q is None or q._positions is None:
-        out.append(struct.pack("<B", _MODE_EXACT))
-        _put_floats(out, mesh.positions)
-        return out
-    out.append(struct.pack("<BB", _MODE_QUANTISED, q.position_bits))
-    for n, j, o, extra in q._positions:
-        out.append(struct.pack("<I", n))
-        _put_ints(out, np.diff(j, prepend=0))     # lattice steps
-        _put_words(out, extra)                   # extra bits (zero but where repaired)
-        _put_ints(out, o)                        # offsets from the lattice
-    return out
-
-
-def _encode_values(mesh: GradientMesh, q: Quantised | None) -> list:
-    out = []
-    if q is None or q._values is None:
-        out.append(struct.pack("<B", _MODE_EXACT))
-        _put_floats(out, mesh.colors)
-        _put_floats(out, mesh.gradients)
-        return out
-    (c, g, _), expo = q._values
-    cres = _predict(mesh.faces, mesh.n_nodes, q.mesh.positions, q.color_step,
-                    q.mesh.gradients, c, False)
-    out.append(struct.pack("<Bdd", _MODE_QUANTISED, q.color_step, GRADIENT_RATIO * q.color_step))
-    _put_ints(out, np.diff(expo, prepend=0))
-    for res in (g, cres):
-        refs = _references(res, mesh.channels)
-        out.append(refs.astype(np.uint8).tobytes())
-        res = _decorrelate(res, refs, -1)
-        _put_ints(out, np.moveaxis(res, 0, -1))   # channel by channel (x then y)
-    return out
+def _streams(mesh: GradientMesh, q: Quantised | None) -> tuple[dict, dict]:
+    """The integer streams of a file by name, in file order (what zstandard
+    sees), and the channel references of the gradient and colour streams."""
+    lengths, deltas = _face_deltas(mesh)
+    streams, refs = {"face length": lengths, "face node": deltas}, {}
+    if q is not None and q._positions is not None:
+        for axis, (_, j, o, extra) in zip("xy", q._positions):
+            streams[f"{axis} lattice"] = np.diff(j, prepend=0)    # lattice steps
+            streams[f"{axis} extra bits"] = extra                 # zero but where repaired
+            streams[f"{axis} offset"] = o                         # from the lattice node
+    if q is not None and q._values is not None:
+        (c, g, _), expo = q._values
+        cres = _predict(mesh.faces, mesh.n_nodes, q.mesh.positions, q.color_step,
+                        q.mesh.gradients, c, False)
+        streams["gradient step"] = np.diff(expo, prepend=0)
+        for name, res in (("gradient", g), ("colour", cres)):
+            refs[name] = _references(res, mesh.channels)
+            # channel by channel (and x then y)
+            streams[name] = np.moveaxis(_decorrelate(res, refs[name], -1), 0, -1)
+    return streams, refs
 
 
 def decode(data: bytes) -> GradientMesh:

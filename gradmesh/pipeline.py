@@ -70,6 +70,9 @@ class VectorizeOptions:
         The mesh file's format (see ``docs/mesh-format.md``).
     exact : bool
         For ``gmz``: keep float64 values losslessly.
+    file_loss : float
+        For ``gmz`` (not ``exact``): the PSNR against the image, in dB, that
+        quantising may lose (0..10; see :func:`gradmesh.gmz.quantise`).
     optimize : int
         Rounds of node position optimisation after simplifying (0 = none;
         see :func:`gradmesh.optimize.optimize_positions`); on images of at
@@ -98,6 +101,7 @@ class VectorizeOptions:
     bits: int | None = None
     mesh_format: str = "json"
     exact: bool = False
+    file_loss: float = 0.1
     optimize: int = 0
     max_memory: int | None = None
     max_start_nodes: int | None = None
@@ -136,6 +140,9 @@ class VectorizeOptions:
             raise ValueError(f"metric must be one of {', '.join(METRICS)}, got {self.metric!r}")
         if self.start not in START_KINDS:
             raise ValueError(f"start must be one of {', '.join(START_KINDS)}, got {self.start!r}")
+        if not (isinstance(self.file_loss, (int, float)) and math.isfinite(self.file_loss)
+                and 0 <= self.file_loss <= 10):
+            raise ValueError(f"file_loss must be in [0, 10] dB, got {self.file_loss!r}")
         if self.mesh_format not in ("json", "gmz"):
             raise ValueError(f"mesh format must be json or gmz, got {self.mesh_format!r}")
 
@@ -446,7 +453,13 @@ def vectorize_image(path: str | os.PathLike, options: VectorizeOptions, *,
     if options.mesh_format == "gmz":
         from . import gmz
 
-        mesh_bytes = gmz.encode(mesh, exact=options.exact)
+        plan = None
+        if not options.exact:
+            t = time.perf_counter()
+            plan = gmz.quantise(mesh, image.pixels, options.file_loss)
+            log(f"gmz: {plan.summary()} (budget {options.file_loss:g} dB, "
+                f"{time.perf_counter() - t:.2f} s)")
+        mesh_bytes = gmz.encode(mesh, exact=options.exact, plan=plan)
     else:
         mesh_bytes = mesh.to_json_text().encode()
     render_bytes = None
