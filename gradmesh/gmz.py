@@ -262,7 +262,6 @@ def _quantise_positions(mesh: GradientMesh, bits: int):
             j = np.round(v * n / size).astype(np.int64)
             shift = bits + extra[:, a]
             o = np.round((v - (size * j.astype(np.float64)) / n) / _pow2(shift)).astype(np.int64)
-            extra[o == 0, a] = 0                      # on the lattice: nothing to refine
             axes.append((n, j, o, extra[:, a].copy()))
             cols.append(_axis_positions(size, n, j, o, bits + extra[:, a]))
         pos = np.column_stack(cols)

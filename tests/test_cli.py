@@ -175,7 +175,7 @@ def test_simplify_sweep_writes_results(tmp_path, capsys, photo_image, fitted_mes
         mesh = GradientMesh.from_json(str(path))
         nodes.append(mesh.n_nodes)
         assert int(r["file_bytes"]) == path.stat().st_size
-        assert int(r["gmz_bytes"]) == len(gmz.encode(mesh))
+        assert int(r["gmz_bytes"]) == len(gmz.encode(mesh, image=pixels))
         assert (int(r["nodes"]), int(r["faces"]), int(r["scalars"])) == (
             mesh.n_nodes, mesh.n_faces, mesh.n_nodes * mesh.n_channels * 3)
         img = render(mesh)
@@ -306,6 +306,10 @@ def test_simplify_optimize_keeps_both_curves(tmp_path, capsys, edge_image):
     (["simplify", "{bad}", "--image", "{img}", "--thresholds", "-1", "--out-dir", "{d}/s"], "--thresholds"),
     (["simplify", "{bad}", "--image", "{img}", "--thresholds", "nan", "--out-dir", "{d}/s"], "--thresholds"),
     (["vectorize", "{img}", "-o", "{d}/m.gmzz"], ".gmz"),
+    (["vectorize", "{img}", "-o", "{d}/m.gmz", "--file-loss", "-0.1"], "--file-loss"),
+    (["batch", "{img}", "-o", "{d}/b", "--file-loss", "11"], "--file-loss"),
+    (["simplify", "{mesh}", "--image", "{img}", "--thresholds", "1", "--out-dir", "{d}/s",
+      "--file-loss", "nan"], "--file-loss"),
     (["rasterize", "{d}/bad.gmz", "-o", "{d}/o.png"], "truncated"),
     (["export", "{bad}", "-o", "{d}/o.png"], ".pdf or .svg"),
     (["export", "{bad}", "-o", "{d}/o.pdf", "--tolerance", "0"], "--tolerance"),
@@ -556,3 +560,25 @@ def test_vectorize_with_optimisation_prints_the_psnr_of_the_written_mesh(tmp_pat
     mesh = GradientMesh.from_json(str(out))
     pixels = read_image(edge_image).pixels
     assert f"PSNR {psnr_here(render(mesh), pixels):.2f} dB" in stdout
+
+
+def test_file_loss_sets_the_gmz_budget(tmp_path, capsys, photo_image):
+    from gradmesh.pipeline import VectorizeOptions
+
+    sizes = {}
+    for loss in ("0.1", "2"):
+        gm = tmp_path / f"m{loss}.gmz"
+        code, stdout, err = run(["vectorize", photo_image, "-o", str(gm), "--cell", "8",
+                                 "--threshold", "0", "--file-loss", loss], capsys)
+        assert code == 0, err
+        assert f"(budget {loss} dB" in stdout and "PSNR loss" in stdout
+        sizes[loss] = gm.stat().st_size
+    assert sizes["2"] < sizes["0.1"]
+    # The CLI's and the pipeline's defaults are the library's.
+    from cli.main import build_parser
+
+    assert VectorizeOptions(cell=8, threshold=0).file_loss == gmz.DEFAULT_FILE_LOSS
+    for argv in (["vectorize", photo_image, "-o", "x.gmz"], ["batch", photo_image, "-o", "d"],
+                 ["simplify", "m.gmz", "--image", photo_image, "--thresholds", "1",
+                  "--out-dir", "d"]):
+        assert build_parser().parse_args(argv).file_loss == gmz.DEFAULT_FILE_LOSS

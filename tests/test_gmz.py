@@ -1,7 +1,10 @@
 """Tests for gradmesh.gmz, the compact binary mesh file, and load_mesh / save_mesh."""
 
 import json
+import os
 import struct
+import subprocess
+import sys
 import zlib
 
 import numpy as np
@@ -9,10 +12,20 @@ import pytest
 import zstandard
 
 from gradmesh import gmz
+from gradmesh.io import read_image
 from gradmesh.mesh import GradientMesh, load_mesh, save_mesh
 from gradmesh.raster import render
 
+import reference_gmz
 import test_mesh
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+DATA = os.path.join(os.path.dirname(os.path.abspath(__file__)), "data")
+SAMPLES = ["astronaut", "camera", "chelsea", "coffee", "smooth"]
+# moved_mesh() as written by the version-1 writer (commit 40828cb), quantised and exact.
+V1_FILE, V1_EXACT = os.path.join(DATA, "moved_v1.gmz"), os.path.join(DATA, "moved_v1_exact.gmz")
+V1_COLOR_STEP = 2.0 ** -11   # the version-1 writer's steps
+V1_POSITION_STEP = 1.0 / 1024
 
 
 def moved_mesh(seed=3):
@@ -39,23 +52,140 @@ def face_radius(mesh):
     return r
 
 
-def test_quantised_round_trip_within_the_stated_steps():
+def loss_db(mesh, decoded, image):
+    """PSNR lost by ``decoded`` against ``image``, compared with ``mesh`` (numpy, dB)."""
+    mse = [np.mean(np.square(render(m) - image)) for m in (mesh, decoded)]
+    return 10 * np.log10(mse[1] / mse[0])
+
+
+def test_quantised_round_trip_within_the_chosen_steps():
     m = moved_mesh()
-    q = gmz.decode(gmz.encode(m))
-    assert [f.tolist() for f in q.faces] == [f.tolist() for f in m.faces]
-    assert q.channels == m.channels and q.interpolant == m.interpolant
-    assert (q.width, q.height) == (m.width, m.height)
+    q = gmz.quantise(m)          # no image: the bound against the float mesh
+    d = gmz.decode(gmz.encode(m))
+    assert [f.tolist() for f in d.faces] == [f.tolist() for f in m.faces]
+    assert d.channels == m.channels and d.interpolant == m.interpolant
+    assert (d.width, d.height) == (m.width, m.height)
     moved = np.zeros(m.n_nodes, bool)
     moved[[6, 7, 8, 11, 12, 13]] = True
     # Lattice nodes come back bit for bit, moved ones within half a step.
-    assert np.array_equal(q.positions[~moved], m.positions[~moved])
-    assert np.abs(q.positions - m.positions).max() <= gmz.POSITION_STEP / 2
-    assert not np.array_equal(q.positions[moved], m.positions[moved])
-    assert np.abs(q.colors - m.colors).max() <= gmz.COLOR_STEP / 2 * (1 + 1e-9)
-    bound = gmz.COLOR_STEP / (2 * face_radius(m))
+    assert np.array_equal(d.positions[~moved], m.positions[~moved])
+    assert np.abs(d.positions - m.positions).max() <= 2.0 ** -q.position_bits / 2
+    assert not np.array_equal(d.positions[moved], m.positions[moved])
+    assert np.abs(d.colors - m.colors).max() <= q.color_step / 2 * (1 + 1e-9)
+    bound = gmz.GRADIENT_RATIO * q.color_step / (2 * face_radius(m))
+    assert np.all(np.abs(d.gradients - m.gradients) <= bound[:, None, None] * (1 + 1e-9))
+    # The render moves by at most the fallback RMS (colours in [0, 1]: unit 1).
+    rms = np.sqrt(np.mean(np.square(render(d) - render(m)))) * 255
+    assert 0 < rms <= gmz.FALLBACK_RMS
+    assert q.loss == pytest.approx(rms, rel=1e-9)
+
+
+def test_decoded_mesh_is_the_encoders_quantised_mesh_value_for_value():
+    m = moved_mesh()
+    image = noisy_render(m, 0.02, seed=5)
+    q = gmz.quantise(m, image)
+    data = gmz.encode(m, plan=q)
+    assert data == gmz.encode(m, image=image)
+    for got in (gmz.decode(data), reference_gmz.read(data)):
+        got = got if isinstance(got, dict) else got.to_dict() | {
+            "positions": got.positions, "colors": got.colors, "gradients": got.gradients}
+        for name in ("positions", "colors", "gradients"):
+            assert np.asarray(got[name]).tobytes() == getattr(q.mesh, name).tobytes(), name
+        assert [list(f) for f in got["faces"]] == [f.tolist() for f in m.faces]
+    assert q.position_bits is not None and q.color_step is not None
+
+
+def noisy_render(mesh, sigma, seed):
+    """The mesh's render plus seeded Gaussian noise: a source it misses by about sigma."""
+    img = render(mesh)
+    return img + np.random.default_rng(seed).normal(0, sigma, img.shape)
+
+
+def random_mesh(channels, scale, seed):
+    """moved_mesh's topology and moved nodes with random data in ``channels``, values
+    times ``scale`` (HDR when large)."""
+    base = moved_mesh(seed)
+    rng = np.random.default_rng(seed)
+    k = len(channels)
+    return GradientMesh(base.positions, base.faces, width=base.width, height=base.height,
+                        channels=channels, colors=scale * rng.uniform(0, 1, (base.n_nodes, k)),
+                        gradients=scale * rng.normal(0, 0.01, (base.n_nodes, k, 2)))
+
+
+@pytest.mark.parametrize("channels, scale", [(("Y",), 1.0), (("R", "G", "B", "A"), 1.0),
+                                             (("R", "G", "B"), 40.0), (("Y", "A"), 1e-3)])
+@pytest.mark.parametrize("budget", [0.1, 0.5])
+def test_loss_bound_on_random_meshes(channels, scale, budget):
+    m = random_mesh(channels, scale, seed=len(channels))
+    image = noisy_render(m, 0.01 * scale, seed=11)
+    d = gmz.decode(gmz.encode(m, image=image, file_loss=budget))
+    loss = loss_db(m, d, image)
+    assert loss <= budget + 1e-12
+    assert not np.array_equal(d.colors, m.colors)   # it did quantise
+    # Without the image: the render moves by at most the fallback RMS.
+    unit = max(1.0, np.ptp(m.colors)) / 255
+    d = gmz.decode(gmz.encode(m))
+    assert np.sqrt(np.mean(np.square(render(d) - render(m)))) / unit <= gmz.FALLBACK_RMS
+
+
+@pytest.fixture(scope="module")
+def sample_meshes():
+    """Every bundled sample fitted on a 12 px grid, then position-optimised (off-lattice nodes)."""
+    from gradmesh.fit import fit_regular
+    from gradmesh.optimize import optimize_positions
+
+    out = {}
+    for name in SAMPLES:
+        img = read_image(os.path.join(ROOT, "samples", f"{name}.png"))
+        m = optimize_positions(fit_regular(img.pixels, cell=12, channels=img.channels),
+                               img.pixels, rounds=1, sweeps=1)
+        out[name] = (m, img.pixels)
+    return out
+
+
+@pytest.mark.parametrize("name", SAMPLES)
+def test_loss_bound_on_every_sample(sample_meshes, name):
+    m, image = sample_meshes[name]
+    data = gmz.encode(m, image=image)
+    d = gmz.decode(data)
+    assert loss_db(m, d, image) <= gmz.DEFAULT_FILE_LOSS + 1e-12
+    assert len(data) < len(gmz.encode(m, exact=True)) / 3
+
+
+def test_same_bytes_at_one_and_two_threads(tmp_path):
+    script = (
+        "import hashlib, os, sys\n"
+        "from gradmesh import gmz\n"
+        "from gradmesh.fit import fit_regular\n"
+        "from gradmesh.io import read_image\n"
+        "from gradmesh.optimize import optimize_positions\n"
+        "img = read_image(sys.argv[1])\n"
+        "m = optimize_positions(fit_regular(img.pixels, cell=16), img.pixels, rounds=1, sweeps=1)\n"
+        "print(hashlib.sha256(gmz.encode(m, image=img.pixels)).hexdigest())\n")
+    out = []
+    for threads in ("1", "2"):
+        env = dict(os.environ, NUMBA_NUM_THREADS=threads)
+        run = subprocess.run([sys.executable, "-c", script,
+                              os.path.join(ROOT, "samples", "chelsea.png")],
+                             env=env, capture_output=True, text=True, cwd=ROOT)
+        assert run.returncode == 0, run.stderr
+        out.append(run.stdout.strip())
+    assert out[0] == out[1] and len(out[0]) == 64
+
+
+def test_version_1_files_still_load():
+    m = moved_mesh()
+    exact = gmz.read(V1_EXACT)
+    for name in ("positions", "colors", "gradients"):
+        assert getattr(exact, name).tobytes() == getattr(m, name).tobytes(), name
+    q = gmz.read(V1_FILE)
+    assert [f.tolist() for f in q.faces] == [f.tolist() for f in m.faces]
+    assert np.abs(q.positions - m.positions).max() <= V1_POSITION_STEP / 2
+    assert np.abs(q.colors - m.colors).max() <= V1_COLOR_STEP / 2 * (1 + 1e-9)
+    bound = V1_COLOR_STEP / (2 * face_radius(m))
     assert np.all(np.abs(q.gradients - m.gradients) <= bound[:, None, None] * (1 + 1e-9))
-    # The render moves by much less than one 8-bit level.
-    assert np.abs(render(q) - render(m)).max() * 255 <= 0.25
+    with open(V1_FILE, "rb") as f:
+        assert struct.unpack_from("<H", f.read(), 8)[0] == 1
 
 
 def test_exact_round_trip_is_lossless():
@@ -75,7 +205,7 @@ def test_json_gmz_json_through_the_file_api(tmp_path):
     assert n == (tmp_path / "b.gmz").stat().st_size
     save_mesh(load_mesh(tmp_path / "b.gmz"), tmp_path / "c.json")
     back = load_mesh(tmp_path / "c.json")
-    assert np.abs(back.colors - m.colors).max() <= gmz.COLOR_STEP / 2 * (1 + 1e-9)
+    assert np.abs(back.colors - m.colors).max() <= gmz.quantise(m).color_step / 2 * (1 + 1e-9)
     save_mesh(m, tmp_path / "d.gmz", exact=True)
     save_mesh(load_mesh(tmp_path / "d.gmz"), tmp_path / "e.json")
     assert (tmp_path / "e.json").read_bytes() == (tmp_path / "a.json").read_bytes()
@@ -95,18 +225,30 @@ def test_regular_mesh_positions_on_an_uneven_lattice_are_exact():
     assert np.array_equal(gmz.decode(gmz.encode(m)).positions, m.positions)
 
 
-def test_rounding_that_would_break_the_mesh_keeps_float_positions(monkeypatch):
-    # Round positions to whole pixels: nodes 1 and 4 at x = 0.4 would land
-    # on nodes 0 and 3 (zero-length edges), so the writer keeps float64.
-    monkeypatch.setattr(gmz, "POSITION_STEP", 1.0)
-    monkeypatch.setattr(gmz, "_lattice_divisions", lambda values, size: size)
+def test_rounding_that_would_break_a_face_refines_its_nodes():
+    # Whole-pixel steps: nodes 1 and 4 at x = 0.37 (off every lattice the
+    # writer considers) would land on nodes 0 and 3 (zero-length edges), so
+    # their faces' moved nodes get finer steps.
     doc = GradientMesh.regular(4, 2, 1, 2, ("Y",)).to_dict()
-    doc["positions"][1][0] = doc["positions"][4][0] = 0.4
+    doc["positions"][1][0] = doc["positions"][4][0] = 0.37
     m = GradientMesh.from_dict(doc)
-    assert np.array_equal(gmz.decode(gmz.encode(m)).positions, m.positions)
-    doc["positions"][1][0] = doc["positions"][4][0] = 1.4   # rounds to a valid mesh
+    pos, axes = gmz._quantise_positions(m, bits=0)
+    n, j, o, extra = axes[0]
+    assert extra[1] > 0 and extra[4] > 0 and not extra[[0, 2, 3, 5]].any()
+    assert np.abs(pos - m.positions).max() <= 2.0 ** -extra[1] / 2
+    GradientMesh(pos, m.faces, width=4, height=2, channels=("Y",))   # valid
+    doc["positions"][1][0] = doc["positions"][4][0] = 1.37   # rounds to a valid mesh
     m = GradientMesh.from_dict(doc)
-    assert gmz.decode(gmz.encode(m)).positions[1, 0] == 1.0
+    pos, axes = gmz._quantise_positions(m, bits=0)
+    assert pos[1, 0] == 1.0 and not axes[0][3].any()
+
+
+def test_a_rounding_that_cannot_be_repaired_keeps_float_positions(monkeypatch):
+    monkeypatch.setattr(gmz, "_REPAIRS", 0)
+    doc = GradientMesh.regular(4, 2, 1, 2, ("Y",)).to_dict()
+    doc["positions"][1][0] = doc["positions"][4][0] = 0.37
+    m = GradientMesh.from_dict(doc)
+    assert gmz._quantise_positions(m, bits=0) is None
 
 
 # ----------------------------------------------------------------------
@@ -123,13 +265,17 @@ def raw_payload(data):
     return zstandard.ZstdDecompressor().decompress(data[20:-4])
 
 
-@pytest.fixture(scope="module")
-def good():
+@pytest.fixture(scope="module", params=["v2", "v1"])
+def good(request):
+    if request.param == "v1":
+        with open(V1_FILE, "rb") as f:
+            return f.read()
     return gmz.encode(moved_mesh())
 
 
 def test_container_helper_matches_the_writer(good):
-    assert gmz.decode(container(raw_payload(good))).n_nodes == 21
+    version = struct.unpack_from("<H", good, 8)[0]
+    assert gmz.decode(container(raw_payload(good), version)).n_nodes == 21
 
 
 def test_every_truncation_is_rejected(good):
@@ -140,14 +286,19 @@ def test_every_truncation_is_rejected(good):
         gmz.decode(good + b"\0")
 
 
-@pytest.mark.parametrize("mode", ["quantised", "exact"])
+@pytest.mark.parametrize("mode", ["quantised", "exact", "v1", "v1 exact"])
 def test_every_truncated_payload_with_a_valid_checksum_is_rejected(mode):
-    raw = raw_payload(gmz.encode(moved_mesh(), exact=mode == "exact"))
+    if mode.startswith("v1"):
+        with open(V1_EXACT if "exact" in mode else V1_FILE, "rb") as f:
+            data, version = f.read(), 1
+    else:
+        data, version = gmz.encode(moved_mesh(), exact=mode == "exact"), 2
+    raw = raw_payload(data)
     for n in range(len(raw)):
         with pytest.raises(ValueError, match="corrupt payload|face"):
-            gmz.decode(container(raw[:n]))
+            gmz.decode(container(raw[:n], version))
     with pytest.raises(ValueError, match="unexpected bytes"):
-        gmz.decode(container(raw + b"\0"))
+        gmz.decode(container(raw + b"\0", version))
 
 
 def test_every_bit_flip_is_rejected(good):
@@ -161,6 +312,7 @@ def test_every_bit_flip_is_rejected(good):
 
 
 def test_random_payload_corruption_never_escapes_as_another_error(good):
+    version = struct.unpack_from("<H", good, 8)[0]
     raw = bytearray(raw_payload(good))
     rng = np.random.default_rng(7)
     outcomes = set()
@@ -169,7 +321,7 @@ def test_random_payload_corruption_never_escapes_as_another_error(good):
         for i in rng.integers(0, len(raw), 3):
             bad[i] = int(rng.integers(256))
         try:
-            gmz.decode(container(bytes(bad)))
+            gmz.decode(container(bytes(bad), version))
             outcomes.add("mesh")
         except ValueError:
             outcomes.add("error")
@@ -177,8 +329,9 @@ def test_random_payload_corruption_never_escapes_as_another_error(good):
 
 
 def test_wrong_version_and_magic(good):
-    with pytest.raises(ValueError, match="unsupported .gmz version 2; this reader knows version 1"):
-        gmz.decode(container(raw_payload(good), version=2))
+    with pytest.raises(ValueError, match="unsupported .gmz version 3; this reader knows versions "
+                                         "1, 2"):
+        gmz.decode(container(raw_payload(good), version=3))
     with pytest.raises(ValueError, match="magic"):
         gmz.decode(b"{" + good[1:])
     with pytest.raises(ValueError, match="corrupted"):
@@ -225,3 +378,58 @@ def test_load_errors_name_the_file(tmp_path):
     with pytest.raises(ValueError, match=r"must end in .json or .gmz"):
         save_mesh(moved_mesh(), tmp_path / "m.txt")
     assert sorted(q.name for q in tmp_path.iterdir()) == ["m.gmz"]
+
+
+def sections_of(raw):
+    """The preamble and the ``(tag, body)`` sections of a version-2 payload."""
+    k = raw[16]
+    at = 18
+    for _ in range(k):
+        at += 1 + raw[at]
+    head, out = raw[:at], []
+    while raw[at] != 0:
+        tag, size = struct.unpack_from("<BI", raw, at)
+        out.append((tag, raw[at + 5:at + 5 + size]))
+        at += 5 + size
+    assert at == len(raw) - 1
+    return head, out
+
+
+def payload_of(head, sections):
+    return head + b"".join(struct.pack("<BI", t, len(b)) + b for t, b in sections) + b"\0"
+
+
+def test_sections_unknown_optional_skipped_required_rejected():
+    m = moved_mesh()
+    head, secs = sections_of(raw_payload(gmz.encode(m)))
+    assert [t for t, _ in secs] == [1, 2, 3]
+    want = gmz.decode(container(payload_of(head, secs)))
+    extra = secs + [(0x84, b"per-face corner data of a later writer")]
+    got = gmz.decode(container(payload_of(head, extra)))
+    assert got.colors.tobytes() == want.colors.tobytes()
+    with pytest.raises(ValueError, match="unknown section 4"):
+        gmz.decode(container(payload_of(head, secs + [(4, b"")])))
+    with pytest.raises(ValueError, match="section 2 out of order or repeated"):
+        gmz.decode(container(payload_of(head, [secs[0], secs[2], secs[1]])))
+    with pytest.raises(ValueError, match="section 2 out of order or repeated"):
+        gmz.decode(container(payload_of(head, [secs[0], secs[1], secs[1], secs[2]])))
+    with pytest.raises(ValueError, match="section 3 is missing"):
+        gmz.decode(container(payload_of(head, secs[:2])))
+    with pytest.raises(ValueError, match="unexpected bytes after section 2"):
+        gmz.decode(container(payload_of(head, [secs[0], (2, secs[1][1] + b"\0"), secs[2]])))
+
+
+def test_nonzero_flags_are_rejected(good):
+    raw = raw_payload(good)
+    frame = zstandard.ZstdCompressor(level=3).compress(raw)
+    head = struct.pack("<8sHHII", gmz.MAGIC, gmz.VERSION, 1, len(raw), len(frame)) + frame
+    with pytest.raises(ValueError, match="corrupt header"):
+        gmz.decode(head + struct.pack("<I", zlib.crc32(head)))
+
+
+def test_file_loss_is_checked():
+    for bad in (-0.1, float("nan"), float("inf"), "0.1"):
+        with pytest.raises(ValueError, match="file_loss"):
+            gmz.quantise(moved_mesh(), file_loss=bad)
+    with pytest.raises(ValueError, match="does not match the mesh"):
+        gmz.quantise(moved_mesh(), np.zeros((30, 40, 1)))
