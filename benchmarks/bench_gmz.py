@@ -1,6 +1,6 @@
 """Rate-distortion of the ``.gmz`` file against JPEG and WebP, on every bundled sample.
 
-For each preset (taken from ``cli.commands.PRESETS``) and sample the mesh is
+For each preset (taken from ``gradmesh.names.PRESETS``) and sample the mesh is
 fitted, simplified and optimised as ``vectorize`` does, then written as
 ``.gmz`` at the default file-loss budget (against the sample); the table
 gives nodes, bytes, bytes per node, the PSNR of the float mesh and of the
@@ -35,15 +35,15 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
 sys.path.insert(0, os.path.join(ROOT, "benchmarks"))
 
-from cli.commands import PRESETS  # noqa: E402
-from gradmesh import gmz  # noqa: E402
+from gradmesh.formats import gmz  # noqa: E402
+from gradmesh.names import DEFAULT_PRESET, PRESETS  # noqa: E402
 from gradmesh.io import read_image  # noqa: E402
 from gradmesh.metrics import psnr  # noqa: E402
 from gradmesh.raster import render  # noqa: E402
 
 SAMPLES = ["astronaut", "camera", "chelsea", "coffee", "smooth"]
 PHOTOS = SAMPLES[:4]
-DEFAULT = "balanced"
+DEFAULT = DEFAULT_PRESET
 BEFORE = "40828cb"   # the last version-1 writer
 
 
@@ -91,7 +91,7 @@ def bytes_for(curve, target):
 def rd_table(presets, meshes, images):
     from _revision import modules_before
 
-    old = modules_before(BEFORE, "", ["gmz"])["gmz"]
+    old = modules_before(BEFORE, "", ["gmz"])["gmz"]   # gradmesh/gmz.py then
     curves = {name: {c: raster_curve(images[name], c) for c in ("jpg", "webp")}
               for name in SAMPLES}
     print(f"gmz version {gmz.VERSION} at the default file loss {gmz.DEFAULT_FILE_LOSS:g} dB "

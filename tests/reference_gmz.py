@@ -1,7 +1,7 @@
 """An independent reader of ``.gmz`` version 2, written from docs/mesh-format.md.
 
 Plain Python loops and ``struct`` (zstandard for the frame): no code shared
-with gradmesh.gmz or its numba kernel, so the tests can check that the file
+with gradmesh.formats.gmz or its numba kernel, so the tests can check that the file
 means what the encoder's own quantised mesh says, value for value.  It does
 no validation beyond what it needs to read.
 """

@@ -1,4 +1,4 @@
-"""Tests for gradmesh.gmz, the compact binary mesh file, and load_mesh / save_mesh."""
+"""Tests for gradmesh.formats.gmz, the compact binary mesh file, and load_mesh / save_mesh."""
 
 import json
 import os
@@ -11,9 +11,9 @@ import numpy as np
 import pytest
 import zstandard
 
-from gradmesh import gmz
+from gradmesh.formats import gmz, jsonfile, load_mesh, save_mesh
 from gradmesh.io import read_image
-from gradmesh.mesh import GradientMesh, load_mesh, save_mesh
+from gradmesh.mesh import GradientMesh
 from gradmesh.raster import render
 
 import reference_gmz
@@ -31,7 +31,7 @@ V1_POSITION_STEP = 1.0 / 1024
 def moved_mesh(seed=3):
     """A 40x30 mesh with random data, 7 interior nodes moved off the lattice
     and one face split into a pentagon (node 20 on a straight side)."""
-    doc = test_mesh.split_top_edge(GradientMesh.regular(40, 30, 3, 4, ("R", "G", "B")).to_dict(),
+    doc = test_mesh.split_top_edge(jsonfile.to_dict(GradientMesh.regular(40, 30, 3, 4, ("R", "G", "B"))),
                                    both_faces=True)
     rng = np.random.default_rng(seed)
     pos = np.array(doc["positions"])
@@ -40,7 +40,7 @@ def moved_mesh(seed=3):
     doc["positions"] = pos.tolist()
     doc["colors"] = rng.uniform(0.05, 0.95, (21, 3)).tolist()
     doc["gradients"] = rng.normal(scale=0.01, size=(21, 3, 2)).tolist()
-    return GradientMesh.from_dict(doc)
+    return jsonfile.from_dict(doc)
 
 
 def face_radius(mesh):
@@ -87,7 +87,7 @@ def test_decoded_mesh_is_the_encoders_quantised_mesh_value_for_value():
     data = gmz.encode(m, plan=q)
     assert data == gmz.encode(m, image=image)
     for got in (gmz.decode(data), reference_gmz.read(data)):
-        got = got if isinstance(got, dict) else got.to_dict() | {
+        got = got if isinstance(got, dict) else jsonfile.to_dict(got) | {
             "positions": got.positions, "colors": got.colors, "gradients": got.gradients}
         for name in ("positions", "colors", "gradients"):
             assert np.asarray(got[name]).tobytes() == getattr(q.mesh, name).tobytes(), name
@@ -155,7 +155,7 @@ def test_loss_bound_on_every_sample(sample_meshes, name):
 def test_same_bytes_at_one_and_two_threads(tmp_path):
     script = (
         "import hashlib, os, sys\n"
-        "from gradmesh import gmz\n"
+        "from gradmesh.formats import gmz\n"
         "from gradmesh.fit import fit_regular\n"
         "from gradmesh.io import read_image\n"
         "from gradmesh.optimize import optimize_positions\n"
@@ -216,7 +216,7 @@ def test_bytes_are_deterministic_and_small(tmp_path):
     save_mesh(m, tmp_path / "a.gmz")
     save_mesh(m.copy(), tmp_path / "b.gmz")
     assert (tmp_path / "a.gmz").read_bytes() == (tmp_path / "b.gmz").read_bytes()
-    assert len(gmz.encode(m)) < len(gmz.encode(m, exact=True)) < len(m.to_json_text())
+    assert len(gmz.encode(m)) < len(gmz.encode(m, exact=True)) < len(jsonfile.to_text(m))
 
 
 def test_regular_mesh_positions_on_an_uneven_lattice_are_exact():
@@ -229,25 +229,25 @@ def test_rounding_that_would_break_a_face_refines_its_nodes():
     # Whole-pixel steps: nodes 1 and 4 at x = 0.37 (off every lattice the
     # writer considers) would land on nodes 0 and 3 (zero-length edges), so
     # their faces' moved nodes get finer steps.
-    doc = GradientMesh.regular(4, 2, 1, 2, ("Y",)).to_dict()
+    doc = jsonfile.to_dict(GradientMesh.regular(4, 2, 1, 2, ("Y",)))
     doc["positions"][1][0] = doc["positions"][4][0] = 0.37
-    m = GradientMesh.from_dict(doc)
+    m = jsonfile.from_dict(doc)
     pos, axes = gmz._quantise_positions(m, bits=0)
     n, j, o, extra = axes[0]
     assert extra[1] > 0 and extra[4] > 0 and not extra[[0, 2, 3, 5]].any()
     assert np.abs(pos - m.positions).max() <= 2.0 ** -extra[1] / 2
     GradientMesh(pos, m.faces, width=4, height=2, channels=("Y",))   # valid
     doc["positions"][1][0] = doc["positions"][4][0] = 1.37   # rounds to a valid mesh
-    m = GradientMesh.from_dict(doc)
+    m = jsonfile.from_dict(doc)
     pos, axes = gmz._quantise_positions(m, bits=0)
     assert pos[1, 0] == 1.0 and not axes[0][3].any()
 
 
 def test_a_rounding_that_cannot_be_repaired_keeps_float_positions(monkeypatch):
     monkeypatch.setattr(gmz, "_REPAIRS", 0)
-    doc = GradientMesh.regular(4, 2, 1, 2, ("Y",)).to_dict()
+    doc = jsonfile.to_dict(GradientMesh.regular(4, 2, 1, 2, ("Y",)))
     doc["positions"][1][0] = doc["positions"][4][0] = 0.37
-    m = GradientMesh.from_dict(doc)
+    m = jsonfile.from_dict(doc)
     assert gmz._quantise_positions(m, bits=0) is None
 
 
@@ -357,10 +357,10 @@ def invalid_mesh(doc):
     test_mesh.nan_color, test_mesh.short_face,
 ])
 def test_invalid_meshes_fail_with_the_json_loaders_message(corrupt):
-    doc = GradientMesh.regular(40, 30, 3, 4, ("R", "G", "B")).to_dict()
+    doc = jsonfile.to_dict(GradientMesh.regular(40, 30, 3, 4, ("R", "G", "B")))
     corrupt(doc)
     with pytest.raises(ValueError) as from_json:
-        GradientMesh.from_dict(json.loads(json.dumps(doc)))
+        jsonfile.from_dict(json.loads(json.dumps(doc)))
     with pytest.raises(ValueError) as from_gmz:
         gmz.decode(gmz.encode(invalid_mesh(doc), exact=True))
     assert str(from_gmz.value) == str(from_json.value)

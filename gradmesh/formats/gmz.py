@@ -7,7 +7,7 @@ rate-distortion: the largest steps whose decoded mesh loses at most
 mesh, or, without the image, moves the render by at most
 :data:`FALLBACK_RMS` (RMS, in 1/255 of the colour unit) from the float
 mesh's.  Node colours and gradients are predicted from already decoded
-neighbours (the kernel in :mod:`gradmesh._gmz_kernels`), positions from the
+neighbours (the kernel in :mod:`gradmesh.formats._kernels`), positions from the
 mesh's lattice with quantised offsets, face loops are delta coded, and the
 residual streams, byte plane by byte plane, are compressed with zstandard.
 ``exact=True`` stores float64 values losslessly.  The layout is specified
@@ -35,8 +35,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ._atomic import atomic_write
-from .mesh import INTERPOLANTS, GradientMesh
+from .._atomic import atomic_write
+from .._checks import real
+from ..mesh import GradientMesh
+from ..names import INTERPOLANTS
 
 __all__ = ["MAGIC", "VERSION", "DEFAULT_FILE_LOSS", "FALLBACK_RMS", "Quantised", "quantise",
            "encode", "decode", "write", "read"]
@@ -313,7 +315,7 @@ class _Judge:
     without one the RMS change of the render (1/255 of the colour unit)."""
 
     def __init__(self, mesh: GradientMesh, image, budget: float):
-        from .raster import render
+        from ..raster import render
 
         self.render = render
         self.reference = render(mesh)
@@ -364,8 +366,7 @@ def quantise(mesh: GradientMesh, image=None, file_loss: float = DEFAULT_FILE_LOS
         Deterministic: every loss is measured by the (thread-count
         independent) renderer on the same arrays.
     """
-    if not (isinstance(file_loss, (int, float)) and math.isfinite(file_loss) and file_loss >= 0):
-        raise ValueError(f"file_loss must be a finite number of dB >= 0, got {file_loss!r}")
+    file_loss = real(file_loss, "file_loss", 0.0, unit="dB")
     judge = _Judge(mesh, image, file_loss)
 
     def passes(candidate, share):
@@ -431,7 +432,7 @@ def _parents(faces_flat: np.ndarray, offsets: np.ndarray, n: int):
 
 
 def _predict(faces, n, positions, step, gradients, c, decode):
-    from ._gmz_kernels import predict_colors
+    from ._kernels import predict_colors
 
     flat = np.concatenate(faces)
     offsets = np.concatenate([[0], np.cumsum([len(f) for f in faces])])
