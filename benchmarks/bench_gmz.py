@@ -19,7 +19,8 @@ by ``cv2.INTER_CUBIC`` plus seeded Gaussian noise of 2/255), vectorized at
 the default preset, and the decode time of its file (best of 5; the first
 call, numba compile or cache load, apart).
 
-Run: ``python benchmarks/bench_gmz.py [--presets fast,balanced,quality] [--large]``.
+Run: ``python benchmarks/bench_gmz.py [--presets fast,balanced,quality] [--large]
+[--cache DIR]``.
 """
 
 from __future__ import annotations
@@ -68,17 +69,15 @@ def raster_curve(pixels, codec):
     import cv2
 
     u8 = np.round(np.clip(pixels, 0, 1) * 255).astype(np.uint8)
-    if u8.shape[2] == 3:
-        u8 = u8[..., ::-1]   # cv2 wants BGR
+    gray = u8.shape[2] == 1
+    u8 = u8[..., 0] if gray else u8[..., ::-1]   # cv2 wants BGR
     flag = cv2.IMWRITE_JPEG_QUALITY if codec == "jpg" else cv2.IMWRITE_WEBP_QUALITY
     out = []
     for q in range(1, 101):
         ok, buf = cv2.imencode("." + codec, u8, [flag, q])
-        back = cv2.imdecode(buf, cv2.IMREAD_UNCHANGED).astype(np.float64) / 255
-        back = back.reshape(pixels.shape[0], pixels.shape[1], -1)
-        if back.shape[2] == 3:
-            back = back[..., ::-1]
-        out.append((len(buf), psnr(back, pixels)))
+        back = cv2.imdecode(buf, cv2.IMREAD_GRAYSCALE if gray else cv2.IMREAD_COLOR)
+        back = back.astype(np.float64).reshape(pixels.shape[0], pixels.shape[1], -1) / 255
+        out.append((len(buf), psnr(back if gray else back[..., ::-1], pixels)))
     return out
 
 
@@ -146,10 +145,12 @@ def coder_table(meshes, images):
             values = np.asarray(values).ravel()
             sym, idx, counts = np.unique(values, return_inverse=True, return_counts=True)
             p = counts / counts.sum()
-            model = constriction.stream.model.Categorical(p.astype(np.float64), perfect=False)
-            coder = constriction.stream.queue.RangeEncoder()
-            coder.encode(idx.astype(np.int32), model)
-            r = 4 * coder.get_compressed().size + 2 * sym.size
+            r = 2 * sym.size
+            if sym.size > 1:   # one symbol: nothing to code but the table
+                model = constriction.stream.model.Categorical(p.astype(np.float64), perfect=False)
+                coder = constriction.stream.queue.RangeEncoder()
+                coder.encode(idx.astype(np.int32), model)
+                r += 4 * coder.get_compressed().size
             h = -(counts * np.log2(p)).sum() / 8
             tot["zstd"] += z
             tot["range"] += r
@@ -193,6 +194,8 @@ def main():
     ap.add_argument("--presets", default="fast,balanced,quality",
                     help="comma-separated presets (default all)")
     ap.add_argument("--large", action="store_true", help="also the 1024x1024 decode time")
+    ap.add_argument("--cache", default=None, metavar="DIR",
+                    help="keep the fitted meshes in DIR as exact NAME_PRESET.gmz (reused)")
     a = ap.parse_args()
     presets = a.presets.split(",")
     if DEFAULT not in presets:
@@ -203,7 +206,13 @@ def main():
         img = read_image(os.path.join(ROOT, "samples", f"{name}.png"))
         images[name] = img.pixels
         for preset in presets:
+            path = a.cache and os.path.join(a.cache, f"{name}_{preset}.gmz")
+            if path and os.path.exists(path):
+                meshes[preset, name] = gmz.read(path)
+                continue
             meshes[preset, name] = preset_mesh(img.pixels, img.channels, preset)
+            if path:
+                gmz.write(meshes[preset, name], path, exact=True)
     print(f"fit + simplify + optimise of the samples: {time.perf_counter() - t0:.1f} s")
     rd_table(presets, meshes, images)
     coder_table(meshes, images)

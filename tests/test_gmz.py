@@ -81,9 +81,19 @@ def test_quantised_round_trip_within_the_chosen_steps():
 
 
 def test_decoded_mesh_is_the_encoders_quantised_mesh_value_for_value():
-    m = moved_mesh()
+    # Channels sharing their texture, as in a photograph: the colour and
+    # gradient streams then subtract the G channel's.
+    base = moved_mesh()
+    rng = np.random.default_rng(9)
+    gray = rng.uniform(0.1, 0.9, (base.n_nodes, 1))
+    slope = rng.normal(0, 0.02, (base.n_nodes, 1, 2))
+    m = GradientMesh(base.positions, base.faces, width=40, height=30, channels=base.channels,
+                     colors=gray + rng.normal(0, 0.01, base.colors.shape),
+                     gradients=slope + rng.normal(0, 0.001, base.gradients.shape))
     image = noisy_render(m, 0.02, seed=5)
     q = gmz.quantise(m, image)
+    refs = gmz._streams(m, q)[1]
+    assert list(refs["colour"]) == list(refs["gradient"]) == [1, 255, 1]
     data = gmz.encode(m, plan=q)
     assert data == gmz.encode(m, image=image)
     for got in (gmz.decode(data), reference_gmz.read(data)):
