@@ -62,11 +62,11 @@ BEFORE = "ceab79d"
 TOOL_LIMIT = 50_000
 
 
-def default_mesh(pixels, channels):
-    """What ``vectorize`` writes at the preset: start budget, simplification, optimisation."""
+def default_mesh(pixels, channels, preset=PRESET):
+    """What ``vectorize`` writes at ``preset``: start budget, simplification, optimisation."""
     from gradmesh.optimize import optimize_positions, schedule
 
-    options = VectorizeOptions(**PRESETS[PRESET])
+    options = VectorizeOptions(**PRESETS[preset])
     mesh = start_mesh(pixels, options, channels=channels)[0]
     mesh = simplify(mesh, pixels, options.threshold, metric=options.metric)[0].mesh
     if not options.optimize:

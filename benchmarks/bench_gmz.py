@@ -36,6 +36,7 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
 sys.path.insert(0, os.path.join(ROOT, "benchmarks"))
 
+from bench_export import default_mesh  # noqa: E402
 from gradmesh.formats import gmz  # noqa: E402
 from gradmesh.names import DEFAULT_PRESET, PRESETS  # noqa: E402
 from gradmesh.io import read_image  # noqa: E402
@@ -46,22 +47,6 @@ SAMPLES = ["astronaut", "camera", "chelsea", "coffee", "smooth"]
 PHOTOS = SAMPLES[:4]
 DEFAULT = DEFAULT_PRESET
 BEFORE = "40828cb"   # the last version-1 writer
-
-
-def preset_mesh(pixels, channels, preset):
-    """What ``vectorize`` writes at ``preset``: start, simplification, optimisation."""
-    from gradmesh.optimize import optimize_positions, schedule
-    from gradmesh.pipeline import VectorizeOptions, start_mesh
-    from gradmesh.simplify import simplify
-
-    options = VectorizeOptions(**PRESETS[preset])
-    mesh = start_mesh(pixels, options, channels=channels)[0]
-    if options.threshold > 0:
-        mesh = simplify(mesh, pixels, options.threshold, metric=options.metric)[0].mesh
-    if not options.optimize:
-        return mesh
-    rounds, sweeps = schedule(*pixels.shape[:2], options.optimize)
-    return optimize_positions(mesh, pixels, rounds=rounds, sweeps=sweeps)
 
 
 def raster_curve(pixels, codec):
@@ -169,7 +154,7 @@ def large():
     rng = np.random.default_rng(1024)
     px = np.clip(up + rng.normal(0, 2 / 255, up.shape), 0, 1).astype(np.float32)
     t = time.perf_counter()
-    m = preset_mesh(px, ("R", "G", "B"), DEFAULT)
+    m = default_mesh(px, ("R", "G", "B"), DEFAULT)
     fit_s = time.perf_counter() - t
     t = time.perf_counter()
     data = gmz.encode(m, image=px)
@@ -210,7 +195,7 @@ def main():
             if path and os.path.exists(path):
                 meshes[preset, name] = gmz.read(path)
                 continue
-            meshes[preset, name] = preset_mesh(img.pixels, img.channels, preset)
+            meshes[preset, name] = default_mesh(img.pixels, img.channels, preset)
             if path:
                 gmz.write(meshes[preset, name], path, exact=True)
     print(f"fit + simplify + optimise of the samples: {time.perf_counter() - t0:.1f} s")

@@ -23,25 +23,19 @@ class Cursor:
         self.pos += s.size
         return out
 
-    def stream(self, signed):
+    def words(self):
+        """A stream's unsigned values: width, count, then byte planes."""
         width, count = self.get("BI")
         planes = self.data[self.pos:self.pos + width * count]
         self.pos += width * count
-        out = []
-        for i in range(count):
-            u = sum(planes[b * count + i] << (8 * b) for b in range(width))
-            out.append((u >> 1) ^ -(u & 1) if signed else u)
-        return out
+        return [sum(planes[b * count + i] << (8 * b) for b in range(width))
+                for i in range(count)]
+
+    def stream(self, signed):
+        return [(u >> 1) ^ -(u & 1) if signed else u for u in self.words()]
 
     def floats(self):
-        width, count = self.get("BI")
-        planes = self.data[self.pos:self.pos + width * count]
-        self.pos += width * count
-        out = []
-        for i in range(count):
-            u = sum(planes[b * count + i] << (8 * b) for b in range(width))
-            out.append(struct.unpack("<d", struct.pack("<Q", u))[0])
-        return out
+        return [struct.unpack("<d", struct.pack("<Q", u))[0] for u in self.words()]
 
 
 def read(data):

@@ -692,13 +692,20 @@ def _decode_positions(r: _Reader, width: int, height: int, n: int) -> np.ndarray
     return np.column_stack(axes) if n else np.zeros((0, 2))
 
 
-def _decode_values(r: _Reader, n: int, k: int, faces, positions, head):
+def _exact_values(r: _Reader, n: int, k: int):
+    """``(colours, gradients)`` of a mode-1 value block, or None for mode 0."""
     (mode,) = r.unpack("B")
     if mode == _MODE_EXACT:
         return (r.floats(n * k, "colour").reshape(n, k),
                 r.floats(n * k * 2, "gradient").reshape(n, k, 2))
     if mode != _MODE_QUANTISED:
         raise ValueError(f"corrupt payload: value mode {mode}")
+    return None
+
+
+def _decode_values(r: _Reader, n: int, k: int, faces, positions, head):
+    if (exact := _exact_values(r, n, k)) is not None:
+        return exact
     step, gbase = r.unpack("dd")
     if not (math.isfinite(step) and step > 0 and math.isfinite(gbase) and gbase > 0):
         raise ValueError("corrupt payload: value steps")
@@ -745,12 +752,8 @@ def _decode_positions_v1(r: _Reader, width: int, height: int, n: int) -> np.ndar
 
 
 def _decode_values_v1(r: _Reader, n: int, k: int) -> tuple[np.ndarray, np.ndarray]:
-    (mode,) = r.unpack("B")
-    if mode == _MODE_EXACT:
-        return (r.floats(n * k, "colour").reshape(n, k),
-                r.floats(n * k * 2, "gradient").reshape(n, k, 2))
-    if mode != _MODE_QUANTISED:
-        raise ValueError(f"corrupt payload: value mode {mode}")
+    if (exact := _exact_values(r, n, k)) is not None:
+        return exact
     (step,) = r.unpack("d")
     lo = np.frombuffer(r.take(8 * k), "<f8").astype(np.float64)
     colors = lo + np.cumsum(r.ints(n * k, "colour").reshape(n, k), axis=0) * step
