@@ -369,23 +369,25 @@ def quantise(mesh: GradientMesh, image=None, file_loss: float = DEFAULT_FILE_LOS
     file_loss = real(file_loss, "file_loss", 0.0, unit="dB")
     judge = _Judge(mesh, image, file_loss)
 
+    losses = {}   # of the candidates tested, by id (the result's is not measured again)
+
     def passes(candidate, share):
-        return judge.loss(candidate) <= judge.budget * share
+        losses[id(candidate)] = judge.loss(candidate)
+        return losses[id(candidate)] <= judge.budget * share
 
     # Positions: the coarsest step whose loss fits their share.
-    best_pos = None
+    best_pos, placed = None, mesh
     lo, hi = _POSITION_BITS
     top = _quantise_positions(mesh, hi)
-    if top is not None and passes(_with(mesh, positions=top[0]), POSITION_SHARE):
-        best_pos = (hi, top)
+    if top is not None and passes(m := _with(mesh, positions=top[0]), POSITION_SHARE):
+        best_pos, placed = (hi, top), m
         while lo < hi:  # invariant: best_pos holds the passing bits hi
             mid = (lo + hi) // 2
             q = _quantise_positions(mesh, mid)
-            if q is not None and passes(_with(mesh, positions=q[0]), POSITION_SHARE):
-                best_pos, hi = (mid, q), mid
+            if q is not None and passes(m := _with(mesh, positions=q[0]), POSITION_SHARE):
+                best_pos, placed, hi = (mid, q), m, mid
             else:
                 lo = mid + 1
-    placed = _with(mesh, positions=best_pos[1][0]) if best_pos else mesh
 
     # Colours and gradients: the largest common step within the whole budget.
     expo = _gradient_exponents(mesh)
@@ -413,7 +415,7 @@ def quantise(mesh: GradientMesh, image=None, file_loss: float = DEFAULT_FILE_LOS
                 hi = mid
     return Quantised(mesh=best_mesh, position_bits=best_pos[0] if best_pos else None,
                      color_step=unit * 2.0 ** best_log if best_val else None,
-                     loss=judge.loss(best_mesh),
+                     loss=losses.get(id(best_mesh), 0.0),
                      _positions=best_pos[1][1] if best_pos else None,
                      _values=(best_val, expo) if best_val else None,
                      against_image=judge.image is not None)
