@@ -19,6 +19,8 @@ by ``cv2.INTER_CUBIC`` plus seeded Gaussian noise of 2/255), vectorized at
 the default preset, and the decode time of its file (best of 5; the first
 call, numba compile or cache load, apart).
 
+Needs the ``bench`` extra (``pip install -e .[bench]``: constriction).
+
 Run: ``python benchmarks/bench_gmz.py [--presets fast,balanced,quality] [--large]
 [--cache DIR]``.
 """
