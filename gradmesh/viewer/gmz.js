@@ -1,0 +1,357 @@
+// Readers of gradmesh mesh files: the compact binary .gmz (version 1) and the
+// JSON format (version 1), both specified in docs/mesh-format.md.  Everything
+// that knows the file layout lives here, so a new .gmz version changes only
+// this module.
+//
+// decodeMesh(bytes) -> {
+//   width, height, channels: [string], interpolant: "cmv" | "mv" | "wachspress",
+//   positions: Float64Array(2N)  (x, y per node),
+//   colors: Float64Array(N k), gradients: Float64Array(N k 2)  (d/dx, d/dy per channel),
+//   faceOffsets: Int32Array(F + 1), faceNodes: Int32Array(corners)
+// }
+// Values are the same float64 numbers gradmesh.gmz.decode produces.  Errors
+// are thrown as MeshError with a one-line message.  The structure is checked
+// (counts, indices, finite numbers, nodes inside the image); the geometric
+// rules (simple faces that tile the image) are the writer's job.
+
+import { decompress } from "./vendor/fzstd.js";
+
+export const GMZ_MAGIC = [0x89, 0x47, 0x4d, 0x5a, 0x0d, 0x0a, 0x1a, 0x0a];
+export const GMZ_VERSION = 1;
+export const INTERPOLANTS = ["cmv", "mv", "wachspress"];
+const MAX_RAW = 2 ** 31;
+const MAX_LATTICE = 2 ** 20;
+
+export class MeshError extends Error {
+  constructor(message) {
+    super(message);
+    this.name = "MeshError";
+  }
+}
+
+let crcTable = null;
+
+function crc32(bytes, end) {
+  if (!crcTable) {
+    crcTable = new Uint32Array(256);
+    for (let n = 0; n < 256; n++) {
+      let c = n;
+      for (let k = 0; k < 8; k++) c = c & 1 ? 0xedb88320 ^ (c >>> 1) : c >>> 1;
+      crcTable[n] = c >>> 0;
+    }
+  }
+  let c = 0xffffffff;
+  for (let i = 0; i < end; i++) c = crcTable[(c ^ bytes[i]) & 0xff] ^ (c >>> 8);
+  return (c ^ 0xffffffff) >>> 0;
+}
+
+// Cursor over the decompressed payload; every overrun is a clear error.
+class Reader {
+  constructor(bytes) {
+    this.bytes = bytes;
+    this.view = new DataView(bytes.buffer, bytes.byteOffset, bytes.byteLength);
+    this.pos = 0;
+  }
+
+  take(n) {
+    if (n < 0 || this.pos + n > this.bytes.length) {
+      throw new MeshError("corrupt payload: it ends early");
+    }
+    const at = this.pos;
+    this.pos += n;
+    return at;
+  }
+
+  u8() { return this.view.getUint8(this.take(1)); }
+  u32() { return this.view.getUint32(this.take(4), true); }
+  f64() { return this.view.getFloat64(this.take(8), true); }
+
+  // A stream: u8 byte width, u32 count, the bytes plane by plane (all lowest
+  // bytes first).  Returns the words as 8-byte little-endian rows.
+  words(count, what) {
+    const width = this.u8();
+    const n = this.u32();
+    if (![1, 2, 4, 8].includes(width) || n !== count) {
+      throw new MeshError(`corrupt payload: ${what} stream has ${n} values of ${width} bytes, ` +
+                          `expected ${count}`);
+    }
+    const at = this.take(width * n);
+    const full = new Uint8Array(8 * n);
+    for (let b = 0; b < width; b++) {
+      const plane = at + b * n;
+      for (let i = 0; i < n; i++) full[8 * i + b] = this.bytes[plane + i];
+    }
+    return full;
+  }
+
+  // Unsigned words as exact Numbers (they must stay below 2^53).
+  unsigned(count, what) {
+    const full = this.words(count, what);
+    const v = new DataView(full.buffer);
+    const out = new Float64Array(count);
+    for (let i = 0; i < count; i++) {
+      const hi = v.getUint32(8 * i + 4, true);
+      if (hi >= 2 ** 21) throw new MeshError(`corrupt payload: ${what} value beyond 2^53`);
+      out[i] = hi * 2 ** 32 + v.getUint32(8 * i, true);
+    }
+    return out;
+  }
+
+  // Zig-zag coded signed integers (0, -1, 1, -2, ... stored as 0, 1, 2, 3, ...).
+  signed(count, what) {
+    const u = this.unsigned(count, what);
+    for (let i = 0; i < count; i++) u[i] = u[i] % 2 === 0 ? u[i] / 2 : -(u[i] + 1) / 2;
+    return u;
+  }
+
+  floats(count, what) {
+    return new Float64Array(this.words(count, what).buffer);
+  }
+}
+
+function cumsum(a) {
+  let s = 0;
+  for (let i = 0; i < a.length; i++) {
+    s += a[i];
+    a[i] = s;
+  }
+  return a;
+}
+
+// size * u exactly rounded once, as numpy's int64 product converted to float64.
+function exactProduct(size, u) {
+  const p = size * u;
+  return Number.isSafeInteger(p) ? p : Number(BigInt(size) * BigInt(u));
+}
+
+function decodePositions(r, width, height, n) {
+  const mode = r.u8();
+  const out = new Float64Array(2 * n);
+  if (mode === 1) return r.floats(2 * n, "position");
+  if (mode !== 0) throw new MeshError(`corrupt payload: position mode ${mode}`);
+  [[width, "x"], [height, "y"]].forEach(([size, what], axis) => {
+    const div = r.u32();
+    const f = r.u8();
+    if (!(div >= 1 && div <= MAX_LATTICE && f <= 40)) {
+      throw new MeshError(`corrupt payload: ${what} lattice ${div} x 2^${f}`);
+    }
+    const steps = cumsum(r.signed(n, `${what} lattice`));
+    const frac = r.unsigned(n, `${what} fraction`);
+    const denom = div * 2 ** f;
+    for (let i = 0; i < n; i++) {
+      out[2 * i + axis] = exactProduct(size, steps[i] * 2 ** f + frac[i]) / denom;
+    }
+  });
+  return out;
+}
+
+function decodeValues(r, n, k) {
+  const mode = r.u8();
+  if (mode === 1) return [r.floats(n * k, "colour"), r.floats(n * k * 2, "gradient")];
+  if (mode !== 0) throw new MeshError(`corrupt payload: value mode ${mode}`);
+  const step = r.f64();
+  const lo = [];
+  for (let c = 0; c < k; c++) lo.push(r.f64());
+  const codes = r.signed(n * k, "colour");
+  const colors = new Float64Array(n * k);
+  const sums = new Float64Array(k);
+  for (let i = 0; i < n; i++) {
+    for (let c = 0; c < k; c++) {
+      sums[c] += codes[i * k + c];
+      colors[i * k + c] = lo[c] + sums[c] * step;
+    }
+  }
+  const expo = cumsum(r.signed(n, "gradient step"));
+  for (let i = 0; i < n; i++) {
+    if (expo[i] < -1000 || expo[i] > 1000) {
+      throw new MeshError("corrupt payload: gradient step out of range");
+    }
+  }
+  const gradients = r.signed(n * k * 2, "gradient");
+  for (let i = 0; i < n; i++) {
+    const s = 2 ** expo[i];
+    for (let j = 0; j < 2 * k; j++) gradients[i * 2 * k + j] *= s;
+  }
+  return [colors, gradients];
+}
+
+/** Decode .gmz bytes (Uint8Array or ArrayBuffer) into a mesh (see the top of this file). */
+export function decodeGmz(data) {
+  const bytes = data instanceof Uint8Array ? data : new Uint8Array(data);
+  if (bytes.length < 24) {
+    throw new MeshError(`truncated: ${bytes.length} bytes, a .gmz file has at least 24`);
+  }
+  const head = new DataView(bytes.buffer, bytes.byteOffset, bytes.byteLength);
+  if (!GMZ_MAGIC.every((b, i) => bytes[i] === b)) {
+    throw new MeshError("not a .gmz file (wrong magic bytes)");
+  }
+  const version = head.getUint16(8, true);
+  if (version !== GMZ_VERSION) {
+    throw new MeshError(`unsupported .gmz version ${version}; this reader knows version ` +
+                        `${GMZ_VERSION}`);
+  }
+  const reserved = head.getUint16(10, true);
+  const rawSize = head.getUint32(12, true);
+  const compSize = head.getUint32(16, true);
+  const expected = 24 + compSize;
+  if (bytes.length !== expected) {
+    const what = bytes.length < expected ? "truncated" : "trailing bytes";
+    throw new MeshError(`${what}: the header gives ${expected} bytes, the file has ` +
+                        `${bytes.length}`);
+  }
+  if (crc32(bytes, expected - 4) !== head.getUint32(expected - 4, true)) {
+    throw new MeshError("checksum mismatch: the file is corrupted");
+  }
+  if (reserved !== 0 || rawSize > MAX_RAW) throw new MeshError("corrupt header");
+  let raw;
+  try {
+    raw = decompress(bytes.subarray(20, expected - 4));
+  } catch (e) {
+    throw new MeshError(`corrupt compressed data: ${e.message}`);
+  }
+  if (raw.length !== rawSize) {
+    throw new MeshError("corrupt compressed data: wrong decompressed size");
+  }
+  return decodePayload(new Reader(raw));
+}
+
+function decodePayload(r) {
+  const width = r.u32();
+  const height = r.u32();
+  const n = r.u32();
+  const nFaces = r.u32();
+  const k = r.u8();
+  const interp = r.u8();
+  if (interp >= INTERPOLANTS.length) throw new MeshError(`corrupt payload: interpolant code ${interp}`);
+  const channels = [];
+  const utf8 = new TextDecoder("utf-8", { fatal: true });
+  for (let c = 0; c < k; c++) {
+    const len = r.u8();
+    const at = r.take(len);
+    try {
+      channels.push(utf8.decode(r.bytes.subarray(at, at + len)));
+    } catch (e) {
+      throw new MeshError("corrupt payload: a channel name is not UTF-8");
+    }
+  }
+  const lengths = r.unsigned(nFaces, "face length");
+  const faceOffsets = new Int32Array(nFaces + 1);
+  for (let f = 0; f < nFaces; f++) {
+    if (lengths[f] < 3) throw new MeshError(`face ${f}: has ${lengths[f]} nodes, needs at least 3`);
+    if (faceOffsets[f] + lengths[f] > 2 ** 31 - 1) throw new MeshError("corrupt payload: too many corners");
+    faceOffsets[f + 1] = faceOffsets[f] + lengths[f];
+  }
+  const corners = faceOffsets[nFaces];
+  const deltas = r.signed(corners, "face node");
+  // Each loop's first node is a delta from the previous loop's first node,
+  // every other node a delta from its predecessor in the loop.
+  const faceNodes = new Int32Array(corners);
+  let first = 0;
+  for (let f = 0; f < nFaces; f++) {
+    let node = first + deltas[faceOffsets[f]];
+    first = node;
+    for (let c = faceOffsets[f]; c < faceOffsets[f + 1]; c++) {
+      if (c > faceOffsets[f]) node += deltas[c];
+      if (!(node >= 0 && node < n)) {
+        throw new MeshError(`face ${f}: node index ${node} is not in [0, ${n})`);
+      }
+      faceNodes[c] = node;
+    }
+  }
+  const positions = decodePositions(r, width, height, n);
+  const [colors, gradients] = decodeValues(r, n, k);
+  if (r.pos !== r.bytes.length) throw new MeshError("corrupt payload: unexpected bytes after the mesh");
+  return checkMesh({ width, height, channels, interpolant: INTERPOLANTS[interp], positions,
+                     colors, gradients, faceOffsets, faceNodes });
+}
+
+function flatNumbers(rows, inner, name) {
+  if (!Array.isArray(rows)) throw new MeshError(`${name} must be an array`);
+  const width = inner.reduce((a, b) => a * b, 1);
+  const out = new Float64Array(rows.length * width);
+  const walk = (v, depth, at) => {
+    if (depth === inner.length) {
+      if (typeof v !== "number") throw new MeshError(`${name}: ${JSON.stringify(v)} is not a number`);
+      out[at] = v;
+      return;
+    }
+    if (!Array.isArray(v) || v.length !== inner[depth]) {
+      throw new MeshError(`${name}: expected rows of shape (${inner.join(", ")})`);
+    }
+    const stride = inner.slice(depth + 1).reduce((a, b) => a * b, 1);
+    v.forEach((x, i) => walk(x, depth + 1, at + i * stride));
+  };
+  rows.forEach((row, i) => walk(row, 0, i * width));
+  return out;
+}
+
+/** Parse the JSON mesh format (a string) into a mesh (see the top of this file). */
+export function parseJsonMesh(text) {
+  let doc;
+  try {
+    doc = JSON.parse(text);
+  } catch (e) {
+    throw new MeshError(`not a mesh file: ${e.message}`);
+  }
+  if (doc === null || typeof doc !== "object" || doc.format !== "gradmesh") {
+    throw new MeshError('not a gradmesh JSON file ("format" is not "gradmesh")');
+  }
+  if (doc.version !== 1) throw new MeshError(`unsupported mesh version ${JSON.stringify(doc.version)}`);
+  const { width, height, channels, interpolant } = doc;
+  if (!Number.isInteger(width) || !Number.isInteger(height) || width < 1 || height < 1) {
+    throw new MeshError("width and height must be positive integers");
+  }
+  if (!Array.isArray(channels) || !channels.every((c) => typeof c === "string")) {
+    throw new MeshError("channels must be an array of strings");
+  }
+  if (!INTERPOLANTS.includes(interpolant)) {
+    throw new MeshError(`unknown interpolant ${JSON.stringify(interpolant)}`);
+  }
+  const k = channels.length;
+  const positions = flatNumbers(doc.positions, [2], "positions");
+  const n = positions.length / 2;
+  const colors = flatNumbers(doc.colors, [k], "colors");
+  const gradients = flatNumbers(doc.gradients, [k, 2], "gradients");
+  if (colors.length !== n * k || gradients.length !== n * k * 2) {
+    throw new MeshError("positions, colors and gradients must have one row per node");
+  }
+  if (!Array.isArray(doc.faces)) throw new MeshError("faces must be an array");
+  const faceOffsets = new Int32Array(doc.faces.length + 1);
+  doc.faces.forEach((f, i) => {
+    if (!Array.isArray(f) || f.length < 3) throw new MeshError(`face ${i}: needs at least 3 nodes`);
+    faceOffsets[i + 1] = faceOffsets[i] + f.length;
+  });
+  const faceNodes = new Int32Array(faceOffsets[doc.faces.length]);
+  doc.faces.forEach((f, i) => f.forEach((v, j) => {
+    if (!Number.isInteger(v) || v < 0 || v >= n) {
+      throw new MeshError(`face ${i}: node index ${JSON.stringify(v)} is not in [0, ${n})`);
+    }
+    faceNodes[faceOffsets[i] + j] = v;
+  }));
+  return checkMesh({ width, height, channels, interpolant, positions, colors, gradients,
+                     faceOffsets, faceNodes });
+}
+
+function checkMesh(m) {
+  if (m.faceOffsets.length < 2) throw new MeshError("the mesh has no faces");
+  for (const [name, a] of [["position", m.positions], ["colour", m.colors], ["gradient", m.gradients]]) {
+    for (let i = 0; i < a.length; i++) {
+      if (!Number.isFinite(a[i])) throw new MeshError(`a ${name} is not a finite number`);
+    }
+  }
+  for (let i = 0; i < m.positions.length; i += 2) {
+    const x = m.positions[i];
+    const y = m.positions[i + 1];
+    if (x < 0 || x > m.width || y < 0 || y > m.height) {
+      throw new MeshError(`node ${i / 2} at (${x}, ${y}) is outside the ${m.width}x${m.height} image`);
+    }
+  }
+  return m;
+}
+
+/** Decode mesh bytes of either format: .gmz by its magic bytes, otherwise JSON text. */
+export function decodeMesh(data) {
+  const bytes = data instanceof Uint8Array ? data : new Uint8Array(data);
+  if (bytes.length >= 8 && GMZ_MAGIC.every((b, i) => bytes[i] === b)) return decodeGmz(bytes);
+  return parseJsonMesh(new TextDecoder("utf-8").decode(bytes));
+}

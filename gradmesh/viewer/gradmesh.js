@@ -1,0 +1,861 @@
+// gradmesh viewer: draws a gradient mesh exactly on a WebGL2 canvas.
+//
+// Each face is drawn as triangles of its loop carrying the face's corner
+// range; the fragment shader evaluates the mesh's interpolant at the pixel
+// (CMV from the corners' colours and gradients, or mean value / Wachspress
+// coordinates) from float textures, following gradmesh/coords: CMV by the
+// closed-form edge moments near an edge and Gauss-Legendre quadrature far
+// from it, in a frame centred on the pixel and scaled by the farthest corner.
+//
+//   import { loadMesh, MeshViewer, mountPage } from "./gradmesh.js";
+//   const mesh = await loadMesh("photo.gmz");        // URL, ArrayBuffer or Uint8Array
+//   const viewer = new MeshViewer(canvas, mesh);     // throws ViewerError without WebGL2
+//   viewer.setView({ zoom: 2, cx: 100, cy: 80 });    // device px per image px, view centre
+//
+// Canvas pixel (i, j) shows the image point x = cx + (i + 0.5 - Wc / 2) / zoom,
+// y = cy + (j + 0.5 - Hc / 2) / zoom (Wc x Hc: the canvas in device pixels).
+
+import { decodeMesh, MeshError } from "./gmz.js";
+
+export { decodeMesh, MeshError };
+
+export class ViewerError extends Error {
+  constructor(message) {
+    super(message);
+    this.name = "ViewerError";
+  }
+}
+
+/** A mesh from a URL (fetched), an ArrayBuffer or a Uint8Array, .gmz or JSON. */
+export async function loadMesh(source) {
+  if (typeof source === "string" || source instanceof URL) {
+    const r = await fetch(source);
+    if (!r.ok) throw new MeshError(`cannot fetch ${source}: HTTP ${r.status}`);
+    source = await r.arrayBuffer();
+  }
+  return decodeMesh(source);
+}
+
+const TEX_BITS = 11; // data textures are 2^11 texels wide
+const TEX_W = 1 << TEX_BITS;
+const KINDS = { cmv: 0, mv: 1, wachspress: 2 };
+
+// ---------------------------------------------------------------------------
+// Shaders
+
+const FACE_VS = `#version 300 es
+in vec2 aPos;
+in vec2 aLocal;
+in ivec2 aFace;
+uniform vec2 uCenter;
+uniform vec2 uScale;
+out vec2 vLocal;
+flat out ivec2 vFace;
+void main() {
+  vLocal = aLocal;
+  vFace = aFace;
+  gl_Position = vec4((aPos - uCenter) * uScale, 0.0, 1.0);
+}`;
+
+// SNAP: relative distance (to the farthest corner) within which a point takes
+// the boundary data of a vertex or edge; float32 needs far more than the
+// float64 kernels' 1e-14.  FAR*: Gauss-Legendre beyond these many edge
+// lengths (10, 8, 6 nodes), placed where each rule is below float32
+// rounding (the closed form's cancellation grows with the distance).
+const FACE_FS = `#version 300 es
+precision highp float;
+precision highp int;
+precision highp sampler2D;
+uniform sampler2D uCorners;
+uniform sampler2D uNodes;
+uniform int uKind;
+uniform int uChannels;
+uniform bool uRaw;
+in vec2 vLocal;
+flat in ivec2 vFace;
+out vec4 outColor;
+
+const float SNAP = 1e-6;
+const float FAR = 1.0;
+const float FAR8 = 1.5;
+const float FAR6 = 3.0;
+const float GX10[10] = float[10](0.0130467357, 0.0674683167, 0.160295216, 0.283302303,
+  0.425562831, 0.574437169, 0.716697697, 0.839704784, 0.932531683, 0.986953264);
+const float GW10[10] = float[10](0.0333356722, 0.0747256746, 0.109543181, 0.13463336,
+  0.147762112, 0.147762112, 0.13463336, 0.109543181, 0.0747256746, 0.0333356722);
+const float GX8[8] = float[8](0.0198550718, 0.101666761, 0.237233795, 0.408282679,
+  0.591717321, 0.762766205, 0.898333239, 0.980144928);
+const float GW8[8] = float[8](0.0506142681, 0.111190517, 0.156853323, 0.181341892,
+  0.181341892, 0.156853323, 0.111190517, 0.0506142681);
+const float GX6[6] = float[6](0.0337652429, 0.169395307, 0.380690407, 0.619309593,
+  0.830604693, 0.966234757);
+const float GW6[6] = float[6](0.0856622462, 0.180380787, 0.233956967, 0.233956967,
+  0.180380787, 0.0856622462);
+
+ivec2 texAt(int i) { return ivec2(i & ${TEX_W - 1}, i >> ${TEX_BITS}); }
+vec4 cornerTexel(int c) { return texelFetch(uCorners, texAt(vFace.x + c), 0); }
+vec2 corner(int c) { return cornerTexel(c).xy; }
+int cornerNode(int c) { return int(cornerTexel(c).z); }
+vec4 nodeColor(int v) { return texelFetch(uNodes, texAt(3 * v), 0); }
+vec4 nodeGx(int v) { return texelFetch(uNodes, texAt(3 * v + 1), 0); }
+vec4 nodeGy(int v) { return texelFetch(uNodes, texAt(3 * v + 2), 0); }
+
+// ---- CMV (gradmesh/coords/_cmv_kernels.py) --------------------------------
+
+// One Gauss-Legendre node of the far-field moments.
+void glNode(float t, float g, float s0, float L, float w, inout vec3 K, inout vec3 T) {
+  float s = s0 + L * t;
+  float rr = s * s + w * w;
+  float wq = g * L * w / (rr * rr * sqrt(rr));
+  K += wq * vec3(1.0, s, s * s);
+  T += wq * vec3(t, t * t, t * t * t);
+}
+
+// K = (K0, K1, K2) sigma moments, T = (T1, T2, T3) t moments (_edge_moments).
+void edgeMoments(float s0, float s1, float w, float r0, float r1, float i0, float i1,
+                 out vec3 K, out vec3 T) {
+  float L = s1 - s0;
+  float w2 = w * w;
+  bool same = s0 * s1 > 0.0;
+  float dseg = same ? min(r0, r1) : abs(w);
+  K = vec3(0.0);
+  T = vec3(0.0);
+  if (dseg > FAR * L) {
+    if (dseg > FAR6 * L) {
+      for (int q = 0; q < 6; q++) glNode(GX6[q], GW6[q], s0, L, w, K, T);
+    } else if (dseg > FAR8 * L) {
+      for (int q = 0; q < 8; q++) glNode(GX8[q], GW8[q], s0, L, w, K, T);
+    } else {
+      for (int q = 0; q < 10; q++) glNode(GX10[q], GW10[q], s0, L, w, K, T);
+    }
+    return;
+  }
+  float sa = s0 * i0;
+  float sb = s1 * i1;
+  float ds, om;
+  if (same) {
+    ds = L * (s1 + s0) / ((s1 * r0 + s0 * r1) * r0 * r1);
+    om = 0.5 * (i0 * i0 + i1 * i1 + w2 * ds * ds);
+  } else {
+    float iw2 = 1.0 / w2;
+    ds = (sb - sa) * iw2;
+    om = (1.0 - sa * sb) * iw2;
+  }
+  float K0 = w * ds * (i0 * i0 + i1 * i1 + om) / 3.0;
+  float K2 = w * ds * (sa * sa + sa * sb + sb * sb) / 3.0;
+  float dr = L * (s1 + s0) / (r0 + r1);
+  float ii = i0 * i1;
+  float K1 = w * dr * (r1 * r1 + r0 * r1 + r0 * r0) * ii * ii * ii / 3.0;
+  float cd = abs(w) * dr * ii;
+  float sq = sa * sa + sb * sb;
+  float K3 = w * dr * ii * (sq + 0.5 * (sq + cd * cd)) / 3.0;
+  float iL = 1.0 / L;
+  float b = s0;
+  K = vec3(K0, K1, K2);
+  T = vec3((K1 - b * K0) * iL, (K2 - 2.0 * b * K1 + b * b * K0) * iL * iL,
+           (K3 - 3.0 * b * K2 + 3.0 * b * b * K1 - b * b * b * K0) * iL * iL * iL);
+}
+
+// First row of the inverse of the symmetric A (_first_row_inverse): unit
+// diagonal scaling, then elimination with partial pivoting.
+vec3 firstRowInverse(float A00, float A01, float A02, float A11, float A12, float A22) {
+  float d0 = 1.0 / sqrt(abs(A00));
+  float d1 = 1.0 / sqrt(abs(A11));
+  float d2 = 1.0 / sqrt(abs(A22));
+  float B01 = A01 * d0 * d1;
+  float B02 = A02 * d0 * d2;
+  float B12 = A12 * d1 * d2;
+  vec4 r0 = vec4(A00 * d0 * d0, B01, B02, d0);
+  vec4 r1 = vec4(B01, A11 * d1 * d1, B12, 0.0);
+  vec4 r2 = vec4(B02, B12, A22 * d2 * d2, 0.0);
+  vec4 t;
+  if (abs(r1.x) > abs(r0.x)) { t = r0; r0 = r1; r1 = t; }
+  if (abs(r2.x) > abs(r0.x)) { t = r0; r0 = r2; r2 = t; }
+  r1 -= (r1.x / r0.x) * r0;
+  r2 -= (r2.x / r0.x) * r0;
+  if (abs(r2.y) > abs(r1.y)) { t = r1; r1 = r2; r2 = t; }
+  float f = r2.y / r1.y;
+  float y2 = (r2.w - f * r1.w) / (r2.z - f * r1.z);
+  float y1 = (r1.w - r1.z * y2) / r1.y;
+  float y0 = (r0.w - r0.y * y1 - r0.z * y2) / r0.x;
+  return vec3(y0 * d0, y1 * d1, y2 * d2);
+}
+
+// The edge cubic Hermite at parameter t of edge (i, j) (_boundary).
+vec4 boundaryValue(int i, int j, float t) {
+  vec2 e = corner(j) - corner(i);
+  float L = length(e);
+  vec2 tau = e / L;
+  int vi = cornerNode(i);
+  int vj = cornerNode(j);
+  float t2 = t * t;
+  float t3 = t2 * t;
+  vec4 di = nodeGx(vi) * tau.x + nodeGy(vi) * tau.y;
+  vec4 dj = nodeGx(vj) * tau.x + nodeGy(vj) * tau.y;
+  return (1.0 - 3.0 * t2 + 2.0 * t3) * nodeColor(vi) + (3.0 * t2 - 2.0 * t3) * nodeColor(vj)
+       + L * (t - 2.0 * t2 + t3) * di - L * (t2 - t3) * dj;
+}
+
+// Edge i -> j seen from the pixel: walk start, moments; false if the pixel
+// snaps to the boundary (then snapped holds the boundary value).
+struct Edge { float s0; float L; float w; vec3 K; vec3 T; bool rev; vec2 tau; vec2 nrm; };
+
+bool edgeSetup(int i, int j, vec2 v, float iR, out Edge E, out vec4 snapped) {
+  vec2 pi = corner(i);
+  vec2 pj = corner(j);
+  vec2 e = pj - pi;
+  float len = length(e);
+  vec2 tau = e / len;
+  vec2 nrm = vec2(tau.y, -tau.x);
+  vec2 ui = (pi - v) * iR;
+  vec2 uj = (pj - v) * iR;
+  float ri = sqrt(dot(ui, ui));
+  float rj = sqrt(dot(uj, uj));
+  float s0 = dot(ui, tau);
+  float s1 = dot(uj, tau);
+  float d0 = ri * ri;
+  float d1 = rj * rj;
+  // omega from the nearer end: exact to that end's rounding.
+  float w = d0 <= d1 ? dot(ui, nrm) : dot(uj, nrm);
+  if (d0 <= SNAP * SNAP) { snapped = nodeColor(cornerNode(i)); return false; }
+  if (d1 <= SNAP * SNAP) { snapped = nodeColor(cornerNode(j)); return false; }
+  if (abs(w) <= SNAP && s0 < 0.0 && 0.0 < s1) {
+    snapped = boundaryValue(i, j, -s0 / (s1 - s0));
+    return false;
+  }
+  // Walk from the end nearer the pixel (see cmv_point).
+  E.rev = d1 < d0;
+  E.tau = E.rev ? -tau : tau;
+  E.nrm = nrm;
+  E.w = w;
+  if (E.rev) {
+    E.s0 = -s1;
+    E.L = s1 - s0;
+    edgeMoments(-s1, -s0, w, rj, ri, 1.0 / rj, 1.0 / ri, E.K, E.T);
+  } else {
+    E.s0 = s0;
+    E.L = s1 - s0;
+    edgeMoments(s0, s1, w, ri, rj, 1.0 / ri, 1.0 / rj, E.K, E.T);
+  }
+  return true;
+}
+
+vec4 cmv(vec2 v) {
+  int n = vFace.y;
+  float r2 = 0.0;
+  for (int i = 0; i < n; i++) {
+    vec2 d = corner(i) - v;
+    r2 = max(r2, dot(d, d));
+  }
+  float R = sqrt(r2);
+  float iR = 1.0 / R;
+  float A00 = 0.0, A01 = 0.0, A02 = 0.0, A11 = 0.0, A12 = 0.0, A22 = 0.0;
+  Edge E;
+  vec4 snapped;
+  for (int i = 0; i < n; i++) {
+    int j = i + 1 < n ? i + 1 : 0;
+    if (!edgeSetup(i, j, v, iR, E, snapped)) return snapped;
+    float tx = E.tau.x, ty = E.tau.y, nx = E.nrm.x, ny = E.nrm.y, w = E.w;
+    float K0 = E.K.x, K1 = E.K.y, K2 = E.K.z;
+    float wK1 = w * K1;
+    float w2K0 = w * w * K0;
+    A00 += 6.0 * K0;
+    A01 += 3.0 * (tx * K1 + w * nx * K0);
+    A02 += 3.0 * (ty * K1 + w * ny * K0);
+    A11 += 2.0 * (tx * tx * K2 + 2.0 * tx * nx * wK1 + nx * nx * w2K0);
+    A12 += 2.0 * (tx * ty * K2 + (tx * ny + ty * nx) * wK1 + nx * ny * w2K0);
+    A22 += 2.0 * (ty * ty * K2 + 2.0 * ty * ny * wK1 + ny * ny * w2K0);
+  }
+  vec3 rho = firstRowInverse(A00, A01, A02, A11, A12, A22);
+  vec4 col = vec4(0.0);
+  for (int i = 0; i < n; i++) {
+    int j = i + 1 < n ? i + 1 : 0;
+    edgeSetup(i, j, v, iR, E, snapped);
+    // _edge_coefficients: value, derivative along the walk and normal
+    // derivative coefficients at the walk's start and end.
+    float rt = dot(rho.yz, E.tau);
+    float rn = dot(rho.yz, E.nrm);
+    float w = E.w, s0 = E.s0, L = E.L;
+    float l0 = 3.0 * rho.x + rn * w + rt * s0;
+    float l1 = rt * L;
+    float r3 = 3.0 * rho.x;
+    float be = s0 / L;
+    float T0 = E.K.x, T1 = E.T.x, T2 = E.T.y, T3 = E.T.z;
+    float P0 = l0 * T0 + l1 * T1;
+    float P1 = l0 * T1 + l1 * T2;
+    float P2 = l0 * T2 + l1 * T3;
+    float F0 = r3 * T0, F1 = r3 * T1, F2 = r3 * T2, F3 = r3 * T3;
+    float vs = 3.0 * P0 + 6.0 * be * P1 - (3.0 + 6.0 * be) * P2 - F0 + 3.0 * F2 - 2.0 * F3;
+    float ve = -6.0 * be * P1 + (3.0 + 6.0 * be) * P2 - 3.0 * F2 + 2.0 * F3;
+    float ds = L * (-be * P0 + (2.0 + 4.0 * be) * P1 - (2.0 + 3.0 * be) * P2 - F1 + 2.0 * F2 - F3);
+    float de = L * (-2.0 * be * P1 + (1.0 + 3.0 * be) * P2 - F2 + F3);
+    float hs = -w * (P0 - P1);
+    float he = -w * P1;
+    int a = cornerNode(E.rev ? j : i);  // the walk's start
+    int b = cornerNode(E.rev ? i : j);
+    // Directional derivatives of the nodes' data along the walk and the normal.
+    vec4 ga = nodeGx(a) * E.tau.x + nodeGy(a) * E.tau.y;
+    vec4 gb = nodeGx(b) * E.tau.x + nodeGy(b) * E.tau.y;
+    vec4 na = nodeGx(a) * E.nrm.x + nodeGy(a) * E.nrm.y;
+    vec4 nb = nodeGx(b) * E.nrm.x + nodeGy(b) * E.nrm.y;
+    col += vs * nodeColor(a) + ve * nodeColor(b) + R * (ds * ga - de * gb + hs * na + he * nb);
+  }
+  return col;
+}
+
+// ---- Mean value (mean_value_point) -----------------------------------------
+
+vec4 meanValue(vec2 v) {
+  int n = vFace.y;
+  float r2 = 0.0;
+  for (int i = 0; i < n; i++) {
+    vec2 d = corner(i) - v;
+    r2 = max(r2, dot(d, d));
+  }
+  float iR = 1.0 / sqrt(r2);
+  vec4 col = vec4(0.0);
+  float sum = 0.0;
+  float tnPrev = 0.0;
+  vec2 u0 = (corner(0) - v) * iR;
+  float r0 = length(u0);
+  // Edges n-1, 0, 1, ..., n-2: the first gives tan(alpha/2) before vertex 0.
+  for (int k = -1; k < n - 1; k++) {
+    int i = k < 0 ? n - 1 : k;
+    int j = i + 1 < n ? i + 1 : 0;
+    vec2 ui = (corner(i) - v) * iR;
+    vec2 uj = (corner(j) - v) * iR;
+    float ri = length(ui);
+    float rj = length(uj);
+    if (ri <= SNAP) return nodeColor(cornerNode(i));
+    float cr = ui.x * uj.y - ui.y * uj.x;
+    float dt = dot(ui, uj);
+    if (dt < 0.0 && abs(cr) <= SNAP * length(uj - ui)) {
+      float t = ri / (ri + rj);
+      return (1.0 - t) * nodeColor(cornerNode(i)) + t * nodeColor(cornerNode(j));
+    }
+    float rr = ri * rj;
+    float tn = dt >= 0.0 ? cr / (rr + dt) : (rr - dt) / cr;
+    if (k >= 0) {
+      float wi = (tnPrev + tn) / ri;
+      col += wi * nodeColor(cornerNode(i));
+      sum += wi;
+    }
+    tnPrev = tn;
+  }
+  // Vertex n-1 closes the loop: tan of edge n-2 (tnPrev) and of edge n-1.
+  int l = n - 1;
+  vec2 ul = (corner(l) - v) * iR;
+  float rl = length(ul);
+  if (rl <= SNAP) return nodeColor(cornerNode(l));
+  float cr = ul.x * u0.y - ul.y * u0.x;
+  float dt = dot(ul, u0);
+  float rr = rl * r0;
+  float tn = dt >= 0.0 ? cr / (rr + dt) : (rr - dt) / cr;
+  float wl = (tnPrev + tn) / rl;
+  col += wl * nodeColor(cornerNode(l));
+  sum += wl;
+  return col / sum;
+}
+
+// ---- Wachspress (wachspress_point, product form) ---------------------------
+
+float triArea(vec2 a, vec2 b) { return a.x * b.y - a.y * b.x; }
+
+vec4 wachspress(vec2 v) {
+  int n = vFace.y;
+  float r2 = 0.0;
+  for (int i = 0; i < n; i++) {
+    vec2 d = corner(i) - v;
+    r2 = max(r2, dot(d, d));
+  }
+  float iR = 1.0 / sqrt(r2);
+  vec4 col = vec4(0.0);
+  float sum = 0.0;
+  for (int i = 0; i < n; i++) {
+    int h = i > 0 ? i - 1 : n - 1;
+    int j = i + 1 < n ? i + 1 : 0;
+    vec2 ph = corner(h), pi = corner(i), pj = corner(j);
+    float wi = triArea(pi - ph, pj - pi);
+    // Product of the areas A_m of the triangles (v, p_m, p_m+1) except
+    // m = i - 1 and m = i: no division, so edge points need no special case.
+    for (int m = 0; m < n; m++) {
+      if (m == h || m == i) continue;
+      int m1 = m + 1 < n ? m + 1 : 0;
+      wi *= triArea((corner(m) - v) * iR, (corner(m1) - v) * iR);
+    }
+    col += wi * nodeColor(cornerNode(i));
+    sum += wi;
+  }
+  return col / sum;
+}
+
+void main() {
+  vec4 c = uKind == 0 ? cmv(vLocal) : uKind == 1 ? meanValue(vLocal) : wachspress(vLocal);
+  if (uRaw) {
+    outColor = c;
+    return;
+  }
+  c = clamp(c, 0.0, 1.0);
+  // Gray (+ alpha) or RGB (+ alpha); alpha composited over a checkerboard
+  // of 8-device-pixel squares, 0.6 and 0.9 gray.
+  vec3 rgb = uChannels <= 2 ? c.xxx : c.xyz;
+  float alpha = uChannels == 2 ? c.y : uChannels == 4 ? c.w : 1.0;
+  ivec2 cell = ivec2(gl_FragCoord.xy) >> 3;
+  float bg = ((cell.x + cell.y) & 1) == 0 ? 0.9 : 0.6;
+  outColor = vec4(alpha * rgb + (1.0 - alpha) * bg, 1.0);
+}`;
+
+const WIRE_VS = `#version 300 es
+in vec2 aPos;
+uniform vec2 uCenter;
+uniform vec2 uScale;
+uniform float uPointSize;
+void main() {
+  gl_Position = vec4((aPos - uCenter) * uScale, 0.0, 1.0);
+  gl_PointSize = uPointSize;
+}`;
+
+const WIRE_FS = `#version 300 es
+precision mediump float;
+uniform vec4 uColor;
+out vec4 outColor;
+void main() { outColor = uColor; }`;
+
+// ---------------------------------------------------------------------------
+// Geometry: ear clipping of each face loop (faces are simple polygons with
+// positive shoelace area, possibly non-convex, with 180-degree corners).
+
+function cross(ax, ay, bx, by, cx, cy) {
+  return (bx - ax) * (cy - ay) - (by - ay) * (cx - ax);
+}
+
+function triangulate(xs, ys, out, base) {
+  const idx = xs.map((_, i) => i);
+  let guard = 0;
+  while (idx.length > 3 && guard++ < 4 * xs.length * xs.length) {
+    let clipped = false;
+    for (let k = 0; k < idx.length; k++) {
+      const a = idx[(k + idx.length - 1) % idx.length], b = idx[k], c = idx[(k + 1) % idx.length];
+      if (cross(xs[a], ys[a], xs[b], ys[b], xs[c], ys[c]) <= 0) continue; // reflex or straight
+      let inside = false;
+      for (const p of idx) {
+        if (p === a || p === b || p === c) continue;
+        if (cross(xs[a], ys[a], xs[b], ys[b], xs[p], ys[p]) >= 0 &&
+            cross(xs[b], ys[b], xs[c], ys[c], xs[p], ys[p]) >= 0 &&
+            cross(xs[c], ys[c], xs[a], ys[a], xs[p], ys[p]) >= 0) { inside = true; break; }
+      }
+      if (inside) continue;
+      out.push(base + a, base + b, base + c);
+      idx.splice(k, 1);
+      clipped = true;
+      break;
+    }
+    if (!clipped) break; // rounding: finish with a fan
+  }
+  for (let k = 1; k + 1 < idx.length; k++) out.push(base + idx[0], base + idx[k], base + idx[k + 1]);
+}
+
+function compile(gl, vs, fs) {
+  const prog = gl.createProgram();
+  for (const [type, src] of [[gl.VERTEX_SHADER, vs], [gl.FRAGMENT_SHADER, fs]]) {
+    const sh = gl.createShader(type);
+    gl.shaderSource(sh, src);
+    gl.compileShader(sh);
+    if (!gl.getShaderParameter(sh, gl.COMPILE_STATUS)) {
+      throw new ViewerError(`shader does not compile: ${gl.getShaderInfoLog(sh)}`);
+    }
+    gl.attachShader(prog, sh);
+  }
+  gl.linkProgram(prog);
+  if (!gl.getProgramParameter(prog, gl.LINK_STATUS)) {
+    throw new ViewerError(`shaders do not link: ${gl.getProgramInfoLog(prog)}`);
+  }
+  return prog;
+}
+
+function dataTexture(gl, data, texels) {
+  const rows = Math.max(1, Math.ceil(texels / TEX_W));
+  if (rows > gl.getParameter(gl.MAX_TEXTURE_SIZE)) {
+    throw new ViewerError("the mesh is too large for this GPU's textures");
+  }
+  const full = new Float32Array(TEX_W * rows * 4);
+  full.set(data);
+  const tex = gl.createTexture();
+  gl.bindTexture(gl.TEXTURE_2D, tex);
+  gl.texParameteri(gl.TEXTURE_2D, gl.TEXTURE_MIN_FILTER, gl.NEAREST);
+  gl.texParameteri(gl.TEXTURE_2D, gl.TEXTURE_MAG_FILTER, gl.NEAREST);
+  gl.texImage2D(gl.TEXTURE_2D, 0, gl.RGBA32F, TEX_W, rows, 0, gl.RGBA, gl.FLOAT, full);
+  return tex;
+}
+
+// ---------------------------------------------------------------------------
+
+/** Draws one mesh on a canvas; the view is set by setView, drawn on the next frame. */
+export class MeshViewer {
+  constructor(canvas, mesh, { wireframe = false } = {}) {
+    const k = mesh.channels.length;
+    if (k < 1 || k > 4) {
+      throw new ViewerError(`the viewer draws meshes of 1 to 4 channels, this one has ${k}`);
+    }
+    const gl = canvas.getContext("webgl2", { antialias: false, alpha: false, depth: false,
+                                             preserveDrawingBuffer: true });
+    if (!gl) throw new ViewerError("this browser has no WebGL2, which the gradmesh viewer needs");
+    this.canvas = canvas;
+    this.gl = gl;
+    this.mesh = mesh;
+    this.wireframe = wireframe;
+    this.view = this.homeView();
+    this.onDraw = null;
+    this._pending = false;
+    this._build();
+  }
+
+  _build() {
+    const { gl, mesh } = this;
+    const { positions: P, faceOffsets: off, faceNodes: nodes, colors, gradients } = mesh;
+    const k = mesh.channels.length;
+    const F = off.length - 1;
+    const nc = off[F];
+    if (nc >= 2 ** 24 || 3 * (P.length / 2) >= 2 ** 24) {
+      throw new ViewerError("the mesh has too many corners for the viewer");
+    }
+    // Per corner: position relative to its face's box centre (float64 here,
+    // so the shader's float32 sees small numbers), node index.
+    const corners = new Float32Array(4 * nc);
+    const pos = new Float32Array(2 * nc);
+    const local = new Float32Array(2 * nc);
+    const face = new Int32Array(2 * nc);
+    const tris = [];
+    for (let f = 0; f < F; f++) {
+      const a = off[f], b = off[f + 1];
+      const xs = [], ys = [];
+      for (let c = a; c < b; c++) {
+        xs.push(P[2 * nodes[c]]);
+        ys.push(P[2 * nodes[c] + 1]);
+      }
+      const rx = 0.5 * (Math.min(...xs) + Math.max(...xs));
+      const ry = 0.5 * (Math.min(...ys) + Math.max(...ys));
+      for (let c = a; c < b; c++) {
+        const lx = xs[c - a] - rx, ly = ys[c - a] - ry;
+        corners.set([lx, ly, nodes[c], 0], 4 * c);
+        pos.set([xs[c - a], ys[c - a]], 2 * c);
+        local.set([lx, ly], 2 * c);
+        face.set([a, b - a], 2 * c);
+      }
+      triangulate(xs, ys, tris, a);
+    }
+    const n = P.length / 2;
+    const nodeData = new Float32Array(12 * n);
+    for (let v = 0; v < n; v++) {
+      for (let ch = 0; ch < k; ch++) {
+        nodeData[12 * v + ch] = colors[v * k + ch];
+        nodeData[12 * v + 4 + ch] = gradients[(v * k + ch) * 2];
+        nodeData[12 * v + 8 + ch] = gradients[(v * k + ch) * 2 + 1];
+      }
+    }
+    this.cornerTex = dataTexture(gl, corners, nc);
+    this.nodeTex = dataTexture(gl, nodeData, 3 * n);
+
+    this.faceProg = compile(gl, FACE_VS, FACE_FS);
+    this.faceVao = gl.createVertexArray();
+    gl.bindVertexArray(this.faceVao);
+    const attr = (prog, name, data, size, integer) => {
+      const loc = gl.getAttribLocation(prog, name);
+      gl.bindBuffer(gl.ARRAY_BUFFER, gl.createBuffer());
+      gl.bufferData(gl.ARRAY_BUFFER, data, gl.STATIC_DRAW);
+      gl.enableVertexAttribArray(loc);
+      if (integer) gl.vertexAttribIPointer(loc, size, gl.INT, 0, 0);
+      else gl.vertexAttribPointer(loc, size, gl.FLOAT, false, 0, 0);
+    };
+    attr(this.faceProg, "aPos", pos, 2, false);
+    attr(this.faceProg, "aLocal", local, 2, false);
+    attr(this.faceProg, "aFace", face, 2, true);
+    gl.bindBuffer(gl.ELEMENT_ARRAY_BUFFER, gl.createBuffer());
+    gl.bufferData(gl.ELEMENT_ARRAY_BUFFER, new Uint32Array(tris), gl.STATIC_DRAW);
+    this.triCount = tris.length;
+
+    // Wireframe: each face's edges as lines (shared edges drawn twice, the
+    // same pixels), then the nodes as points.
+    const lines = new Uint32Array(2 * nc);
+    for (let f = 0; f < F; f++) {
+      for (let c = off[f]; c < off[f + 1]; c++) {
+        lines[2 * c] = c;
+        lines[2 * c + 1] = c + 1 < off[f + 1] ? c + 1 : off[f];
+      }
+    }
+    this.wireProg = compile(gl, WIRE_VS, WIRE_FS);
+    this.wireVao = gl.createVertexArray();
+    gl.bindVertexArray(this.wireVao);
+    attr(this.wireProg, "aPos", pos, 2, false);
+    gl.bindBuffer(gl.ELEMENT_ARRAY_BUFFER, gl.createBuffer());
+    gl.bufferData(gl.ELEMENT_ARRAY_BUFFER, lines, gl.STATIC_DRAW);
+    this.lineCount = lines.length;
+    this.nodeVao = gl.createVertexArray();
+    gl.bindVertexArray(this.nodeVao);
+    attr(this.wireProg, "aPos", new Float32Array(P), 2, false);
+    this.nodeCount = n;
+    gl.bindVertexArray(null);
+  }
+
+  /** The view that fits the whole image in the canvas. */
+  homeView() {
+    const { width: W, height: H } = this.mesh;
+    return { zoom: Math.min(this.canvas.width / W, this.canvas.height / H), cx: W / 2, cy: H / 2 };
+  }
+
+  setView(view) {
+    this.view = { ...this.view, ...view };
+    this.requestDraw();
+  }
+
+  setWireframe(on) {
+    this.wireframe = on;
+    this.requestDraw();
+  }
+
+  /** The image point under canvas position (px, py), in device pixels from the top left. */
+  imagePoint(px, py) {
+    const { zoom, cx, cy } = this.view;
+    return [cx + (px - this.canvas.width / 2) / zoom, cy + (py - this.canvas.height / 2) / zoom];
+  }
+
+  /** Zoom by factor about canvas position (px, py) (device pixels): that point stays put. */
+  zoomAbout(factor, px, py) {
+    const [x, y] = this.imagePoint(px, py);
+    const zoom = Math.min(1e4, Math.max(1e-3, this.view.zoom * factor));
+    this.setView({ zoom, cx: x - (px - this.canvas.width / 2) / zoom,
+                   cy: y - (py - this.canvas.height / 2) / zoom });
+  }
+
+  requestDraw() {
+    if (this._pending) return;
+    this._pending = true;
+    requestAnimationFrame(() => {
+      this._pending = false;
+      this.draw();
+      if (this.onDraw) this.onDraw();
+    });
+  }
+
+  _uniforms(prog) {
+    const { gl, canvas, view } = this;
+    gl.uniform2f(gl.getUniformLocation(prog, "uCenter"), view.cx, view.cy);
+    gl.uniform2f(gl.getUniformLocation(prog, "uScale"), 2 * view.zoom / canvas.width,
+                 -2 * view.zoom / canvas.height);
+  }
+
+  _drawFaces(raw) {
+    const { gl } = this;
+    gl.viewport(0, 0, this.canvas.width, this.canvas.height);
+    gl.clearColor(0.5, 0.5, 0.5, 1);
+    gl.clear(gl.COLOR_BUFFER_BIT);
+    gl.useProgram(this.faceProg);
+    this._uniforms(this.faceProg);
+    gl.activeTexture(gl.TEXTURE0);
+    gl.bindTexture(gl.TEXTURE_2D, this.cornerTex);
+    gl.activeTexture(gl.TEXTURE1);
+    gl.bindTexture(gl.TEXTURE_2D, this.nodeTex);
+    const u = (name) => gl.getUniformLocation(this.faceProg, name);
+    gl.uniform1i(u("uCorners"), 0);
+    gl.uniform1i(u("uNodes"), 1);
+    gl.uniform1i(u("uKind"), KINDS[this.mesh.interpolant]);
+    gl.uniform1i(u("uChannels"), this.mesh.channels.length);
+    gl.uniform1i(u("uRaw"), raw ? 1 : 0);
+    gl.bindVertexArray(this.faceVao);
+    gl.drawElements(gl.TRIANGLES, this.triCount, gl.UNSIGNED_INT, 0);
+  }
+
+  /** Draw now (normally called through requestDraw). */
+  draw() {
+    const { gl } = this;
+    this._drawFaces(false);
+    if (this.wireframe) {
+      gl.useProgram(this.wireProg);
+      this._uniforms(this.wireProg);
+      const gray = this.mesh.channels.length <= 2;
+      gl.uniform4f(gl.getUniformLocation(this.wireProg, "uColor"), 1, gray ? 1 : 0, 1, 1);
+      gl.uniform1f(gl.getUniformLocation(this.wireProg, "uPointSize"),
+                   Math.max(3, Math.round(3 * (globalThis.devicePixelRatio || 1))));
+      gl.bindVertexArray(this.wireVao);
+      gl.drawElements(gl.LINES, this.lineCount, gl.UNSIGNED_INT, 0);
+      gl.bindVertexArray(this.nodeVao);
+      gl.drawArrays(gl.POINTS, 0, this.nodeCount);
+    }
+    gl.bindVertexArray(null);
+  }
+
+  /** The interpolant itself (unclipped float32, k channels) at every canvas pixel, rows top first. */
+  readFloat() {
+    const { gl, canvas } = this;
+    if (!gl.getExtension("EXT_color_buffer_float")) {
+      throw new ViewerError("float render targets are not supported here");
+    }
+    const w = canvas.width, h = canvas.height;
+    const tex = gl.createTexture();
+    gl.bindTexture(gl.TEXTURE_2D, tex);
+    gl.texStorage2D(gl.TEXTURE_2D, 1, gl.RGBA32F, w, h);
+    const fb = gl.createFramebuffer();
+    gl.bindFramebuffer(gl.FRAMEBUFFER, fb);
+    gl.framebufferTexture2D(gl.FRAMEBUFFER, gl.COLOR_ATTACHMENT0, gl.TEXTURE_2D, tex, 0);
+    this._drawFaces(true);
+    const px = new Float32Array(4 * w * h);
+    gl.readPixels(0, 0, w, h, gl.RGBA, gl.FLOAT, px);
+    gl.bindFramebuffer(gl.FRAMEBUFFER, null);
+    gl.deleteFramebuffer(fb);
+    gl.deleteTexture(tex);
+    const k = this.mesh.channels.length;
+    const out = new Float32Array(k * w * h);
+    for (let j = 0; j < h; j++) {
+      for (let i = 0; i < w; i++) {
+        for (let c = 0; c < k; c++) out[(j * w + i) * k + c] = px[((h - 1 - j) * w + i) * 4 + c];
+      }
+    }
+    return out;
+  }
+}
+
+// ---------------------------------------------------------------------------
+// The full-window page: overlay, interaction, view in the URL fragment.
+
+function parseFragment(hash) {
+  const out = {};
+  for (const part of hash.replace(/^#/, "").split("&")) {
+    const [key, value] = part.split("=");
+    if (["zoom", "cx", "cy"].includes(key) && Number.isFinite(parseFloat(value))) {
+      out[key] = parseFloat(value);
+    } else if (key === "ui") {
+      out.ui = value !== "0";
+    } else if (key === "wire") {
+      out.wire = value === "1";
+    }
+  }
+  if (out.zoom !== undefined && !(out.zoom > 0)) delete out.zoom;
+  return out;
+}
+
+function showMessage(el, text) {
+  el.textContent = text;
+  el.hidden = false;
+}
+
+/**
+ * Run the full-window viewer in this page.
+ *
+ * `root` holds a canvas, a `.gm-overlay` and a `.gm-message` element (as the
+ * exported HTML does); `source` is what loadMesh takes.  Resolves with
+ * { viewer, firstFrameMs } once the first frame is drawn, or { error } after
+ * showing the problem in the page.
+ */
+export async function mountPage(root, source) {
+  const canvas = root.querySelector("canvas");
+  const overlay = root.querySelector(".gm-overlay");
+  const message = root.querySelector(".gm-message");
+  let mesh, viewer;
+  try {
+    mesh = await loadMesh(source);
+  } catch (e) {
+    showMessage(message, `Cannot show this mesh: ${e.message}`);
+    return { error: e.message };
+  }
+  const dpr = () => globalThis.devicePixelRatio || 1;
+  const fit = () => {
+    canvas.width = Math.max(1, Math.round(canvas.clientWidth * dpr()));
+    canvas.height = Math.max(1, Math.round(canvas.clientHeight * dpr()));
+  };
+  fit();
+  let state = parseFragment(location.hash);
+  try {
+    viewer = new MeshViewer(canvas, mesh, { wireframe: !!state.wire });
+  } catch (e) {
+    showMessage(message, e instanceof ViewerError ? e.message : `Cannot draw this mesh: ${e.message}`);
+    return { error: e.message };
+  }
+  const fmt = (x) => String(+x.toPrecision(9));
+  let written = "";
+  const label = overlay.querySelector(".gm-info");
+  const update = () => {
+    const { zoom, cx, cy } = viewer.view;
+    label.textContent = `${mesh.width} x ${mesh.height} px, ${mesh.positions.length / 2} nodes, ` +
+      `${mesh.faceOffsets.length - 1} faces, ${mesh.interpolant}, zoom ${fmt(zoom / dpr())}`;
+    overlay.hidden = state.ui === false;
+    const params = [`zoom=${fmt(zoom)}`, `cx=${fmt(cx)}`, `cy=${fmt(cy)}`];
+    if (state.ui === false) params.push("ui=0");
+    if (viewer.wireframe) params.push("wire=1");
+    written = "#" + params.join("&");
+    if (location.hash !== written) history.replaceState(null, "", written);
+  };
+  const fromFragment = () => {
+    state = parseFragment(location.hash);
+    const home = viewer.homeView();
+    viewer.wireframe = !!state.wire;
+    viewer.setView({ zoom: state.zoom ?? home.zoom, cx: state.cx ?? home.cx, cy: state.cy ?? home.cy });
+  };
+  fromFragment();
+  viewer.onDraw = update;
+  addEventListener("hashchange", () => { if (location.hash !== written) fromFragment(); });
+  addEventListener("resize", () => { fit(); viewer.requestDraw(); });
+
+  const toggle = () => viewer.setWireframe(!viewer.wireframe);
+  overlay.querySelector(".gm-wire").addEventListener("click", toggle);
+  addEventListener("keydown", (e) => {
+    if (e.ctrlKey || e.metaKey || e.altKey) return;
+    if (e.key === "w" || e.key === "W") toggle();
+    else if (e.key === "0") viewer.setView(viewer.homeView());
+  });
+  canvas.addEventListener("wheel", (e) => {
+    e.preventDefault();
+    const unit = e.deltaMode === 1 ? 16 : e.deltaMode === 2 ? 400 : 1;
+    viewer.zoomAbout(Math.exp(-0.002 * e.deltaY * unit), e.offsetX * dpr(), e.offsetY * dpr());
+  }, { passive: false });
+  // Drag pans; two pointers pinch-zoom about their midpoint.
+  const pointers = new Map();
+  const pinch = () => {
+    const [a, b] = [...pointers.values()];
+    return { d: Math.hypot(a.x - b.x, a.y - b.y), x: (a.x + b.x) / 2, y: (a.y + b.y) / 2 };
+  };
+  let last = null;
+  canvas.addEventListener("pointerdown", (e) => {
+    canvas.setPointerCapture(e.pointerId);
+    pointers.set(e.pointerId, { x: e.offsetX * dpr(), y: e.offsetY * dpr() });
+    last = pointers.size === 2 ? pinch() : null;
+  });
+  canvas.addEventListener("pointermove", (e) => {
+    const p = pointers.get(e.pointerId);
+    if (!p) return;
+    const x = e.offsetX * dpr(), y = e.offsetY * dpr();
+    if (pointers.size === 1) {
+      const { zoom, cx, cy } = viewer.view;
+      viewer.setView({ cx: cx - (x - p.x) / zoom, cy: cy - (y - p.y) / zoom });
+    }
+    p.x = x;
+    p.y = y;
+    if (pointers.size === 2) {
+      const now = pinch();
+      if (last && last.d > 0) {
+        const { zoom, cx, cy } = viewer.view;
+        viewer.setView({ cx: cx - (now.x - last.x) / zoom, cy: cy - (now.y - last.y) / zoom });
+        viewer.zoomAbout(now.d / last.d, now.x, now.y);
+      }
+      last = now;
+    }
+  });
+  const release = (e) => {
+    pointers.delete(e.pointerId);
+    last = null;
+  };
+  canvas.addEventListener("pointerup", release);
+  canvas.addEventListener("pointercancel", release);
+  canvas.style.touchAction = "none";
+
+  // The first frame, drawn and finished (a one-pixel read waits for the GPU).
+  await new Promise((resolve) => {
+    viewer.onDraw = () => {
+      update();
+      viewer.gl.readPixels(0, 0, 1, 1, viewer.gl.RGBA, viewer.gl.UNSIGNED_BYTE, new Uint8Array(4));
+      viewer.onDraw = update;
+      resolve();
+    };
+    viewer.requestDraw();
+  });
+  return { viewer, firstFrameMs: performance.now() };
+}
