@@ -195,9 +195,11 @@ def export(args) -> None:
     from gradmesh.export import export as write_vector
     from gradmesh.mesh import load_mesh
 
-    _check_output(args.output, (".pdf", ".svg"), "export output")
+    _check_output(args.output, (".pdf", ".svg", ".html"), "export output")
     t0 = time.perf_counter()
     mesh = load_mesh(args.mesh)
+    if args.output.lower().endswith(".html"):
+        return _export_html(args, mesh, t0)
     if mesh.n_channels not in (1, 3):
         from .main import UsageError
 
@@ -210,6 +212,37 @@ def export(args) -> None:
           f"({stats['triangles'] / mesh.n_faces:.1f} per face)")
     print(f"wrote {args.output} ({stats['bytes']} bytes, {stats['bytes'] / mesh.n_faces:.0f} "
           f"bytes/face), time {time.perf_counter() - t0:.2f} s")
+
+
+def _export_html(args, mesh, t0: float) -> None:
+    from gradmesh import gmz
+    from gradmesh.viewer import write_html
+
+    from .main import UsageError
+
+    if not 1 <= mesh.n_channels <= 4:
+        raise UsageError(f"{args.mesh}: the viewer draws meshes of 1 to 4 channels, this one "
+                         f"has {mesh.n_channels}")
+    if args.mesh.lower().endswith(".gmz"):
+        with open(args.mesh, "rb") as f:
+            data = f.read()   # the file as it is (load_mesh validated it)
+    else:
+        data = gmz.encode(mesh)
+    size = write_html(data, args.output, title=os.path.basename(args.mesh))
+    print(f"{args.mesh}: {mesh.n_nodes} nodes, {mesh.n_faces} faces, {mesh.width}x{mesh.height}, "
+          f"interpolant {mesh.interpolant}")
+    print(f"wrote {args.output} ({size} bytes: {len(data)} bytes of .gmz and the WebGL2 viewer), "
+          f"time {time.perf_counter() - t0:.2f} s")
+
+
+def viewer_js(args) -> None:
+    from gradmesh.viewer import copy_module
+
+    _check_out_dir(args.output)
+    paths = copy_module(args.output)
+    total = sum(os.path.getsize(p) for p in paths)
+    print(f"wrote {len(paths)} files ({total} bytes) to {args.output}: "
+          + ", ".join(os.path.relpath(p, args.output) for p in paths))
 
 
 def _ssim(a, b, scale: float):

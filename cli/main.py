@@ -268,15 +268,22 @@ def build_parser() -> Parser:
                         "are made in strips, and a render that cannot fit is refused")
     r.set_defaults(func=commands.rasterize)
 
-    e = sub.add_parser("export", help="write a mesh as vector PDF or SVG 2 (mesh gradients)")
-    e.add_argument("mesh", help="input mesh (.json or .gmz), gray or RGB")
+    e = sub.add_parser("export", help="write a mesh as vector PDF, SVG 2 (mesh gradients) or "
+                                      "a self-contained WebGL2 viewer page (HTML)")
+    e.add_argument("mesh", help="input mesh (.json or .gmz); gray or RGB for PDF and SVG")
     e.add_argument("-o", "--output", required=True,
-                   help="output .pdf (portable) or .svg (Inkscape; browsers do not draw it)")
+                   help="output .pdf (portable), .svg (Inkscape; browsers do not draw it) or "
+                        ".html (the exact mesh in any browser with WebGL2; one file, no network)")
     e.add_argument("--tolerance", type=number(float, 0.01, 255.0), default=None,
                    help="largest colour error of the shading, 8-bit units, 0.01..255 (default 2)")
     e.add_argument("--dpi", type=number(float, 1.0, 10000.0), default=72.0,
                    help="PDF page size: image pixels per inch, 1..10000 (default 72: 1 px = 1 pt)")
     e.set_defaults(func=commands.export)
+
+    j = sub.add_parser("viewer-js", help="copy the viewer's JavaScript modules, for embedding")
+    j.add_argument("-o", "--output", required=True, metavar="DIR",
+                   help="directory to write gradmesh.js, gmz.js and vendor/ into (created)")
+    j.set_defaults(func=commands.viewer_js)
     return p
 
 

@@ -95,6 +95,13 @@ _LOADER = """\
 })();"""
 
 
+def _compact(js: str) -> str:
+    """Module text without indentation, blank lines and whole-line ``//`` comments
+    (a quarter smaller; ES modules and GLSL mean the same without them)."""
+    lines = (line.strip() for line in js.splitlines())
+    return "\n".join(line for line in lines if line and not line.startswith("//"))
+
+
 def _embed(text: str) -> str:
     if "</script" in text.lower() or "<!--" in text:
         raise ValueError("a module's text cannot be embedded in a <script> element")
@@ -134,7 +141,7 @@ def html_page(mesh_bytes: bytes, title: str = "gradient mesh") -> str:
         text = module_source(name)
         if name.startswith("vendor/"):
             text = f"/* {name}: fzstd, {_embed(licence)} */\n{text}"
-        parts.append(f"<script type=\"text/plain\" data-module=\"{name}\">\n{_embed(text)}\n"
+        parts.append(f"<script type=\"text/plain\" data-module=\"{name}\">\n{_embed(_compact(text))}\n"
                      "</script>\n")
     parts.append(f"<script>\n{_LOADER}\n</script>\n</body>\n</html>\n")
     return "".join(parts)

@@ -45,14 +45,14 @@ const KINDS = { cmv: 0, mv: 1, wachspress: 2 };
 
 const FACE_VS = `#version 300 es
 in vec2 aPos;
-in vec2 aLocal;
+in vec2 aRef;
 in ivec2 aFace;
 uniform vec2 uCenter;
 uniform vec2 uScale;
-out vec2 vLocal;
+flat out vec2 vRef;
 flat out ivec2 vFace;
 void main() {
-  vLocal = aLocal;
+  vRef = aRef;
   vFace = aFace;
   gl_Position = vec4((aPos - uCenter) * uScale, 0.0, 1.0);
 }`;
@@ -71,7 +71,11 @@ uniform sampler2D uNodes;
 uniform int uKind;
 uniform int uChannels;
 uniform bool uRaw;
-in vec2 vLocal;
+uniform vec2 uCenter;    // the view centre in float32 ...
+uniform vec2 uCenterLo;  // ... and what float32 rounded off
+uniform vec2 uHalf;      // half the canvas, device pixels
+uniform float uZoom;
+flat in vec2 vRef;       // the face's reference point (float32)
 flat in ivec2 vFace;
 out vec4 outColor;
 
@@ -390,7 +394,12 @@ vec4 wachspress(vec2 v) {
 }
 
 void main() {
-  vec4 c = uKind == 0 ? cmv(vLocal) : uKind == 1 ? meanValue(vLocal) : wachspress(vLocal);
+  // The pixel centre relative to the face's reference point, from the exact
+  // pixel mapping (interpolated varyings inherit the rasterizer's sub-pixel
+  // snapping of the vertices: 0.02 px off in SwiftShader).
+  vec2 v = (uCenter - vRef) + uCenterLo
+         + vec2(gl_FragCoord.x - uHalf.x, uHalf.y - gl_FragCoord.y) / uZoom;
+  vec4 c = uKind == 0 ? cmv(v) : uKind == 1 ? meanValue(v) : wachspress(v);
   if (uRaw) {
     outColor = c;
     return;
@@ -506,6 +515,7 @@ export class MeshViewer {
     this.wireframe = wireframe;
     this.view = this.homeView();
     this.onDraw = null;
+    this.frames = 0; // frames drawn, for scripts that wait for a redraw
     this._pending = false;
     this._build();
   }
@@ -519,11 +529,12 @@ export class MeshViewer {
     if (nc >= 2 ** 24 || 3 * (P.length / 2) >= 2 ** 24) {
       throw new ViewerError("the mesh has too many corners for the viewer");
     }
-    // Per corner: position relative to its face's box centre (float64 here,
-    // so the shader's float32 sees small numbers), node index.
+    // Per corner: position relative to its face's reference point (the box
+    // centre rounded to float32; the difference taken in float64, so the
+    // shader's float32 sees small numbers), node index.
     const corners = new Float32Array(4 * nc);
     const pos = new Float32Array(2 * nc);
-    const local = new Float32Array(2 * nc);
+    const ref = new Float32Array(2 * nc);
     const face = new Int32Array(2 * nc);
     const tris = [];
     for (let f = 0; f < F; f++) {
@@ -533,13 +544,12 @@ export class MeshViewer {
         xs.push(P[2 * nodes[c]]);
         ys.push(P[2 * nodes[c] + 1]);
       }
-      const rx = 0.5 * (Math.min(...xs) + Math.max(...xs));
-      const ry = 0.5 * (Math.min(...ys) + Math.max(...ys));
+      const rx = Math.fround(0.5 * (Math.min(...xs) + Math.max(...xs)));
+      const ry = Math.fround(0.5 * (Math.min(...ys) + Math.max(...ys)));
       for (let c = a; c < b; c++) {
-        const lx = xs[c - a] - rx, ly = ys[c - a] - ry;
-        corners.set([lx, ly, nodes[c], 0], 4 * c);
+        corners.set([xs[c - a] - rx, ys[c - a] - ry, nodes[c], 0], 4 * c);
         pos.set([xs[c - a], ys[c - a]], 2 * c);
-        local.set([lx, ly], 2 * c);
+        ref.set([rx, ry], 2 * c);
         face.set([a, b - a], 2 * c);
       }
       triangulate(xs, ys, tris, a);
@@ -568,7 +578,7 @@ export class MeshViewer {
       else gl.vertexAttribPointer(loc, size, gl.FLOAT, false, 0, 0);
     };
     attr(this.faceProg, "aPos", pos, 2, false);
-    attr(this.faceProg, "aLocal", local, 2, false);
+    attr(this.faceProg, "aRef", ref, 2, false);
     attr(this.faceProg, "aFace", face, 2, true);
     gl.bindBuffer(gl.ELEMENT_ARRAY_BUFFER, gl.createBuffer());
     gl.bufferData(gl.ELEMENT_ARRAY_BUFFER, new Uint32Array(tris), gl.STATIC_DRAW);
@@ -639,9 +649,13 @@ export class MeshViewer {
 
   _uniforms(prog) {
     const { gl, canvas, view } = this;
-    gl.uniform2f(gl.getUniformLocation(prog, "uCenter"), view.cx, view.cy);
-    gl.uniform2f(gl.getUniformLocation(prog, "uScale"), 2 * view.zoom / canvas.width,
-                 -2 * view.zoom / canvas.height);
+    const u = (name) => gl.getUniformLocation(prog, name);
+    const hx = Math.fround(view.cx), hy = Math.fround(view.cy);
+    gl.uniform2f(u("uCenter"), hx, hy);
+    gl.uniform2f(u("uCenterLo"), view.cx - hx, view.cy - hy);
+    gl.uniform2f(u("uHalf"), canvas.width / 2, canvas.height / 2);
+    gl.uniform1f(u("uZoom"), view.zoom);
+    gl.uniform2f(u("uScale"), 2 * view.zoom / canvas.width, -2 * view.zoom / canvas.height);
   }
 
   _drawFaces(raw) {
@@ -668,6 +682,7 @@ export class MeshViewer {
   /** Draw now (normally called through requestDraw). */
   draw() {
     const { gl } = this;
+    this.frames++;
     this._drawFaces(false);
     if (this.wireframe) {
       gl.useProgram(this.wireProg);

@@ -34,6 +34,15 @@ _FLAGS = ("--headless", "--use-angle=swiftshader", "--enable-unsafe-swiftshader"
           "--force-color-profile=srgb", "--remote-debugging-pipe")
 
 
+def _above(fd: int, low: int) -> int:
+    """``fd`` moved to a number >= low (the old one closed)."""
+    import fcntl
+
+    new = fcntl.fcntl(fd, fcntl.F_DUPFD, low)
+    os.close(fd)
+    return new
+
+
 class BrowserError(RuntimeError):
     """The browser failed, timed out, or a page raised an exception."""
 
@@ -59,9 +68,11 @@ class Browser:
         Default :func:`find_browser`.
     timeout : float, optional
         Seconds to wait for any one reply or page state.
+    flags : sequence of str, optional
+        More command-line switches (e.g. ``--disable-webgl``).
     """
 
-    def __init__(self, executable: str | None = None, timeout: float = 120.0):
+    def __init__(self, executable: str | None = None, timeout: float = 120.0, flags=()):
         exe = executable or find_browser()
         if exe is None:
             raise BrowserError("no Chromium found (install chromium-headless-shell)")
@@ -72,10 +83,12 @@ class Browser:
         to_child_r, self._to_child = os.pipe()
         self._from_child, from_child_w = os.pipe()
         # The protocol wants the pipe on fds 3 (commands) and 4 (replies);
-        # the shell puts them there.
+        # the shell puts them there, from numbers above 4 so that neither
+        # redirection overwrites the other's source.
+        to_child_r, from_child_w = (_above(fd, 10) for fd in (to_child_r, from_child_w))
         script = f'exec 3<&{to_child_r} 4>&{from_child_w}; exec "$@"'
         self.proc = subprocess.Popen(
-            ["/bin/sh", "-c", script, "sh", exe, *_FLAGS, f"--user-data-dir={self.profile}",
+            ["bash", "-c", script, "bash", exe, *_FLAGS, *flags, f"--user-data-dir={self.profile}",
              "about:blank"],
             pass_fds=(to_child_r, from_child_w), stdin=subprocess.DEVNULL,
             stdout=subprocess.DEVNULL, stderr=self._log)
@@ -190,6 +203,11 @@ class Browser:
             "a.byteOffset, a.byteLength); let s = ''; for (let i = 0; i < u.length; i += 8192) "
             "s += String.fromCharCode.apply(null, u.subarray(i, i + 8192)); return btoa(s); })")
         return base64.b64decode(b64)
+
+    def wait_frame(self, before: int) -> None:
+        """Wait until the viewer has drawn more than ``before`` frames."""
+        self.evaluate(f"new Promise(r => {{ const f = () => gradmeshViewer.frames > {before} ? r() "
+                      ": requestAnimationFrame(f); f(); })")
 
     def screenshot(self) -> bytes:
         """PNG bytes of the viewport."""
