@@ -57,18 +57,26 @@ void main() {
   gl_Position = vec4((aPos - uCenter) * uScale, 0.0, 1.0);
 }`;
 
+// The face shader for one interpolant (KIND: 0 CMV, 1 mean value, 2
+// Wachspress) and faces of at most MAXN corners: each pixel loads its face's
+// corners into local arrays once (a texel each, then a colour and gradient
+// texel per node), like cmv_point's per-edge scratch.
+//
 // SNAP: relative distance (to the farthest corner) within which a point takes
 // the boundary data of a vertex or edge; float32 needs far more than the
 // float64 kernels' 1e-14.  FAR*: Gauss-Legendre beyond these many edge
-// lengths (10, 8, 6 nodes), placed where each rule is below float32
-// rounding (the closed form's cancellation grows with the distance).
-const FACE_FS = `#version 300 es
+// lengths (10, 8, 6 nodes), each where its quadrature error is below
+// float32 rounding (1e-11 at the switch), since the closed form's
+// cancellation grows with the distance (float64 keeps it up to 3 lengths).
+function faceShader(kind, maxn) {
+  return `#version 300 es
+#define KIND ${kind}
+#define MAXN ${maxn}
 precision highp float;
 precision highp int;
 precision highp sampler2D;
 uniform sampler2D uCorners;
 uniform sampler2D uNodes;
-uniform int uKind;
 uniform int uChannels;
 uniform bool uRaw;
 uniform vec2 uCenter;    // the view centre in float32 ...
@@ -76,13 +84,61 @@ uniform vec2 uCenterLo;  // ... and what float32 rounded off
 uniform vec2 uHalf;      // half the canvas, device pixels
 uniform float uZoom;
 flat in vec2 vRef;       // the face's reference point (float32)
-flat in ivec2 vFace;
+flat in ivec2 vFace;     // its first corner and corner count
 out vec4 outColor;
 
 const float SNAP = 1e-6;
+
+ivec2 texAt(int i) { return ivec2(i & ${TEX_W - 1}, i >> ${TEX_BITS}); }
+vec4 nodeColor(int v) { return texelFetch(uNodes, texAt(3 * v), 0); }
+vec4 nodeGx(int v) { return texelFetch(uNodes, texAt(3 * v + 1), 0); }
+vec4 nodeGy(int v) { return texelFetch(uNodes, texAt(3 * v + 2), 0); }
+
+int N;            // corners
+float R;          // distance to the farthest corner
+vec2 U[MAXN];     // (corner - pixel) / R
+float RAD[MAXN];  // |U|
+float IRAD[MAXN]; // 1 / |U|
+int NODE[MAXN];
+float WF[MAXN];   // weight of each corner's colour ...
+vec2 WG[MAXN];    // ... and of its gradient (d/dx, d/dy)
+
+// _local_frame: centred on the pixel, scaled by the farthest corner.
+void loadFace(vec2 v) {
+  N = vFace.y;
+  float r2 = 0.0;
+  for (int i = 0; i < N; i++) {
+    vec4 t = texelFetch(uCorners, texAt(vFace.x + i), 0);
+    U[i] = t.xy - v;
+    NODE[i] = int(t.z);
+    r2 = max(r2, dot(U[i], U[i]));
+  }
+  R = sqrt(r2);
+  float iR = 1.0 / R;
+  for (int i = 0; i < N; i++) {
+    U[i] *= iR;
+    RAD[i] = sqrt(dot(U[i], U[i]));
+    IRAD[i] = 1.0 / RAD[i];
+  }
+}
+
+vec4 shade() {
+  vec4 c = vec4(0.0);
+  for (int i = 0; i < N; i++) {
+    c += WF[i] * nodeColor(NODE[i]);
+#if KIND == 0
+    c += WG[i].x * nodeGx(NODE[i]) + WG[i].y * nodeGy(NODE[i]);
+#endif
+  }
+  return c;
+}
+
+#if KIND == 0
+// ---- CMV (gradmesh/coords/_cmv_kernels.py: cmv_point) -----------------------
 const float FAR = 1.0;
 const float FAR8 = 1.5;
 const float FAR6 = 3.0;
+const float THIRD = 1.0 / 3.0;
 const float GX10[10] = float[10](0.0130467357, 0.0674683167, 0.160295216, 0.283302303,
   0.425562831, 0.574437169, 0.716697697, 0.839704784, 0.932531683, 0.986953264);
 const float GW10[10] = float[10](0.0333356722, 0.0747256746, 0.109543181, 0.13463336,
@@ -96,15 +152,16 @@ const float GX6[6] = float[6](0.0337652429, 0.169395307, 0.380690407, 0.61930959
 const float GW6[6] = float[6](0.0856622462, 0.180380787, 0.233956967, 0.233956967,
   0.180380787, 0.0856622462);
 
-ivec2 texAt(int i) { return ivec2(i & ${TEX_W - 1}, i >> ${TEX_BITS}); }
-vec4 cornerTexel(int c) { return texelFetch(uCorners, texAt(vFace.x + c), 0); }
-vec2 corner(int c) { return cornerTexel(c).xy; }
-int cornerNode(int c) { return int(cornerTexel(c).z); }
-vec4 nodeColor(int v) { return texelFetch(uNodes, texAt(3 * v), 0); }
-vec4 nodeGx(int v) { return texelFetch(uNodes, texAt(3 * v + 1), 0); }
-vec4 nodeGy(int v) { return texelFetch(uNodes, texAt(3 * v + 2), 0); }
-
-// ---- CMV (gradmesh/coords/_cmv_kernels.py) --------------------------------
+// Per edge, as walked from the end nearer the pixel: start, length, omega,
+// K0 = T0, (T1, T2, T3), direction of the walk, outward normal, reversed.
+float ES0[MAXN];
+float EL[MAXN];
+float EW[MAXN];
+float EK0[MAXN];
+vec3 ET[MAXN];
+vec2 ETAU[MAXN];
+vec2 ENRM[MAXN];
+bool EREV[MAXN];
 
 // One Gauss-Legendre node of the far-field moments.
 void glNode(float t, float g, float s0, float L, float w, inout vec3 K, inout vec3 T) {
@@ -115,7 +172,7 @@ void glNode(float t, float g, float s0, float L, float w, inout vec3 K, inout ve
   T += wq * vec3(t, t * t, t * t * t);
 }
 
-// K = (K0, K1, K2) sigma moments, T = (T1, T2, T3) t moments (_edge_moments).
+// _edge_moments: K = (K0, K1, K2) sigma moments, T = (T1, T2, T3) t moments.
 void edgeMoments(float s0, float s1, float w, float r0, float r1, float i0, float i1,
                  out vec3 K, out vec3 T) {
   float L = s1 - s0;
@@ -145,14 +202,14 @@ void edgeMoments(float s0, float s1, float w, float r0, float r1, float i0, floa
     ds = (sb - sa) * iw2;
     om = (1.0 - sa * sb) * iw2;
   }
-  float K0 = w * ds * (i0 * i0 + i1 * i1 + om) / 3.0;
-  float K2 = w * ds * (sa * sa + sa * sb + sb * sb) / 3.0;
+  float K0 = w * ds * (i0 * i0 + i1 * i1 + om) * THIRD;
+  float K2 = w * ds * (sa * sa + sa * sb + sb * sb) * THIRD;
   float dr = L * (s1 + s0) / (r0 + r1);
   float ii = i0 * i1;
-  float K1 = w * dr * (r1 * r1 + r0 * r1 + r0 * r0) * ii * ii * ii / 3.0;
+  float K1 = w * dr * (r1 * r1 + r0 * r1 + r0 * r0) * ii * ii * ii * THIRD;
   float cd = abs(w) * dr * ii;
   float sq = sa * sa + sb * sb;
-  float K3 = w * dr * ii * (sq + 0.5 * (sq + cd * cd)) / 3.0;
+  float K3 = w * dr * ii * (sq + 0.5 * (sq + cd * cd)) * THIRD;
   float iL = 1.0 / L;
   float b = s0;
   K = vec3(K0, K1, K2);
@@ -160,8 +217,8 @@ void edgeMoments(float s0, float s1, float w, float r0, float r1, float i0, floa
            (K3 - 3.0 * b * K2 + 3.0 * b * b * K1 - b * b * b * K0) * iL * iL * iL);
 }
 
-// First row of the inverse of the symmetric A (_first_row_inverse): unit
-// diagonal scaling, then elimination with partial pivoting.
+// _first_row_inverse: first row of the inverse of the symmetric A, after
+// scaling to unit diagonal, by elimination with partial pivoting.
 vec3 firstRowInverse(float A00, float A01, float A02, float A11, float A12, float A22) {
   float d0 = 1.0 / sqrt(abs(A00));
   float d1 = 1.0 / sqrt(abs(A11));
@@ -185,106 +242,78 @@ vec3 firstRowInverse(float A00, float A01, float A02, float A11, float A12, floa
   return vec3(y0 * d0, y1 * d1, y2 * d2);
 }
 
-// The edge cubic Hermite at parameter t of edge (i, j) (_boundary).
+// _boundary: the edge's cubic Hermite at parameter t of edge (i, j).
 vec4 boundaryValue(int i, int j, float t) {
-  vec2 e = corner(j) - corner(i);
-  float L = length(e);
-  vec2 tau = e / L;
-  int vi = cornerNode(i);
-  int vj = cornerNode(j);
+  vec2 e = U[j] - U[i];
+  vec2 tau = normalize(e);
+  float L = length(e) * R;
+  int vi = NODE[i];
+  int vj = NODE[j];
   float t2 = t * t;
   float t3 = t2 * t;
-  vec4 di = nodeGx(vi) * tau.x + nodeGy(vi) * tau.y;
-  vec4 dj = nodeGx(vj) * tau.x + nodeGy(vj) * tau.y;
   return (1.0 - 3.0 * t2 + 2.0 * t3) * nodeColor(vi) + (3.0 * t2 - 2.0 * t3) * nodeColor(vj)
-       + L * (t - 2.0 * t2 + t3) * di - L * (t2 - t3) * dj;
+       + L * (t - 2.0 * t2 + t3) * (nodeGx(vi) * tau.x + nodeGy(vi) * tau.y)
+       - L * (t2 - t3) * (nodeGx(vj) * tau.x + nodeGy(vj) * tau.y);
 }
 
-// Edge i -> j seen from the pixel: walk start, moments; false if the pixel
-// snaps to the boundary (then snapped holds the boundary value).
-struct Edge { float s0; float L; float w; vec3 K; vec3 T; bool rev; vec2 tau; vec2 nrm; };
-
-bool edgeSetup(int i, int j, vec2 v, float iR, out Edge E, out vec4 snapped) {
-  vec2 pi = corner(i);
-  vec2 pj = corner(j);
-  vec2 e = pj - pi;
-  float len = length(e);
-  vec2 tau = e / len;
-  vec2 nrm = vec2(tau.y, -tau.x);
-  vec2 ui = (pi - v) * iR;
-  vec2 uj = (pj - v) * iR;
-  float ri = sqrt(dot(ui, ui));
-  float rj = sqrt(dot(uj, uj));
-  float s0 = dot(ui, tau);
-  float s1 = dot(uj, tau);
-  float d0 = ri * ri;
-  float d1 = rj * rj;
-  // omega from the nearer end: exact to that end's rounding.
-  float w = d0 <= d1 ? dot(ui, nrm) : dot(uj, nrm);
-  if (d0 <= SNAP * SNAP) { snapped = nodeColor(cornerNode(i)); return false; }
-  if (d1 <= SNAP * SNAP) { snapped = nodeColor(cornerNode(j)); return false; }
-  if (abs(w) <= SNAP && s0 < 0.0 && 0.0 < s1) {
-    snapped = boundaryValue(i, j, -s0 / (s1 - s0));
-    return false;
-  }
-  // Walk from the end nearer the pixel (see cmv_point).
-  E.rev = d1 < d0;
-  E.tau = E.rev ? -tau : tau;
-  E.nrm = nrm;
-  E.w = w;
-  if (E.rev) {
-    E.s0 = -s1;
-    E.L = s1 - s0;
-    edgeMoments(-s1, -s0, w, rj, ri, 1.0 / rj, 1.0 / ri, E.K, E.T);
-  } else {
-    E.s0 = s0;
-    E.L = s1 - s0;
-    edgeMoments(s0, s1, w, ri, rj, 1.0 / ri, 1.0 / rj, E.K, E.T);
-  }
-  return true;
-}
-
-vec4 cmv(vec2 v) {
-  int n = vFace.y;
-  float r2 = 0.0;
-  for (int i = 0; i < n; i++) {
-    vec2 d = corner(i) - v;
-    r2 = max(r2, dot(d, d));
-  }
-  float R = sqrt(r2);
-  float iR = 1.0 / R;
+vec4 interpolant() {
   float A00 = 0.0, A01 = 0.0, A02 = 0.0, A11 = 0.0, A12 = 0.0, A22 = 0.0;
-  Edge E;
-  vec4 snapped;
-  for (int i = 0; i < n; i++) {
-    int j = i + 1 < n ? i + 1 : 0;
-    if (!edgeSetup(i, j, v, iR, E, snapped)) return snapped;
-    float tx = E.tau.x, ty = E.tau.y, nx = E.nrm.x, ny = E.nrm.y, w = E.w;
-    float K0 = E.K.x, K1 = E.K.y, K2 = E.K.z;
-    float wK1 = w * K1;
-    float w2K0 = w * w * K0;
-    A00 += 6.0 * K0;
-    A01 += 3.0 * (tx * K1 + w * nx * K0);
-    A02 += 3.0 * (ty * K1 + w * ny * K0);
-    A11 += 2.0 * (tx * tx * K2 + 2.0 * tx * nx * wK1 + nx * nx * w2K0);
-    A12 += 2.0 * (tx * ty * K2 + (tx * ny + ty * nx) * wK1 + nx * ny * w2K0);
-    A22 += 2.0 * (ty * ty * K2 + 2.0 * ty * ny * wK1 + ny * ny * w2K0);
+  for (int i = 0; i < N; i++) {
+    int j = i + 1 < N ? i + 1 : 0;
+    vec2 tau = normalize(U[j] - U[i]);
+    vec2 nrm = vec2(tau.y, -tau.x);
+    float s0 = dot(U[i], tau);
+    float s1 = dot(U[j], tau);
+    float d0 = RAD[i] * RAD[i];
+    float d1 = RAD[j] * RAD[j];
+    // omega from the nearer end: exact to that end's rounding.
+    float w = d0 <= d1 ? dot(U[i], nrm) : dot(U[j], nrm);
+    if (d0 <= SNAP * SNAP) return nodeColor(NODE[i]);
+    if (d1 <= SNAP * SNAP) return nodeColor(NODE[j]);
+    if (abs(w) <= SNAP && s0 < 0.0 && 0.0 < s1) return boundaryValue(i, j, -s0 / (s1 - s0));
+    // Walk the edge from the end nearer the pixel (see cmv_point).
+    bool rev = d1 < d0;
+    vec3 K, T;
+    float a0 = rev ? -s1 : s0;
+    edgeMoments(a0, rev ? -s0 : s1, w, rev ? RAD[j] : RAD[i], rev ? RAD[i] : RAD[j],
+                rev ? IRAD[j] : IRAD[i], rev ? IRAD[i] : IRAD[j], K, T);
+    tau = rev ? -tau : tau;
+    ES0[i] = a0;
+    EL[i] = s1 - s0;
+    EW[i] = w;
+    EK0[i] = K.x;
+    ET[i] = T;
+    ETAU[i] = tau;
+    ENRM[i] = nrm;
+    EREV[i] = rev;
+    // int u dmu and int u u^T dmu in the global frame.
+    float tx = tau.x, ty = tau.y, nx = nrm.x, ny = nrm.y;
+    float wK1 = w * K.y;
+    float w2K0 = w * w * K.x;
+    A00 += 6.0 * K.x;
+    A01 += 3.0 * (tx * K.y + w * nx * K.x);
+    A02 += 3.0 * (ty * K.y + w * ny * K.x);
+    A11 += 2.0 * (tx * tx * K.z + 2.0 * tx * nx * wK1 + nx * nx * w2K0);
+    A12 += 2.0 * (tx * ty * K.z + (tx * ny + ty * nx) * wK1 + nx * ny * w2K0);
+    A22 += 2.0 * (ty * ty * K.z + 2.0 * ty * ny * wK1 + ny * ny * w2K0);
   }
   vec3 rho = firstRowInverse(A00, A01, A02, A11, A12, A22);
-  vec4 col = vec4(0.0);
-  for (int i = 0; i < n; i++) {
-    int j = i + 1 < n ? i + 1 : 0;
-    edgeSetup(i, j, v, iR, E, snapped);
+  for (int i = 0; i < N; i++) {
+    WF[i] = 0.0;
+    WG[i] = vec2(0.0);
+  }
+  for (int i = 0; i < N; i++) {
+    int j = i + 1 < N ? i + 1 : 0;
     // _edge_coefficients: value, derivative along the walk and normal
-    // derivative coefficients at the walk's start and end.
-    float rt = dot(rho.yz, E.tau);
-    float rn = dot(rho.yz, E.nrm);
-    float w = E.w, s0 = E.s0, L = E.L;
+    // derivative coefficients at the walk's start (s) and end (e).
+    float w = EW[i], s0 = ES0[i], L = EL[i];
+    float rt = dot(rho.yz, ETAU[i]);
+    float rn = dot(rho.yz, ENRM[i]);
     float l0 = 3.0 * rho.x + rn * w + rt * s0;
     float l1 = rt * L;
     float r3 = 3.0 * rho.x;
     float be = s0 / L;
-    float T0 = E.K.x, T1 = E.T.x, T2 = E.T.y, T3 = E.T.z;
+    float T0 = EK0[i], T1 = ET[i].x, T2 = ET[i].y, T3 = ET[i].z;
     float P0 = l0 * T0 + l1 * T1;
     float P1 = l0 * T1 + l1 * T2;
     float P2 = l0 * T2 + l1 * T3;
@@ -295,103 +324,82 @@ vec4 cmv(vec2 v) {
     float de = L * (-2.0 * be * P1 + (1.0 + 3.0 * be) * P2 - F2 + F3);
     float hs = -w * (P0 - P1);
     float he = -w * P1;
-    int a = cornerNode(E.rev ? j : i);  // the walk's start
-    int b = cornerNode(E.rev ? i : j);
-    // Directional derivatives of the nodes' data along the walk and the normal.
-    vec4 ga = nodeGx(a) * E.tau.x + nodeGy(a) * E.tau.y;
-    vec4 gb = nodeGx(b) * E.tau.x + nodeGy(b) * E.tau.y;
-    vec4 na = nodeGx(a) * E.nrm.x + nodeGy(a) * E.nrm.y;
-    vec4 nb = nodeGx(b) * E.nrm.x + nodeGy(b) * E.nrm.y;
-    col += vs * nodeColor(a) + ve * nodeColor(b) + R * (ds * ga - de * gb + hs * na + he * nb);
+    int a = EREV[i] ? j : i;  // the walk's start
+    int b = EREV[i] ? i : j;
+    // Derivative data carry a length unit: the scaling by R comes back.
+    WF[a] += vs;
+    WF[b] += ve;
+    WG[a] += R * (ds * ETAU[i] + hs * ENRM[i]);
+    WG[b] += R * (he * ENRM[i] - de * ETAU[i]);
   }
-  return col;
+  return shade();
 }
 
-// ---- Mean value (mean_value_point) -----------------------------------------
-
-vec4 meanValue(vec2 v) {
-  int n = vFace.y;
-  float r2 = 0.0;
-  for (int i = 0; i < n; i++) {
-    vec2 d = corner(i) - v;
-    r2 = max(r2, dot(d, d));
+#elif KIND == 1
+// ---- Mean value (mean_value_point) ------------------------------------------
+vec4 interpolant() {
+  for (int i = 0; i < N; i++) {
+    if (RAD[i] <= SNAP) return nodeColor(NODE[i]);
   }
-  float iR = 1.0 / sqrt(r2);
-  vec4 col = vec4(0.0);
-  float sum = 0.0;
-  float tnPrev = 0.0;
-  vec2 u0 = (corner(0) - v) * iR;
-  float r0 = length(u0);
-  // Edges n-1, 0, 1, ..., n-2: the first gives tan(alpha/2) before vertex 0.
-  for (int k = -1; k < n - 1; k++) {
-    int i = k < 0 ? n - 1 : k;
-    int j = i + 1 < n ? i + 1 : 0;
-    vec2 ui = (corner(i) - v) * iR;
-    vec2 uj = (corner(j) - v) * iR;
-    float ri = length(ui);
-    float rj = length(uj);
-    if (ri <= SNAP) return nodeColor(cornerNode(i));
-    float cr = ui.x * uj.y - ui.y * uj.x;
-    float dt = dot(ui, uj);
-    if (dt < 0.0 && abs(cr) <= SNAP * length(uj - ui)) {
-      float t = ri / (ri + rj);
-      return (1.0 - t) * nodeColor(cornerNode(i)) + t * nodeColor(cornerNode(j));
+  for (int i = 0; i < N; i++) {
+    int j = i + 1 < N ? i + 1 : 0;
+    float cr = U[i].x * U[j].y - U[i].y * U[j].x;
+    float dt = dot(U[i], U[j]);
+    if (dt < 0.0 && abs(cr) <= SNAP * length(U[j] - U[i])) {
+      // On the edge: mean value coordinates are linear there.
+      float t = RAD[i] / (RAD[i] + RAD[j]);
+      return (1.0 - t) * nodeColor(NODE[i]) + t * nodeColor(NODE[j]);
     }
-    float rr = ri * rj;
-    float tn = dt >= 0.0 ? cr / (rr + dt) : (rr - dt) / cr;
-    if (k >= 0) {
-      float wi = (tnPrev + tn) / ri;
-      col += wi * nodeColor(cornerNode(i));
-      sum += wi;
-    }
-    tnPrev = tn;
+    // tan(alpha/2) in the form that does not cancel for small or
+    // near-straight angles (kept in WG[i].x until the weights are formed).
+    float rr = RAD[i] * RAD[j];
+    WG[i].x = dt >= 0.0 ? cr / (rr + dt) : (rr - dt) / cr;
   }
-  // Vertex n-1 closes the loop: tan of edge n-2 (tnPrev) and of edge n-1.
-  int l = n - 1;
-  vec2 ul = (corner(l) - v) * iR;
-  float rl = length(ul);
-  if (rl <= SNAP) return nodeColor(cornerNode(l));
-  float cr = ul.x * u0.y - ul.y * u0.x;
-  float dt = dot(ul, u0);
-  float rr = rl * r0;
-  float tn = dt >= 0.0 ? cr / (rr + dt) : (rr - dt) / cr;
-  float wl = (tnPrev + tn) / rl;
-  col += wl * nodeColor(cornerNode(l));
-  sum += wl;
-  return col / sum;
+  float s = 0.0;
+  for (int i = 0; i < N; i++) {
+    int h = i > 0 ? i - 1 : N - 1;
+    WF[i] = (WG[h].x + WG[i].x) / RAD[i];
+    s += WF[i];
+  }
+  float inv = 1.0 / s;
+  for (int i = 0; i < N; i++) WF[i] *= inv;
+  return shade();
 }
 
-// ---- Wachspress (wachspress_point, product form) ---------------------------
+#else
+// ---- Wachspress (wachspress_point, product form) ----------------------------
+float PRE[MAXN + 1];
+float SUF[MAXN + 1];
 
-float triArea(vec2 a, vec2 b) { return a.x * b.y - a.y * b.x; }
+float cross2(vec2 a, vec2 b) { return a.x * b.y - a.y * b.x; }
 
-vec4 wachspress(vec2 v) {
-  int n = vFace.y;
-  float r2 = 0.0;
-  for (int i = 0; i < n; i++) {
-    vec2 d = corner(i) - v;
-    r2 = max(r2, dot(d, d));
-  }
-  float iR = 1.0 / sqrt(r2);
-  vec4 col = vec4(0.0);
-  float sum = 0.0;
-  for (int i = 0; i < n; i++) {
-    int h = i > 0 ? i - 1 : n - 1;
-    int j = i + 1 < n ? i + 1 : 0;
-    vec2 ph = corner(h), pi = corner(i), pj = corner(j);
-    float wi = triArea(pi - ph, pj - pi);
-    // Product of the areas A_m of the triangles (v, p_m, p_m+1) except
-    // m = i - 1 and m = i: no division, so edge points need no special case.
-    for (int m = 0; m < n; m++) {
-      if (m == h || m == i) continue;
-      int m1 = m + 1 < n ? m + 1 : 0;
-      wi *= triArea((corner(m) - v) * iR, (corner(m1) - v) * iR);
+vec4 interpolant() {
+  // w_i = C_i prod_{j != i-1, i} A_j: no division by the triangle areas A_j,
+  // so a point on edge j gets the linear edge coordinates unaided.
+  PRE[0] = 1.0;
+  for (int j = 0; j < N; j++) PRE[j + 1] = PRE[j] * cross2(U[j], U[j + 1 < N ? j + 1 : 0]);
+  SUF[N] = 1.0;
+  for (int j = N - 1; j >= 0; j--) SUF[j] = SUF[j + 1] * cross2(U[j], U[j + 1 < N ? j + 1 : 0]);
+  float s = 0.0;
+  for (int i = 0; i < N; i++) {
+    int h = i > 0 ? i - 1 : N - 1;
+    int j = i + 1 < N ? i + 1 : 0;
+    float w;
+    if (i == 0) {
+      w = 1.0;
+      for (int m = 1; m < N - 1; m++) w *= cross2(U[m], U[m + 1]);
+    } else {
+      w = PRE[i - 1] * SUF[i + 1];
     }
-    col += wi * nodeColor(cornerNode(i));
-    sum += wi;
+    w *= cross2(U[i] - U[h], U[j] - U[i]);  // the corner area C_i (scaled by 1/R^2)
+    WF[i] = w;
+    s += w;
   }
-  return col / sum;
+  float inv = 1.0 / s;
+  for (int i = 0; i < N; i++) WF[i] *= inv;
+  return shade();
 }
+#endif
 
 void main() {
   // The pixel centre relative to the face's reference point, from the exact
@@ -399,7 +407,8 @@ void main() {
   // snapping of the vertices: 0.02 px off in SwiftShader).
   vec2 v = (uCenter - vRef) + uCenterLo
          + vec2(gl_FragCoord.x - uHalf.x, uHalf.y - gl_FragCoord.y) / uZoom;
-  vec4 c = uKind == 0 ? cmv(v) : uKind == 1 ? meanValue(v) : wachspress(v);
+  loadFace(v);
+  vec4 c = interpolant();
   if (uRaw) {
     outColor = c;
     return;
@@ -413,6 +422,7 @@ void main() {
   float bg = ((cell.x + cell.y) & 1) == 0 ? 0.9 : 0.6;
   outColor = vec4(alpha * rgb + (1.0 - alpha) * bg, 1.0);
 }`;
+}
 
 const WIRE_VS = `#version 300 es
 in vec2 aPos;
@@ -566,7 +576,9 @@ export class MeshViewer {
     this.cornerTex = dataTexture(gl, corners, nc);
     this.nodeTex = dataTexture(gl, nodeData, 3 * n);
 
-    this.faceProg = compile(gl, FACE_VS, FACE_FS);
+    let maxn = 3;
+    for (let f = 0; f < F; f++) maxn = Math.max(maxn, off[f + 1] - off[f]);
+    this.faceProg = compile(gl, FACE_VS, faceShader(KINDS[mesh.interpolant], 4 * Math.ceil(maxn / 4)));
     this.faceVao = gl.createVertexArray();
     gl.bindVertexArray(this.faceVao);
     const attr = (prog, name, data, size, integer) => {
@@ -672,7 +684,6 @@ export class MeshViewer {
     const u = (name) => gl.getUniformLocation(this.faceProg, name);
     gl.uniform1i(u("uCorners"), 0);
     gl.uniform1i(u("uNodes"), 1);
-    gl.uniform1i(u("uKind"), KINDS[this.mesh.interpolant]);
     gl.uniform1i(u("uChannels"), this.mesh.channels.length);
     gl.uniform1i(u("uRaw"), raw ? 1 : 0);
     gl.bindVertexArray(this.faceVao);

@@ -213,6 +213,29 @@ class Browser:
         """PNG bytes of the viewport."""
         return base64.b64decode(self.call("Page.captureScreenshot", {"format": "png"})["data"])
 
+    def cpu_seconds(self) -> float:
+        """CPU time (user + system) used so far by the browser's processes (Linux /proc).
+
+        On a shared machine this is a steadier measure than wall time.
+        """
+        tick = os.sysconf("SC_CLK_TCK")
+        stats = {}
+        for pid in os.listdir("/proc"):
+            if pid.isdigit():
+                try:
+                    with open(f"/proc/{pid}/stat") as f:
+                        fields = f.read().rsplit(")", 1)[1].split()
+                except OSError:
+                    continue
+                # After the name: state, ppid, ..., utime (12th), stime (13th).
+                stats[int(pid)] = (int(fields[1]), int(fields[11]) + int(fields[12]))
+        tree, total = {self.proc.pid}, 0
+        for _ in range(4):  # bash -> chromium -> zygote -> renderer / GPU
+            tree |= {p for p, (ppid, _) in stats.items() if ppid in tree}
+        for p in tree:
+            total += stats.get(p, (0, 0))[1]
+        return total / tick
+
     def requests(self) -> list[str]:
         """URLs the page requested since it was opened."""
         return [ev["params"]["request"]["url"] for ev in self.events
