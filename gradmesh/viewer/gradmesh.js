@@ -77,6 +77,7 @@ precision highp int;
 precision highp sampler2D;
 uniform sampler2D uCorners;
 uniform sampler2D uNodes;
+uniform sampler2D uFaces;
 uniform int uChannels;
 uniform bool uRaw;
 uniform vec2 uCenter;    // the view centre in float32 ...
@@ -100,17 +101,19 @@ vec2 U[MAXN];     // (corner - pixel) / R
 float RAD[MAXN];  // |U|
 float IRAD[MAXN]; // 1 / |U|
 int NODE[MAXN];
+int NEXT[MAXN];   // the face across edge i (-1 on the image border)
 float WF[MAXN];   // weight of each corner's colour ...
 vec2 WG[MAXN];    // ... and of its gradient (d/dx, d/dy)
 
 // _local_frame: centred on the pixel, scaled by the farthest corner.
-void loadFace(vec2 v) {
-  N = vFace.y;
+void loadFace(int first, int n, vec2 v) {
+  N = n;
   float r2 = 0.0;
   for (int i = 0; i < N; i++) {
-    vec4 t = texelFetch(uCorners, texAt(vFace.x + i), 0);
+    vec4 t = texelFetch(uCorners, texAt(first + i), 0);
     U[i] = t.xy - v;
     NODE[i] = int(t.z);
+    NEXT[i] = int(t.w);
     r2 = max(r2, dot(U[i], U[i]));
   }
   R = sqrt(r2);
@@ -120,6 +123,33 @@ void loadFace(vec2 v) {
     RAD[i] = sqrt(dot(U[i], U[i]));
     IRAD[i] = 1.0 / RAD[i];
   }
+}
+
+// The rasterizer snaps vertices to its sub-pixel grid, so a pixel centre
+// that close to an edge may come with the face on the other side, whose interpolant continued past the edge differs
+// by the distance times the jump in the normal derivative.  The pixel goes
+// to the face that contains it, as in gradmesh.raster: -1 if it is inside
+// (or within EDGE of the boundary, relative to R), else the edge it is
+// nearest, beyond which it lies.
+const float EDGE = 2e-6;
+int outsideEdge() {
+  bool odd = false;
+  for (int i = 0; i < N; i++) {
+    vec2 a = U[i], b = U[i + 1 < N ? i + 1 : 0];
+    if ((a.y > 0.0) != (b.y > 0.0) && a.x - a.y * (b.x - a.x) / (b.y - a.y) > 0.0) odd = !odd;
+  }
+  if (odd) return -1;
+  int best = 0;
+  float d2 = 1e30;
+  for (int i = 0; i < N; i++) {
+    vec2 a = U[i], e = U[i + 1 < N ? i + 1 : 0] - a;
+    vec2 p = a + clamp(-dot(a, e) / dot(e, e), 0.0, 1.0) * e;  // nearest point to the pixel
+    if (dot(p, p) < d2) {
+      best = i;
+      d2 = dot(p, p);
+    }
+  }
+  return d2 <= EDGE * EDGE ? -1 : best;
 }
 
 vec4 shade() {
@@ -407,7 +437,17 @@ void main() {
   // snapping of the vertices: 0.02 px off in SwiftShader).
   vec2 v = (uCenter - vRef) + uCenterLo
          + vec2(gl_FragCoord.x - uHalf.x, uHalf.y - gl_FragCoord.y) / uZoom;
-  loadFace(v);
+  loadFace(vFace.x, vFace.y, v);
+  // Walk to the face containing the pixel (a step or two, near a vertex).
+  vec2 ref = vRef;
+  for (int step = 0; step < 4; step++) {
+    int e = outsideEdge();
+    if (e < 0 || NEXT[e] < 0) break;
+    vec4 f = texelFetch(uFaces, texAt(NEXT[e]), 0);  // first corner, count, reference point
+    v += ref - f.zw;
+    ref = f.zw;
+    loadFace(int(f.x), int(f.y), v);
+  }
   vec4 c = interpolant();
   if (uRaw) {
     outColor = c;
@@ -536,7 +576,7 @@ export class MeshViewer {
     const k = mesh.channels.length;
     const F = off.length - 1;
     const nc = off[F];
-    if (nc >= 2 ** 24 || 3 * (P.length / 2) >= 2 ** 24) {
+    if (nc >= 2 ** 24 || F >= 2 ** 24 || 3 * (P.length / 2) >= 2 ** 24) {
       throw new ViewerError("the mesh has too many corners for the viewer");
     }
     // Per corner: position relative to its face's reference point (the box
@@ -547,6 +587,21 @@ export class MeshViewer {
     const ref = new Float32Array(2 * nc);
     const face = new Int32Array(2 * nc);
     const tris = [];
+    const faceData = new Float32Array(4 * F);
+    // The face across each edge (a node pair has one or two faces): per pair
+    // the sum of (face + 1) over its faces, so the other face is that sum
+    // minus (this face + 1), minus 1; -1 on the border.
+    const n = P.length / 2;
+    const edgeKey = (c, f) => {
+      const a = nodes[c], b = nodes[c + 1 < off[f + 1] ? c + 1 : off[f]];
+      return Math.min(a, b) * n + Math.max(a, b);
+    };
+    const users = new Map();
+    for (let f = 0; f < F; f++) {
+      for (let c = off[f]; c < off[f + 1]; c++) {
+        users.set(edgeKey(c, f), (users.get(edgeKey(c, f)) || 0) + f + 1);
+      }
+    }
     for (let f = 0; f < F; f++) {
       const a = off[f], b = off[f + 1];
       const xs = [], ys = [];
@@ -557,14 +612,15 @@ export class MeshViewer {
       const rx = Math.fround(0.5 * (Math.min(...xs) + Math.max(...xs)));
       const ry = Math.fround(0.5 * (Math.min(...ys) + Math.max(...ys)));
       for (let c = a; c < b; c++) {
-        corners.set([xs[c - a] - rx, ys[c - a] - ry, nodes[c], 0], 4 * c);
+        corners.set([xs[c - a] - rx, ys[c - a] - ry, nodes[c], users.get(edgeKey(c, f)) - f - 2],
+                    4 * c);
         pos.set([xs[c - a], ys[c - a]], 2 * c);
         ref.set([rx, ry], 2 * c);
         face.set([a, b - a], 2 * c);
       }
+      faceData.set([a, b - a, rx, ry], 4 * f);
       triangulate(xs, ys, tris, a);
     }
-    const n = P.length / 2;
     const nodeData = new Float32Array(12 * n);
     for (let v = 0; v < n; v++) {
       for (let ch = 0; ch < k; ch++) {
@@ -574,6 +630,7 @@ export class MeshViewer {
       }
     }
     this.cornerTex = dataTexture(gl, corners, nc);
+    this.faceTex = dataTexture(gl, faceData, F);
     this.nodeTex = dataTexture(gl, nodeData, 3 * n);
 
     let maxn = 3;
@@ -681,9 +738,12 @@ export class MeshViewer {
     gl.bindTexture(gl.TEXTURE_2D, this.cornerTex);
     gl.activeTexture(gl.TEXTURE1);
     gl.bindTexture(gl.TEXTURE_2D, this.nodeTex);
+    gl.activeTexture(gl.TEXTURE2);
+    gl.bindTexture(gl.TEXTURE_2D, this.faceTex);
     const u = (name) => gl.getUniformLocation(this.faceProg, name);
     gl.uniform1i(u("uCorners"), 0);
     gl.uniform1i(u("uNodes"), 1);
+    gl.uniform1i(u("uFaces"), 2);
     gl.uniform1i(u("uChannels"), this.mesh.channels.length);
     gl.uniform1i(u("uRaw"), raw ? 1 : 0);
     gl.bindVertexArray(this.faceVao);
