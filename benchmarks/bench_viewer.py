@@ -1,7 +1,7 @@
 """The WebGL2 viewer in headless Chromium (SwiftShader, CPU): fidelity, size and first-frame time.
 
 For every bundled sample the mesh is made with the ``vectorize`` default
-preset (``cli.commands.PRESETS``), exported with ``gradmesh.viewer.html_page``
+preset (``gradmesh.names.PRESETS``), exported with ``gradmesh.viewer.html_page``
 and opened in headless Chromium over the DevTools protocol; then:
 
 - size: the page against its ``.gmz`` (target: at most gmz x 1.4 + 80 KB);
@@ -39,16 +39,16 @@ import numpy as np
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
 
-from cli.commands import PRESETS  # noqa: E402
-from gradmesh import gmz  # noqa: E402
+from gradmesh.formats import gmz  # noqa: E402
 from gradmesh.io import read_image, write_image  # noqa: E402
+from gradmesh.names import DEFAULT_PRESET, PRESETS  # noqa: E402
 from gradmesh.pipeline import VectorizeOptions, vectorize_image  # noqa: E402
 from gradmesh.raster import render  # noqa: E402
 from gradmesh.viewer import write_html  # noqa: E402
 from gradmesh.viewer.headless import Browser, find_browser  # noqa: E402
 
 SAMPLES = ["astronaut", "camera", "chelsea", "coffee", "smooth"]
-PRESET = "balanced"   # the vectorize default
+PRESET = DEFAULT_PRESET
 
 
 def default_mesh(path: str, cache: str) -> bytes:

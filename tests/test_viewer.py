@@ -12,12 +12,12 @@ import os
 import numpy as np
 import pytest
 
-from cli.commands import PRESETS
-from cli.main import main
-from gradmesh import gmz
+from gradmesh.cli.main import main
+from gradmesh.formats import gmz, jsonfile
 from gradmesh.fit import fit_regular
 from gradmesh.io import read_image
 from gradmesh.mesh import GradientMesh
+from gradmesh.names import PRESETS
 from gradmesh.pipeline import VectorizeOptions, start_mesh
 from gradmesh.raster import render
 from gradmesh.simplify import simplify
@@ -191,9 +191,9 @@ def decoded_arrays(browser):
 @pytest.mark.parametrize("kind", ["gmz", "exact", "json"])
 def test_js_decoder_agrees_with_python_value_for_value(browser, meshes, tmp_path, kind):
     for name, mesh in meshes.items():
-        data = (mesh.to_json_text().encode() if kind == "json"
+        data = (jsonfile.to_text(mesh).encode() if kind == "json"
                 else gmz.encode(mesh, exact=kind == "exact"))
-        ref = gmz.decode(data) if kind != "json" else GradientMesh.from_dict(mesh.to_dict())
+        ref = gmz.decode(data) if kind != "json" else jsonfile.from_dict(jsonfile.to_dict(mesh))
         assert open_mesh(browser, tmp_path, data, 32, 32)["error"] is None
         got = decoded_arrays(browser)
         flat, offsets = ref.flat_faces()

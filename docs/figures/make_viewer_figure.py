@@ -20,7 +20,7 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.dirname(os.path.dirname(HERE))
 sys.path.insert(0, ROOT)
 
-from cli.main import main  # noqa: E402
+from gradmesh.cli.main import main  # noqa: E402
 from gradmesh.viewer.headless import Browser  # noqa: E402
 
 

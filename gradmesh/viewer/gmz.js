@@ -9,7 +9,7 @@
 //   colors: Float64Array(N k), gradients: Float64Array(N k 2)  (d/dx, d/dy per channel),
 //   faceOffsets: Int32Array(F + 1), faceNodes: Int32Array(corners)
 // }
-// Values are the same float64 numbers gradmesh.gmz.decode produces.  Errors
+// Values are the same float64 numbers gradmesh.formats.gmz.decode produces.  Errors
 // are thrown as MeshError with a one-line message.  The structure is checked
 // (counts, indices, finite numbers, nodes inside the image); the geometric
 // rules (simple faces that tile the image) are the writer's job.
