@@ -44,7 +44,7 @@ from gradmesh.io import read_image, write_image  # noqa: E402
 from gradmesh.names import DEFAULT_PRESET, PRESETS  # noqa: E402
 from gradmesh.pipeline import VectorizeOptions, vectorize_image  # noqa: E402
 from gradmesh.raster import render  # noqa: E402
-from gradmesh.viewer import write_html  # noqa: E402
+from gradmesh.viewer import displayed, write_html  # noqa: E402
 from gradmesh.viewer.headless import Browser, find_browser  # noqa: E402
 
 SAMPLES = ["astronaut", "camera", "chelsea", "coffee", "smooth"]
@@ -63,20 +63,6 @@ def default_mesh(path: str, cache: str) -> bytes:
             f.write(data)
     with open(cached, "rb") as f:
         return f.read()
-
-
-def checkerboard(h, w):
-    j, i = np.mgrid[0:h, 0:w]
-    return np.where(((i >> 3) + ((h - 1 - j) >> 3)) % 2 == 0, 0.9, 0.6)[..., None]
-
-
-def displayed(values, k):
-    v = np.clip(values, 0, 1)
-    rgb = np.repeat(v[..., :1], 3, axis=2) if k <= 2 else v[..., :3]
-    if k in (2, 4):
-        a = v[..., -1:]
-        rgb = a * rgb + (1 - a) * checkerboard(*v.shape[:2])
-    return np.round(rgb * 255) / 255
 
 
 def psnr(a, b):

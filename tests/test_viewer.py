@@ -21,7 +21,7 @@ from gradmesh.names import PRESETS
 from gradmesh.pipeline import VectorizeOptions, start_mesh
 from gradmesh.raster import render
 from gradmesh.simplify import simplify
-from gradmesh.viewer import DIST_FILES, html_page, module_dir, write_html
+from gradmesh.viewer import DIST_FILES, displayed, html_page, module_dir, write_html
 from gradmesh.viewer.headless import Browser, find_browser
 
 from test_gmz import moved_mesh
@@ -110,24 +110,6 @@ def shot(browser):
 
     png = np.frombuffer(browser.screenshot(), np.uint8)
     return cv2.imdecode(png, cv2.IMREAD_COLOR)[..., ::-1].astype(np.float64) / 255
-
-
-def checkerboard(h, w):
-    """The viewer's background behind alpha: 8-device-pixel squares, 0.9 and 0.6,
-    counted from the canvas's bottom-left corner (WebGL's window origin)."""
-    j, i = np.mgrid[0:h, 0:w]
-    return np.where(((i >> 3) + ((h - 1 - j) >> 3)) % 2 == 0, 0.9, 0.6)[..., None]
-
-
-def displayed(values, k):
-    """What the page shows for rendered mesh values (H, W, k): gray to RGB, alpha over
-    the checkerboard, rounded to 8 bits."""
-    v = np.clip(values, 0, 1)
-    rgb = np.repeat(v[..., :1], 3, axis=2) if k <= 2 else v[..., :3]
-    if k in (2, 4):
-        a = v[..., -1:]
-        rgb = a * rgb + (1 - a) * checkerboard(*v.shape[:2])
-    return np.round(rgb * 255) / 255
 
 
 def psnr(a, b):

@@ -20,6 +20,9 @@ write_html
     :func:`html_page` of a mesh into a file (atomically).
 copy_module
     Copy the modules into a directory, for pages that embed the viewer.
+displayed
+    What a viewer page shows for rendered mesh values (gray to RGB, alpha
+    over the checkerboard, 8 bits): the reference for its screenshots.
 """
 
 from __future__ import annotations
@@ -32,7 +35,7 @@ import shutil
 from .._atomic import atomic_write
 
 __all__ = ["MODULE_FILES", "module_dir", "module_source", "html_page", "write_html",
-           "copy_module"]
+           "copy_module", "displayed"]
 
 #: The module files, dependencies first (the order they are loaded in a page).
 MODULE_FILES = ("vendor/fzstd.js", "gmz.js", "gradmesh.js")
@@ -167,3 +170,37 @@ def copy_module(out_dir: str | os.PathLike) -> list[str]:
         shutil.copyfile(os.path.join(module_dir(), name), dst)
         out.append(dst)
     return out
+
+
+#: The checkerboard behind alpha: squares of CHECKER device pixels, gray levels (even, odd).
+CHECKER, CHECKER_LEVELS = 8, (0.9, 0.6)
+
+
+def displayed(values, k: int):
+    """The 8-bit RGB a viewer page shows for mesh values, as the shader composes them.
+
+    Parameters
+    ----------
+    values : (H, W, k) float
+        The interpolant at each canvas pixel (e.g. :func:`gradmesh.raster.render`).
+    k : int
+        Channels: 1 gray, 2 gray + alpha, 3 RGB, 4 RGBA.
+
+    Returns
+    -------
+    (H, W, 3) float64
+        Values clipped to [0, 1]; alpha composited ``a * colour + (1 - a) * background``
+        over the checkerboard (squares counted from the canvas's bottom-left corner,
+        WebGL's window origin); rounded to multiples of 1/255.
+    """
+    import numpy as np
+
+    v = np.clip(values, 0, 1)
+    rgb = np.repeat(v[..., :1], 3, axis=2) if k <= 2 else v[..., :3]
+    if k in (2, 4):
+        h, w = v.shape[:2]
+        j, i = np.mgrid[0:h, 0:w]
+        even = ((i // CHECKER) + ((h - 1 - j) // CHECKER)) % 2 == 0
+        bg = np.where(even, *CHECKER_LEVELS)[..., None]
+        rgb = v[..., -1:] * rgb + (1 - v[..., -1:]) * bg
+    return np.round(rgb * 255) / 255
