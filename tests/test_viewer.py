@@ -64,6 +64,19 @@ def shifted_mesh():
                         gradients=rng.normal(scale=0.02, size=(m.n_nodes, 3, 2)))
 
 
+def jittered_mesh():
+    """64x64, 8x8 cells, every interior node moved by up to 1.5 px, steep random data: many
+    pixel centres lie within the rasterizer's sub-pixel snapping of some edge."""
+    m = GradientMesh.regular(64, 64, 8, 8, ("R", "G", "B"))
+    rng = np.random.default_rng(7)
+    pos = m.positions.copy()
+    inner = np.all((pos > 0) & (pos < 64), axis=1)
+    pos[inner] += rng.uniform(-1.5, 1.5, (int(inner.sum()), 2))
+    return GradientMesh(pos, m.faces, width=64, height=64, channels=m.channels,
+                        colors=rng.uniform(0.1, 0.9, (m.n_nodes, 3)),
+                        gradients=rng.normal(scale=0.03, size=(m.n_nodes, 3, 2)))
+
+
 @pytest.fixture(scope="module")
 def meshes():
     """Default-preset meshes of every sample's centre crop, alpha (gray and RGB),
@@ -83,6 +96,7 @@ def meshes():
     out["astronaut_wachspress"] = with_interpolant(fit_regular(px, cell=8), "wachspress")
     out["moved"] = moved_mesh()
     out["shifted"] = shifted_mesh()
+    out["jittered"] = jittered_mesh()
     return out
 
 
@@ -216,10 +230,11 @@ def test_4x_zoom_crop_matches_rasterize_scale_4_at_device_pixel_ratio_2(browser,
 
 @needs_browser
 @pytest.mark.parametrize("name", ["astronaut", "camera_ya", "coffee_mv", "astronaut_wachspress",
-                                  "moved", "shifted"])
+                                  "moved", "shifted", "jittered"])
 def test_shader_values_match_float64_render(browser, meshes, tmp_path, name):
     """The unclipped float32 output against the float64 rasterizer: at 1x, and at 4x where
-    (for "shifted") pixel centres lie exactly on edges and nodes."""
+    (for "shifted") pixel centres lie exactly on edges and nodes; "jittered" has pixel
+    centres a sub-pixel snap away from edges (each must be evaluated in its own face)."""
     mesh = meshes[name]
     k = mesh.n_channels
     assert open_mesh(browser, tmp_path, gmz.encode(mesh), mesh.width, mesh.height)["error"] is None
