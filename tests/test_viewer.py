@@ -74,7 +74,7 @@ def jittered_mesh():
     pos[inner] += rng.uniform(-1.5, 1.5, (int(inner.sum()), 2))
     return GradientMesh(pos, m.faces, width=64, height=64, channels=m.channels,
                         colors=rng.uniform(0.1, 0.9, (m.n_nodes, 3)),
-                        gradients=rng.normal(scale=0.03, size=(m.n_nodes, 3, 2)))
+                        gradients=rng.normal(scale=0.1, size=(m.n_nodes, 3, 2)))
 
 
 @pytest.fixture(scope="module")
