@@ -126,3 +126,54 @@ def test_demo_deform_writes_png(tmp_path, capsys):
     assert code == 0, err
     assert out.exists() and "MV and CMV" in stdout
     assert read_image(str(out)).pixels.shape[1] > 600  # three panels side by side
+
+
+def cages():
+    from gradmesh.cage import Cage
+
+    return Cage("network", REST, CELLS), Cage("network", MOVED, CELLS)
+
+
+@pytest.mark.parametrize("interp", ["cmv", "mv"])
+def test_deform_image_matches_the_api(files, capsys, interp):
+    from gradmesh.deform import deform_image
+
+    out = str(files["dir"] / "out.png")
+    code, _, err = run(["deform", files["img"], "--cage", files["rest"], "--to", files["moved"],
+                        "-o", out, "--interpolant", interp, "--background", "1,0,0"], capsys)
+    assert code == 0, err
+    rest, moved = cages()
+    src = read_image(files["img"]).pixels
+    ref = np.clip(deform_image(src, rest, moved, interp, (1, 0, 0)), 0, 1)
+    got = read_image(out).pixels
+    assert np.abs(got - ref).max() <= 1 / 255
+    # The comparison tells the cages and the interpolants apart.
+    swapped = np.clip(deform_image(src, moved, rest, interp, (1, 0, 0)), 0, 1)
+    other = np.clip(deform_image(src, rest, moved, {"cmv": "mv", "mv": "cmv"}[interp],
+                                 (1, 0, 0)), 0, 1)
+    assert np.abs(swapped - ref).max() > 0.2 and np.abs(other - ref).max() > 0.05
+
+
+def test_deform_mesh_matches_the_api(files, capsys):
+    from gradmesh.deform import deform_mesh
+
+    mesh = GradientMesh.regular(64, 48, 6, 8, ("R", "G", "B"))
+    mesh.colors[:] = np.random.default_rng(1).random(mesh.colors.shape)
+    src = str(files["dir"] / "m.json")
+    mesh.to_json(src)
+    rest, moved = cages()
+    positions = {}
+    for interp in ("cmv", "mv"):
+        out = str(files["dir"] / f"{interp}.json")
+        code, _, err = run(["deform", src, "--cage", files["rest"], "--to", files["moved"],
+                            "-o", out, "--interpolant", interp], capsys)
+        assert code == 0, err
+        got = GradientMesh.from_json(out)
+        ref = deform_mesh(GradientMesh.from_json(src), rest, moved, interp)
+        assert np.abs(got.positions - ref.positions).max() <= 1e-12
+        assert np.abs(got.gradients - ref.gradients).max() <= 1e-12
+        assert np.array_equal(got.colors, ref.colors)
+        positions[interp] = got.positions
+    assert np.abs(positions["cmv"] - positions["mv"]).max() > 0.1
+    swapped = deform_mesh(GradientMesh.from_json(src), moved, rest, "cmv")
+    assert np.abs(swapped.positions - positions["cmv"]).max() > 1.0
