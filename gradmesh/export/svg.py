@@ -61,9 +61,15 @@ def write_svg(mesh: GradientMesh, path: str | os.PathLike,
     side = np.linalg.norm(p - p[:, [1, 2, 0]], axis=2).max(axis=1)
     e1, e2 = p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]
     area = 0.5 * np.abs(e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0])
-    scale = (1 + PATCH_PAD * 3 * side / (2 * area))[:, None, None]
+    scale = 1 + PATCH_PAD * 3 * side / (2 * area)
+    # Less where the colours extrapolated that far would leave [0, 1]: clipped
+    # corner colours would change the shading inside the path too.
+    dev = col - mean
+    with np.errstate(divide="ignore", invalid="ignore"):
+        room = np.where(dev > 0, (1 - mean) / dev, np.where(dev < 0, -mean / dev, np.inf))
+    scale = np.maximum(1.0, np.minimum(scale, room.min(axis=(1, 2))))[:, None, None]
     patch = centre + scale * (p - centre)
-    rgb = np.round(np.clip(mean + scale * (col - mean), 0, 1) * 255).astype(np.int64)
+    rgb = np.round(np.clip(mean + scale * dev, 0, 1) * 255).astype(np.int64)
     if mesh.n_channels == 1:
         rgb = np.repeat(rgb, 3, axis=2)
     hexes = np.char.mod("#%06x", (rgb[..., 0] << 16) | (rgb[..., 1] << 8) | rgb[..., 2])
