@@ -11,6 +11,7 @@ from cli.commands import PRESETS
 from gradmesh.coords import cmv_interpolate
 from gradmesh.export import export, tessellate, write_pdf, write_svg
 from gradmesh.io import read_image
+from gradmesh.mesh import GradientMesh
 from gradmesh.pipeline import VectorizeOptions, start_mesh
 from gradmesh.raster import render
 from gradmesh.simplify import simplify
@@ -297,3 +298,102 @@ def test_svg_rendered_by_inkscape(sample_meshes, tmp_path):
                    check=True, capture_output=True, timeout=300)
     got = read_image(str(tmp_path / "ink.png")).pixels[..., :3]
     assert psnr(got, ours(m, 1)) >= 35
+
+
+def svg_pieces(path):
+    """The drawn pieces of an SVG of mesh gradients, read with ``xml.etree``, in paint
+    order: triangle outlines of the filled paths ``(S, 3, 2)``, and their patches' corners
+    ``(S, 4, 2)`` and corner colours ``(S, 4, 3)`` (the SVG 2 mesh gradient rules: a
+    stop's colour is at the corner its path starts from)."""
+    import re
+    import xml.etree.ElementTree as ET
+
+    svg = "{http://www.w3.org/2000/svg}"
+    root = ET.parse(path).getroot()
+    nums = lambda text: [float(v) for v in re.findall(r"-?[\d.]+(?:e-?\d+)?", text)]  # noqa: E731
+    patches = {}
+    for grad in root.iter(svg + "meshgradient"):
+        assert grad.get("gradientUnits") == "userSpaceOnUse"
+        rows = list(grad)
+        stops = list(rows[0][0])
+        assert len(rows) == 1 and rows[0].tag == svg + "meshrow" and len(rows[0]) == 1
+        assert len(stops) == 4 and all(s.tag == svg + "stop" for s in stops)
+        x, y = float(grad.get("x")), float(grad.get("y"))
+        corners, colours = [], []
+        for stop in stops:
+            d = stop.get("path").strip()
+            assert d[0] in "lc", d  # relative line or cubic; its end is the next corner
+            corners.append((x, y))
+            colour = stop.get("stop-color")
+            colours.append((int(colour[1:3], 16), int(colour[3:5], 16), int(colour[5:7], 16)))
+            dx, dy = nums(d[1:])[-2:]
+            x, y = x + dx, y + dy
+        assert abs(x - corners[0][0]) + abs(y - corners[0][1]) <= 4e-3  # the patch closes
+        patches[grad.get("id")] = (corners, colours)
+    outlines, corners, colours = [], [], []
+    for p in root.iter(svg + "path"):
+        d = p.get("d")
+        assert re.fullmatch(r"M[-\d.,]+L[-\d.,]+L[-\d.,]+Z", d), d
+        outlines.append(np.reshape(nums(d), (3, 2)))
+        patch = patches[re.fullmatch(r"url\(#(.+)\)", p.get("fill")).group(1)]
+        corners.append(patch[0])
+        colours.append(patch[1])
+    return np.array(outlines), np.array(corners), np.array(colours) / 255
+
+
+def barycentric(tri, pts):
+    """Barycentric coordinates ``(..., 3)`` of ``pts (..., 2)`` in triangles ``tri (..., 3, 2)``."""
+    a = tri[..., 0, :]
+    m = np.stack([tri[..., 1, :] - a, tri[..., 2, :] - a], axis=-1)
+    uv = np.linalg.solve(m, (pts - a)[..., None])[..., 0]
+    return np.concatenate([1 - uv.sum(axis=-1, keepdims=True), uv], axis=-1)
+
+
+def patch_colour(corners, colours, pts):
+    """Colours ``(S, n, 3)`` of patches ``(S, 4, ...)`` at ``pts (S, n, 2)``.  Each patch has
+    one collapsed side (corners 2 and 3 equal): the bilinear Coons patch is then linear
+    in the barycentric coordinates of its triangle."""
+    assert np.allclose(corners[:, 2], corners[:, 3], atol=2e-3)
+    tri = np.broadcast_to(corners[:, None, :3], pts.shape[:2] + (3, 2))
+    return np.einsum("snc,sck->snk", barycentric(tri, pts), colours[:, :3])
+
+
+def last_piece(outlines, pts):
+    """Per point, the last piece whose outline holds it (-1 if none)."""
+    from scipy.spatial import cKDTree
+
+    lo, hi = outlines.min(axis=1), outlines.max(axis=1)
+    hits = cKDTree(pts).query_ball_point((lo + hi) / 2, np.hypot(*(hi - lo).T) / 2 + 1e-9)
+    piece = np.repeat(np.arange(len(outlines)), [len(h) for h in hits])
+    point = np.concatenate([np.asarray(h, int) for h in hits])
+    inside = np.all(barycentric(outlines[piece], pts[point]) >= 0, axis=1)
+    owner = np.full(len(pts), -1)
+    np.maximum.at(owner, point[inside], piece[inside])
+    return owner
+
+
+@pytest.mark.parametrize("gray", [False, True], ids=["rgb", "gray"])
+def test_svg_content_matches_tessellation_and_render(tmp_path, gray):
+    m = moved_mesh()
+    if gray:  # one channel, its colours past 0 and 1 in places (clipped on display)
+        m = GradientMesh(m.positions, m.faces, width=m.width, height=m.height, channels=("Y",),
+                         colors=1.3 * m.colors[:, :1] - 0.15, gradients=m.gradients[:, :1])
+    path = tmp_path / "m.svg"
+    write_svg(m, path)
+    outlines, corners, colours = svg_pieces(path)
+    t = tessellate(m)
+    grey = lambda c: np.repeat(c, 3, axis=-1) if c.shape[-1] == 1 else c  # noqa: E731
+    # The piece painting each tessellation triangle's centre (the last one holding
+    # it) shades the triangle with its corner colours: its patch, extended
+    # linearly to the triangle's corners, has their colours there.
+    owner = last_piece(outlines, t.points.mean(axis=1))
+    assert np.all(owner >= 0)
+    got = patch_colour(corners[owner], colours[owner], t.points)
+    assert np.abs(got - grey(t.colors)).max() <= 1 / 255
+    # Drawn independently at the pixel centres, the file reproduces the render.
+    ys, xs = np.mgrid[0:m.height, 0:m.width] + 0.5
+    centres = np.column_stack([xs.ravel(), ys.ravel()])
+    owner = last_piece(outlines, centres)
+    assert np.all(owner >= 0)
+    img = patch_colour(corners[owner], colours[owner], centres[:, None])[:, 0]
+    assert psnr(img, grey(np.clip(render(m), 0, 1)).reshape(-1, 3)) >= 45
