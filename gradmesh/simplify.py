@@ -124,8 +124,9 @@ class Simplifier:
     schedule : {"interleaved", "sequential"}
         One queue for both operations, or all removals first and then
         straightening (the paper's order).
-    interpolant : {"cmv", "mv", "wachspress"}, optional
-        Interpolant used for scoring (default: the mesh's).
+    interpolant : {"cmv", "mv"}, optional
+        Interpolant used for scoring (default: the mesh's).  Neither it nor
+        the mesh's may be ``"wachspress"``: merged faces are not convex.
 
     Attributes
     ----------
@@ -159,6 +160,11 @@ class Simplifier:
         interpolant = interpolant or mesh.interpolant
         if interpolant not in KINDS:
             raise ValueError(f"interpolant must be one of {sorted(KINDS)}, got {interpolant!r}")
+        if "wachspress" in (interpolant, mesh.interpolant):
+            # Removing a node leaves straight or reflex corners, where Wachspress
+            # coordinates are not defined (and a Wachspress mesh not valid).
+            raise ValueError("the wachspress interpolant needs strictly convex faces, which "
+                             "simplification does not keep: simplify with cmv or mv")
         self.mesh = mesh
         self.image = np.ascontiguousarray(img)
         self.metric, self.cap, self.max_corners = metric, int(cap), int(max_corners)
