@@ -90,9 +90,11 @@ def winding_pixels(poly, height, width):
     return inside & ~near, near
 
 
-def independent_rms(mesh, img, loop):
-    """RMS error (8-bit) of CMV over one face from ``cmv_interpolate`` and winding-number
-    membership; None if a pixel centre lies on the face's boundary."""
+def independent_cost(mesh, img, loop, metric="rms"):
+    """Error (8-bit) of CMV over one face from ``cmv_interpolate`` and winding-number
+    membership, over all its pixels and channels: the RMS, the largest, or the 95th
+    percentile (the smallest error with at least 95% of them at or below it); None
+    if a pixel centre lies on the face's boundary."""
     from gradmesh.coords import cmv_interpolate
 
     poly = mesh.positions[loop]
@@ -102,7 +104,12 @@ def independent_rms(mesh, img, loop):
     r, c = np.nonzero(sel)
     pts = np.stack([c + 0.5, r + 0.5], -1)
     vals = cmv_interpolate(poly, mesh.colors[loop], mesh.gradients[loop], pts)
-    return float(np.sqrt(np.mean(((vals - img[r, c]) * 255) ** 2)))
+    err = np.abs(vals - img[r, c]) * 255
+    if metric == "max":
+        return float(err.max())
+    if metric == "p95":
+        return float(np.percentile(err, 95, method="inverted_cdf"))
+    return float(np.sqrt(np.mean(err ** 2)))
 
 
 @pytest.mark.parametrize("schedule", ["interleaved", "sequential"])
@@ -125,6 +132,35 @@ def test_engine_matches_reference_operation_by_operation(schedule, metric, cap, 
         assert snap.stop_cost == stop and snap.operations == len(log)
 
 
+def test_engine_matches_reference_with_an_mv_mesh():
+    fitted, img = noisy_scene(11)
+    mesh = GradientMesh(fitted.positions, fitted.faces, width=W, height=H, channels=CH,
+                        colors=fitted.colors, gradients=fitted.gradients, interpolant="mv")
+    ts = [2.0, 5.0]
+    sim = Simplifier(mesh, img, max_corners=12)
+    snaps = sim.sweep(ts)
+    ref = ReferenceSimplifier(mesh, img, max_corners=12).sweep(ts)
+    assert len(ref[-1][2]) > 30 and {op for _, op, _ in ref[-1][2]} == {REMOVE, STRAIGHTEN}
+    assert [(int(v), int(op), c) for v, op, c in sim.history] == ref[-1][2]
+    for snap, (faces, stop, log) in zip(snaps, ref):
+        assert input_ids(mesh, snap.mesh) == faces and snap.operations == len(log)
+        assert snap.mesh.interpolant == "mv"
+    # The interpolant is used: the CMV mesh's run differs.
+    assert ReferenceSimplifier(fitted, img, max_corners=12).sweep(ts)[-1][2] != ref[-1][2]
+
+
+def test_wachspress_is_refused_up_front():
+    # Merging faces leaves straight and reflex corners, where Wachspress is undefined:
+    # the sweep used to stop at its first snapshot on an invalid mesh.
+    fitted, img = noisy_scene(11)
+    mesh = GradientMesh(fitted.positions, fitted.faces, width=W, height=H, channels=CH,
+                        colors=fitted.colors, gradients=fitted.gradients,
+                        interpolant="wachspress")
+    for m, kw in ((mesh, {}), (mesh, {"interpolant": "cmv"}), (fitted, {"interpolant": "wachspress"})):
+        with pytest.raises(ValueError, match="wachspress interpolant needs strictly convex"):
+            simplify(m, img, [2.0], **kw)
+
+
 def test_engine_matches_reference_on_a_fine_quadtree_like_mesh():
     # A second shape of input: finer cells, more corners allowed.
     mesh, img = noisy_scene(12, rows=12, cols=18)
@@ -136,11 +172,12 @@ def test_engine_matches_reference_on_a_fine_quadtree_like_mesh():
     assert [input_ids(mesh, s.mesh) for s in snaps] == [r[0] for r in ref]
 
 
-@pytest.mark.parametrize("metric,t", [("rms", 3.0), ("area", 30.0)])
-def test_costs_of_removal_and_straightening_equal_independent_renders(metric, t):
-    # Every operation's cost, recomputed from the faces it made with cmv_interpolate over
-    # winding-number pixels (cap 0: every pixel), at that point of the run.  The area
-    # cost is the RMS times sqrt(face pixels / (image pixels / 1024)).
+@pytest.mark.parametrize("metric,t,limit", [("rms", 3.0, None), ("area", 30.0, None),
+                                            ("max", 16.0, 30), ("p95", 9.0, 30)])
+def test_costs_of_removal_and_straightening_equal_independent_renders(metric, t, limit):
+    # Every operation's cost (or up to ``limit / 2`` of each kind), recomputed from the faces it made with
+    # cmv_interpolate over winding-number pixels (cap 0: every pixel), at that point of
+    # the run.  The area cost is the RMS times sqrt(face pixels / (image pixels / 1024)).
     mesh, img = noisy_scene(13)
     sim = Simplifier(mesh, img, cap=0, metric=metric)
     sim.sweep([t])
@@ -150,8 +187,12 @@ def test_costs_of_removal_and_straightening_equal_independent_renders(metric, t)
     checked = {REMOVE: 0, STRAIGHTEN: 0}
     for v, op, cost in log:
         v, op = int(v), int(op)
+        if limit is not None and checked[op] >= limit // 2:  # enough of this kind
+            ref._apply(st, v, op)
+            continue
         loops, _ = ref._candidate(st, v, op)
-        errs = [independent_rms(mesh, img, l) for l in loops]
+        errs = [independent_cost(mesh, img, l, "rms" if metric == "area" else metric)
+                for l in loops]
         if metric == "area" and None not in errs:
             sizes = [winding_pixels(mesh.positions[l], H, W)[0].sum() for l in loops]
             errs = [e * np.sqrt(n / (H * W / 1024)) for e, n in zip(errs, sizes)]
@@ -159,7 +200,10 @@ def test_costs_of_removal_and_straightening_equal_independent_renders(metric, t)
             assert cost == pytest.approx(max(errs), rel=1e-9, abs=1e-12)
             checked[op] += 1
         ref._apply(st, v, op)
-    assert checked[REMOVE] > 20 and checked[STRAIGHTEN] > 5
+    if limit is None:
+        assert checked[REMOVE] > 20 and checked[STRAIGHTEN] > 5
+    else:
+        assert sum(checked.values()) >= 0.6 * limit and min(checked.values()) >= 4, checked
 
 
 def test_final_faces_within_threshold_and_corner_cap():
@@ -172,7 +216,7 @@ def test_final_faces_within_threshold_and_corner_cap():
         assert 3 <= len(f) <= 10
         if tuple(sorted(map(tuple, snap.mesh.positions[f].tolist()))) in original:
             continue  # never touched: its error is the fit's
-        err = independent_rms(snap.mesh, img, list(f))
+        err = independent_cost(snap.mesh, img, list(f))
         if err is not None:
             assert err <= t * (1 + 1e-9)
             checked += 1
