@@ -156,7 +156,8 @@ def test_wachspress_is_refused_up_front():
     mesh = GradientMesh(fitted.positions, fitted.faces, width=W, height=H, channels=CH,
                         colors=fitted.colors, gradients=fitted.gradients,
                         interpolant="wachspress")
-    for m, kw in ((mesh, {}), (mesh, {"interpolant": "cmv"}), (fitted, {"interpolant": "wachspress"})):
+    for m, kw in ((mesh, {}), (mesh, {"interpolant": "cmv"}),
+                  (fitted, {"interpolant": "wachspress"})):
         with pytest.raises(ValueError, match="wachspress interpolant needs strictly convex"):
             simplify(m, img, [2.0], **kw)
 
@@ -175,9 +176,10 @@ def test_engine_matches_reference_on_a_fine_quadtree_like_mesh():
 @pytest.mark.parametrize("metric,t,limit", [("rms", 3.0, None), ("area", 30.0, None),
                                             ("max", 16.0, 30), ("p95", 9.0, 30)])
 def test_costs_of_removal_and_straightening_equal_independent_renders(metric, t, limit):
-    # Every operation's cost (or up to ``limit / 2`` of each kind), recomputed from the faces it made with
-    # cmv_interpolate over winding-number pixels (cap 0: every pixel), at that point of
-    # the run.  The area cost is the RMS times sqrt(face pixels / (image pixels / 1024)).
+    # Every operation's cost (or up to ``limit / 2`` of each kind), recomputed from the
+    # faces it made with cmv_interpolate over winding-number pixels (cap 0: every
+    # pixel), at that point of the run.  The area cost is the RMS times
+    # sqrt(face pixels / (image pixels / 1024)).
     mesh, img = noisy_scene(13)
     sim = Simplifier(mesh, img, cap=0, metric=metric)
     sim.sweep([t])
