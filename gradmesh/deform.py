@@ -68,6 +68,9 @@ _PAD = 2
 # close to a cell a point counts as in it.
 _FD_STEP = 1e-6
 _ON_TOL = 1e-9
+# Relative to the cage size: the inward step of the one-sided normal derivative
+# that continues a B-spline cage's map outside its curve.
+_NORMAL_STEP = 1e-3
 _MAX_GRID = 64_000_000
 
 
@@ -209,7 +212,7 @@ class _SplineMap:
     """Warren's free-form deformation between two quadratic B-spline cages.
 
     Defined inside the rest curve; just outside it (the margin of the image
-    grid) it is continued by translation from the foot point on the curve.
+    grid) it is continued to first order from the foot point on the curve.
     """
 
     def __init__(self, rest: Cage, deformed: Cage):
@@ -247,8 +250,16 @@ class _SplineMap:
             t = tpar[~inside][:, None]
             hom = h[:, 0] + t * (h[:, 1] + t * h[:, 2])
             foot = self.curve.center + self.curve.radius * hom[:, :2] / hom[:, 2:]
-            out[~inside] = smooth_convex_interpolate(self.ctrl, self.values, foot) \
-                + (pts[~inside] - foot)
+            # First order from the foot: f(foot) + d f/d n * distance, the normal
+            # derivative by one-sided differences inward.  Exact for affine maps,
+            # so the grid triangles that straddle the curve invert exactly too.
+            off = pts[~inside] - foot
+            dist = np.linalg.norm(off, axis=1)[:, None]
+            h = _NORMAL_STEP * self.scale
+            inward = -h * off / dist
+            f0, f1, f2 = (smooth_convex_interpolate(self.ctrl, self.values, foot + s * inward)
+                          for s in range(3))
+            out[~inside] = f0 + dist * (3 * f0 - 4 * f1 + f2) / (2 * h)
         return out
 
 
@@ -284,7 +295,7 @@ def deform_points(points, rest: Cage, deformed: Cage, interpolant: str = "cmv") 
         Points in image coordinates.  For a network, points outside every
         cell are mapped by the nearest cell's interpolant (defined outside
         too); for a bspline cage they must lie inside the rest curve (or
-        within its margin, where the map continues by translation).
+        within its margin, where the map continues to first order).
     rest, deformed : Cage
         Same structure; the rest network must have straight edges.
     interpolant : {"cmv", "mv"}
