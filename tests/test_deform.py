@@ -404,3 +404,56 @@ def test_invert_grid_inverts_an_affine_grid_exactly():
     want = ((pre[:, 0] > 11) & (pre[:, 0] < 9.5 + gw - 1) & (pre[:, 1] > 21)
             & (pre[:, 1] < 19.5 + gh - 1))
     assert np.all(hit.ravel()[want])
+
+
+# ---------------------------------------------------------------- B-spline cages on images
+
+
+def spline_region(ctrl, h, w, margin):
+    """(inside, outside) pixel masks of the closed quadratic B-spline with control points
+    ``ctrl``, ``margin`` pixels clear of the curve (matplotlib and numpy only)."""
+    outline = np.concatenate([bspline_ref(ctrl, s, np.arange(64) / 64) for s in range(len(ctrl))])
+    ys, xs = np.mgrid[0:h, 0:w] + 0.5
+    inside, outside = polygons_region([outline], np.column_stack([xs.ravel(), ys.ravel()]),
+                                      margin)
+    return inside.reshape(h, w), outside.reshape(h, w)
+
+
+def test_bspline_cage_affine_image_matches_direct_resampling():
+    import cv2
+
+    img = checker()
+    rest = Cage("bspline", CTRL)
+    moved = Cage("bspline", CTRL @ A.T + B)
+    out = deform_image(img, rest, moved, background=(0.5, 0.25, 1.0))
+    # Output pixel centre y comes from x = A^-1 (y - B); cv2 pixel index = centre - 0.5.
+    inv = np.linalg.inv(A)
+    ys, xs = np.mgrid[0:300, 0:400] + 0.5
+    mapx = (inv[0, 0] * (xs - B[0]) + inv[0, 1] * (ys - B[1]) - 0.5).astype(np.float32)
+    mapy = (inv[1, 0] * (xs - B[0]) + inv[1, 1] * (ys - B[1]) - 0.5).astype(np.float32)
+    ref = cv2.remap(img, mapx, mapy, cv2.INTER_LINEAR)
+    inside, outside = spline_region(moved.vertices, 300, 400, margin=2.0)
+    assert inside.sum() > 20000
+    assert np.abs(out[inside] - ref[inside]).max() <= 1e-3
+    assert np.all(out[outside] == np.float32([0.5, 0.25, 1.0]))
+
+
+def test_bspline_cage_identity_image_is_unchanged():
+    img = checker()
+    rest = Cage("bspline", CTRL)
+    out = deform_image(img, rest, rest)
+    inside, outside = spline_region(CTRL, 300, 400, margin=2.0)
+    assert np.abs(out[inside] - img[inside]).max() <= 1e-5
+    assert np.all(out[outside] == 0)
+
+
+def test_bspline_cage_json_round_trip(tmp_path):
+    import json
+
+    cage = Cage("bspline", CTRL @ A.T + B)
+    cage.to_json(tmp_path / "c.json")
+    back = Cage.from_json(tmp_path / "c.json")
+    assert back.kind == "bspline" and np.array_equal(back.vertices, cage.vertices)
+    assert back.cells == () and back.handles == {}
+    data = json.loads((tmp_path / "c.json").read_text())
+    assert set(data) == {"format", "version", "kind", "vertices"}

@@ -177,3 +177,27 @@ def test_deform_mesh_matches_the_api(files, capsys):
     assert np.abs(positions["cmv"] - positions["mv"]).max() > 0.1
     swapped = deform_mesh(GradientMesh.from_json(src), moved, rest, "cmv")
     assert np.abs(swapped.positions - positions["cmv"]).max() > 1.0
+
+
+def test_deform_image_with_a_bspline_cage(files, capsys):
+    from gradmesh.cage import Cage
+    from gradmesh.deform import deform_image
+
+    ctrl = [(12.0, 8.0), (50.0, 6.0), (58.0, 30.0), (34.0, 44.0), (8.0, 32.0)]
+    moved = [(14.0, 10.0), (54.0, 4.0), (60.0, 34.0), (30.0, 42.0), (6.0, 28.0)]
+    paths = {}
+    for name, pts in (("rest", ctrl), ("moved", moved)):
+        Cage("bspline", pts).to_json(files["dir"] / f"b{name}.json")
+        paths[name] = str(files["dir"] / f"b{name}.json")
+    out = str(files["dir"] / "out.png")
+    code, stdout, err = run(["deform", files["img"], "--cage", paths["rest"], "--to",
+                             paths["moved"], "-o", out], capsys)
+    assert code == 0, err
+    assert "B-spline cage of 5 control points" in stdout and "wrote" in stdout
+    ref = np.clip(deform_image(read_image(files["img"]).pixels, Cage("bspline", ctrl),
+                               Cage("bspline", moved)), 0, 1)
+    assert np.abs(read_image(out).pixels - ref).max() <= 1 / 255
+    assert (ref == 0).all(axis=-1).mean() > 0.2  # outside the curve: background
+    code, _, err = run(["deform", files["img"], "--cage", paths["rest"], "--to", paths["moved"],
+                        "-o", out, "--interpolant", "mv"], capsys)
+    assert code == 2 and "does not apply" in err
