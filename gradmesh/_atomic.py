@@ -14,17 +14,22 @@ atomic_path
     a path themselves, such as OpenImageIO.
 atomic_write
     Yield an open file object.
+remove_stale
+    Delete the temporaries that killed writes of given paths left behind.
 """
 
 from __future__ import annotations
 
 import contextlib
 import os
+import re
 import secrets
 from collections.abc import Iterator
 from typing import IO
 
-__all__ = ["atomic_path", "atomic_write"]
+__all__ = ["atomic_path", "atomic_write", "remove_stale"]
+
+_TOKEN = 6  # random bytes in a temporary's name
 
 
 def _create_sibling(path: str) -> str:
@@ -38,7 +43,7 @@ def _create_sibling(path: str) -> str:
     directory, name = os.path.split(os.path.abspath(path))
     ext = os.path.splitext(name)[1]
     while True:
-        tmp = os.path.join(directory, f".{name}.{secrets.token_hex(6)}.tmp{ext}")
+        tmp = os.path.join(directory, f".{name}.{secrets.token_hex(_TOKEN)}.tmp{ext}")
         try:
             os.close(os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666))
         except FileExistsError:
@@ -122,3 +127,31 @@ def atomic_write(path: str | os.PathLike, mode: str = "wb") -> Iterator[IO]:
     text = {} if "b" in mode else {"encoding": "utf-8", "newline": "\n"}
     with atomic_path(path) as tmp, open(tmp, mode, **text) as f:
         yield f
+
+
+def remove_stale(paths) -> int:
+    """Delete the temporary siblings of ``paths`` that interrupted writes left.
+
+    A process killed outright (SIGKILL, power loss) cannot remove its
+    temporary file; a later run that writes the same paths calls this first.
+    Only names of this module's pattern for exactly these paths are removed.
+    Returns how many files were deleted.
+    """
+    by_dir: dict[str, set[str]] = {}
+    for p in paths:
+        directory, name = os.path.split(os.path.abspath(os.fspath(p)))
+        by_dir.setdefault(directory, set()).add(name)
+    pattern = re.compile(r"\.(.+)\.[0-9a-f]{%d}\.tmp(\.[^.]*)?" % (2 * _TOKEN))
+    removed = 0
+    for directory, names in by_dir.items():
+        try:
+            entries = os.listdir(directory)
+        except OSError:
+            continue
+        for entry in entries:
+            m = pattern.fullmatch(entry)
+            if m and m.group(1) in names and (m.group(2) or "") == os.path.splitext(m.group(1))[1]:
+                with contextlib.suppress(FileNotFoundError):
+                    os.unlink(os.path.join(directory, entry))
+                    removed += 1
+    return removed

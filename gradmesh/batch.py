@@ -39,11 +39,12 @@ import csv
 import glob
 import io
 import os
+import time
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from contextlib import AbstractContextManager as ContextManager, contextmanager
 from dataclasses import dataclass
 
-from ._atomic import atomic_write
+from ._atomic import atomic_write, remove_stale
 from .pipeline import Vectorized, VectorizeOptions, vectorize_image, write_outputs
 
 __all__ = ["ALLOWED_FAILURES", "COLUMNS", "IMAGE_EXTENSIONS", "Job", "available_cores",
@@ -63,6 +64,9 @@ COLUMNS = ("input", "output", "status", "reason", "width", "height", "nodes", "f
 
 CSV_NAME = "batch.csv"
 RENDER_SUFFIX = ".render.png"
+# Seconds between rewrites of batch.csv while images finish (each rewrite is
+# atomic, so a killed batch leaves the rows of the last one).
+CSV_INTERVAL = 1.0
 
 
 @dataclass(frozen=True)
@@ -375,15 +379,20 @@ def run_batch(jobs: Sequence[Job], options: VectorizeOptions, out_dir: str, *,
 
     Notes
     -----
-    If interrupted (``KeyboardInterrupt``), the outputs written so far are
+    ``batch.csv`` is rewritten (atomically) as images finish, at most every
+    :data:`CSV_INTERVAL` seconds after the first, and at the end.  If
+    interrupted (``KeyboardInterrupt``), the outputs written so far are
     whole, ``batch.csv`` lists the images finished so far, and the exception
-    propagates; a rerun does the rest.
+    propagates; a rerun does the rest.  A batch killed outright leaves whole
+    outputs and the rows of ``batch.csv``'s last rewrite; the rerun deletes
+    the temporary files its writes in progress left.
     """
     from distributed import as_completed
     from distributed.scheduler import KilledWorker
 
     os.makedirs(out_dir, exist_ok=True)
     csv_path = os.path.join(out_dir, CSV_NAME)
+    remove_stale([csv_path] + [p for j in jobs for p in (j.output, j.render) if p])
     previous = _read_csv(csv_path)
     rows: dict[int, dict] = {}
     todo = []
@@ -403,10 +412,14 @@ def run_batch(jobs: Sequence[Job], options: VectorizeOptions, out_dir: str, *,
                                          priority=os.path.getsize(jobs[i].source)
                                          if os.path.isfile(jobs[i].source) else 0): i
                            for i in todo}
+                written = -float("inf")
                 for fut in as_completed(futures):
                     i = futures[fut]
                     rows[i] = _finish(jobs[i], fut, KilledWorker)
                     fut.release()
+                    if time.monotonic() - written >= CSV_INTERVAL:
+                        _write_csv(csv_path, (rows[i] for i in sorted(rows)))
+                        written = time.monotonic()
                     if on_row:
                         on_row(rows[i])
     finally:
