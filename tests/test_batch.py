@@ -21,7 +21,7 @@ from distributed import Client, WorkerPlugin
 from cli.main import main
 from gradmesh import batch as batch_mod, pipeline
 from gradmesh.io import read_image, write_image
-from gradmesh.mesh import GradientMesh
+from gradmesh.mesh import GradientMesh, load_mesh
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 SAMPLES = os.path.join(ROOT, "samples")
@@ -64,13 +64,17 @@ def copy_dir(src, dst):
     return str(dst)
 
 
-def assert_only_whole_outputs(out_dir):
+def assert_only_whole_outputs(out_dir, allow_temporaries=False):
     """Every file is a complete mesh, render or CSV; no temporary file is left."""
     for name in os.listdir(out_dir):
         path = os.path.join(out_dir, name)
+        if allow_temporaries and name.startswith(".") and ".tmp" in name:
+            continue
         assert not name.startswith("."), f"temporary file left: {name}"
         if name.endswith(".json"):
             GradientMesh.from_json(path)
+        elif name.endswith(".gmz"):
+            load_mesh(path)
         elif name.endswith(".png"):
             read_image(path)
         else:
@@ -241,6 +245,62 @@ def test_ctrl_c_on_the_local_cluster_leaves_whole_files(tmp_path, capsys, cluste
     assert f"{8 - len(done)} ok, {len(done)} skipped, 0 failed" in out
     assert len(os.listdir(out_dir)) == 17
     assert_only_whole_outputs(out_dir)
+
+
+def test_a_killed_batch_leaves_whole_files_and_a_rerun_lists_every_image(tmp_path, capsys,
+                                                                          cluster, small_dir):
+    src = tmp_path / "in"
+    src.mkdir()
+    names = [f"{n}{i}" for i in range(3) for n in ("astronaut", "camera", "smooth")]
+    for name in names:
+        shutil.copy(small_dir / f"{name[:-1]}.png", src / f"{name}.png")
+    out_dir = tmp_path / "out"
+    argv = [str(src), "-o", str(out_dir), *FAST, "--format", "gmz"]
+    proc = subprocess.Popen([sys.executable, "-m", "cli.main", "batch", *argv, "--workers", "1"],
+                            cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                            start_new_session=True)
+    csv_path = out_dir / "batch.csv"
+    first = None
+    deadline = time.time() + 240
+    while time.time() < deadline and proc.poll() is None:
+        if first is None and out_dir.exists() and any(
+                f.endswith(".gmz") and not f.startswith(".") for f in os.listdir(out_dir)):
+            first = time.time()
+        # batch.csv follows the first output within milliseconds (5 s: a loaded machine).
+        if first is not None and (csv_path.exists() or time.time() > first + 5):
+            break
+        time.sleep(0.01)
+    os.killpg(proc.pid, signal.SIGKILL)  # the driver, its cluster and its workers
+    proc.wait(timeout=60)
+    assert first is not None, "no output appeared"
+    assert csv_path.exists(), "a killed batch left no batch.csv"
+    killed = read_rows(out_dir)
+    done = sorted(f[:-4] for f in os.listdir(out_dir) if f.endswith(".gmz") and f[0] != ".")
+    assert 1 <= len(killed) < len(names) and len(done) < len(names)
+    for name, row in killed.items():  # listed: finished, its output whole
+        assert row["status"] == "ok" and name[:-4] in done, row
+        assert load_mesh(str(out_dir / f"{name[:-4]}.gmz")).n_nodes == int(row["nodes"])
+    # What a kill in the middle of a write leaves behind.
+    stale = out_dir / f".{names[-1]}.gmz.0123456789ab.tmp.gmz"
+    stale.write_bytes(b"partial")
+    assert_only_whole_outputs(out_dir, allow_temporaries=True)
+
+    code, out, err = run_batch(argv, cluster, capsys)
+    assert code == 0, err
+    assert f"{len(names) - len(done)} ok, {len(done)} skipped, 0 failed" in out
+    rows = read_rows(out_dir)
+    assert sorted(rows) == sorted(f"{n}.png" for n in names)
+    assert sorted(f for f in os.listdir(out_dir) if f != "batch.csv") == \
+        sorted(f"{n}.gmz" for n in names)  # no temporary file left
+    assert_only_whole_outputs(out_dir)
+    for name, row in rows.items():
+        assert row["status"] == ("skipped" if name[:-4] in done else "ok"), row
+        if name in killed:  # the figures of the killed run that made the file
+            assert row["nodes"] == killed[name]["nodes"] and row["psnr"] == killed[name]["psnr"]
+    # The same bytes as vectorize.
+    single = tmp_path / "single.gmz"
+    assert run(["vectorize", str(src / "camera1.png"), *FAST, "-o", str(single)], capsys)[0] == 0
+    assert (out_dir / "camera1.gmz").read_bytes() == single.read_bytes()
 
 
 class KillWorker(WorkerPlugin):

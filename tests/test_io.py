@@ -11,7 +11,7 @@ import OpenImageIO as oiio
 import pytest
 
 import gradmesh.io as gio
-from gradmesh._atomic import atomic_path, atomic_write
+from gradmesh._atomic import _create_sibling, atomic_path, atomic_write, remove_stale
 from gradmesh.io import read_image, write_image
 
 RNG_SEED = 20240611
@@ -308,6 +308,19 @@ def test_atomic_path_keeps_extension_and_directory(tmp_path):
             f.write("data")
     assert (tmp_path / "img.exr").read_text() == "data"
     assert [p.name for p in tmp_path.iterdir()] == ["img.exr"]
+
+
+def test_remove_stale_deletes_only_the_temporaries_of_the_given_paths(tmp_path):
+    left = [_create_sibling(str(tmp_path / n)) for n in ("a.json", "a.render.png", "b.csv")]
+    keep = [".a.json.0123456789ab.tmp.png", ".a.json.0123456789a.tmp.json",
+            ".c.json.0123456789ab.tmp.json",
+            ".hidden", "a.json"]
+    for name in keep:
+        (tmp_path / name).write_text("x")
+    assert remove_stale([tmp_path / "a.json", tmp_path / "a.render.png", tmp_path / "b.csv",
+                         tmp_path / "missing" / "d.json"]) == 3
+    assert not any(os.path.exists(p) for p in left)
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(keep)
 
 
 # ----------------------------------------------------------------------
