@@ -5,10 +5,11 @@ import pytest
 from matplotlib.path import Path
 
 from gradmesh import _deform_kernels as K
-from gradmesh.cage import Cage
+from gradmesh.cage import Cage, check_pair
 from gradmesh.coords import cmv_coordinates, mean_value_coordinates
 from gradmesh.deform import (deform_image, deform_mesh, deform_points, intermediate_image,
                              map_jacobian)
+from gradmesh.mesh import GradientMesh
 
 # A three-cell network with a non-convex cell, a degree-3 vertex (1, 4),
 # a straight degree-2 vertex (7) and a clockwise cell (2).
@@ -129,21 +130,24 @@ def side_jacobian(p, t, n, cage, interp, h=1e-3):
     return np.einsum("mi,j->mij", dt, t) + np.einsum("mi,j->mij", dn, n)
 
 
-def shared_edge_jump(cage, interp, a=1, b=4):
-    """Largest difference of the Jacobians on either side of shared edge a-b."""
-    ts = np.linspace(0.1, 0.9, 9)
+def shared_edge_jump(cage, interp, a=1, b=4, h=1e-3):
+    """Largest difference of the Jacobians on either side of shared edge a-b, from t = 0.01
+    to 0.99 along it (both ends are degree-3 vertices), differences of step ``h``."""
+    ts = np.linspace(0.01, 0.99, 25)
     p = edge_points(REST, a, b, ts)
     e = REST.vertices[b] - REST.vertices[a]
     t = e / np.linalg.norm(e)
     n = np.array([-t[1], t[0]])
-    return np.abs(side_jacobian(p, t, n, cage, interp)
-                  - side_jacobian(p, t, -n, cage, interp)).max()
+    return np.abs(side_jacobian(p, t, n, cage, interp, h)
+                  - side_jacobian(p, t, -n, cage, interp, h)).max()
 
 
 @pytest.mark.parametrize("cage", [DEFORMED, CURVED], ids=["straight", "curved"])
 def test_cmv_is_c1_across_shared_edges(cage):
+    # Measured 1e-8 to 1.7e-8 at step 1e-4 (the differences' truncation error, 1e-6
+    # at step 1e-3 near the vertices, would hide jumps that small).
     for a, b in ((1, 4), (4, 3)):
-        assert shared_edge_jump(cage, "cmv", a, b) <= 1e-4
+        assert shared_edge_jump(cage, "cmv", a, b, h=1e-4) <= 1e-6
 
 
 def test_mv_jumps_across_shared_edges():
@@ -330,6 +334,20 @@ def test_mesh_fold_or_moving_border_is_an_error(smooth_mesh):
     small = network()
     with pytest.raises(ValueError, match="outside the cage"):
         deform_mesh(smooth_mesh, small, DEFORMED)
+
+
+def test_mesh_fold_at_a_node_is_an_error():
+    # Both handles at the interior vertex point back along the edges: a valid deformed
+    # cage of unmoved vertices (check_pair passes), whose map reverses the vertical
+    # direction at the vertex, where a mesh node sits.
+    mesh = GradientMesh.regular(128, 128, 16, 16, ("R", "G", "B"))
+    folded = Cage("network", MESH_REST.vertices, MESH_CELLS,
+                  {(1, 6): ((64, 20), (72, 84)), (6, 4): ((56, 44), (64, 108))})
+    check_pair(MESH_REST, folded)
+    node = int(np.flatnonzero(np.all(mesh.positions == (64, 64), axis=1))[0])
+    assert np.linalg.det(map_jacobian(mesh.positions[[node]], MESH_REST, folded))[0] < -0.5
+    with pytest.raises(ValueError, match=rf"folds at mesh node {node} \(Jacobian determinant -"):
+        deform_mesh(mesh, MESH_REST, folded)
 
 
 # ---------------------------------------------------------------- kernels vs references
