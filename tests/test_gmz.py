@@ -1,6 +1,7 @@
 """Tests for gradmesh.gmz, the compact binary mesh file, and load_mesh / save_mesh."""
 
 import json
+import os
 import struct
 import zlib
 
@@ -225,3 +226,120 @@ def test_load_errors_name_the_file(tmp_path):
     with pytest.raises(ValueError, match=r"must end in .json or .gmz"):
         save_mesh(moved_mesh(), tmp_path / "m.txt")
     assert sorted(q.name for q in tmp_path.iterdir()) == ["m.gmz"]
+
+
+# ----------------------------------------------------------------------
+# Edge cases: header fields behind a valid checksum, large and unusual meshes.
+
+
+def with_header(data, reserved=0, raw_size=None):
+    """``data`` with its header's reserved and raw size fields replaced, checksum fixed."""
+    magic, version, _, size, comp = struct.unpack_from("<8sHHII", data)
+    head = struct.pack("<8sHHII", magic, version, reserved,
+                       size if raw_size is None else raw_size, comp) + data[20:-4]
+    return head + struct.pack("<I", zlib.crc32(head))
+
+
+def test_reserved_or_oversized_header_fields_are_a_corrupt_header(good):
+    assert gmz.decode(with_header(good)).n_nodes == 21  # the helper itself keeps the file
+    for bad in (with_header(good, reserved=1), with_header(good, reserved=0x8000),
+                with_header(good, raw_size=2 ** 31 + 1), with_header(good, raw_size=2 ** 32 - 1)):
+        with pytest.raises(ValueError, match="^corrupt header$"):
+            gmz.decode(bad)
+
+
+def unusual(m, channels, colors, interpolant="cmv"):
+    return GradientMesh(m.positions, m.faces, width=m.width, height=m.height, channels=channels,
+                        colors=colors, gradients=np.repeat(m.gradients[:, :1], len(channels), 1)
+                        * np.arange(1, len(channels) + 1)[None, :, None],
+                        interpolant=interpolant)
+
+
+def round_trip_cases():
+    m = moved_mesh()
+    rng = np.random.default_rng(4)
+    convex = GradientMesh.regular(40, 30, 3, 4, ("R", "G", "B"))
+    convex.colors[:] = rng.uniform(0, 1, convex.colors.shape)
+    convex.gradients[:] = rng.normal(scale=0.01, size=convex.gradients.shape)
+    return {
+        "hdr-negative": unusual(m, ("R", "G", "B"), m.colors * 40 - 15),
+        "gray": unusual(m, ("Y",), m.colors[:, :1]),
+        "gray-alpha": unusual(m, ("Y", "A"), m.colors[:, :2]),
+        "rgba": unusual(m, ("R", "G", "B", "A"), np.column_stack([m.colors, m.colors[:, 0]])),
+        "mv": unusual(m, ("R", "G", "B"), m.colors, "mv"),
+        "wachspress": unusual(convex, ("R", "G", "B"), convex.colors, "wachspress"),
+    }
+
+
+@pytest.mark.parametrize("name", ["hdr-negative", "gray", "gray-alpha", "rgba", "mv",
+                                  "wachspress"])
+def test_unusual_meshes_round_trip(name):
+    m = round_trip_cases()[name]
+    e = gmz.decode(gmz.encode(m, exact=True))
+    q = gmz.decode(gmz.encode(m))
+    for back in (e, q):
+        assert back.channels == m.channels and back.interpolant == m.interpolant
+        assert [f.tolist() for f in back.faces] == [f.tolist() for f in m.faces]
+    for attr in ("positions", "colors", "gradients"):
+        assert getattr(e, attr).tobytes() == getattr(m, attr).tobytes(), attr
+    assert np.abs(q.positions - m.positions).max() <= gmz.POSITION_STEP / 2
+    assert np.abs(q.colors - m.colors).max() <= gmz.COLOR_STEP / 2 * (1 + 1e-9)
+    bound = gmz.COLOR_STEP / (2 * face_radius(m))
+    assert np.all(np.abs(q.gradients - m.gradients) <= bound[:, None, None] * (1 + 1e-9))
+    assert not np.array_equal(q.colors, m.colors)  # quantised, not stored exactly
+
+
+def test_a_mesh_of_more_than_65536_nodes_round_trips():
+    m = GradientMesh.regular(520, 130, 130, 520, ("Y",))  # 131 * 521 = 68251 nodes
+    rng = np.random.default_rng(5)
+    m.colors[:] = rng.uniform(0, 1, m.colors.shape)
+    m.gradients[:] = rng.normal(scale=0.01, size=m.gradients.shape)
+    assert m.n_nodes > 65536
+    q = gmz.decode(gmz.encode(m))
+    assert np.array_equal(q.positions, m.positions)
+    assert all(np.array_equal(a, b) for a, b in zip(q.faces, m.faces))
+    assert len(q.faces) == len(m.faces)
+    assert np.abs(q.colors - m.colors).max() <= gmz.COLOR_STEP / 2 * (1 + 1e-9)
+
+
+def test_a_huge_gradient_takes_the_exact_path():
+    m = moved_mesh()
+    m.gradients[5, 1, 0] = 1e20  # its code would need far more than 50 bits
+    q = gmz.decode(gmz.encode(m))
+    assert q.gradients.tobytes() == m.gradients.tobytes()
+    assert q.colors.tobytes() == m.colors.tobytes()  # the whole value block is exact
+    assert np.abs(q.positions - m.positions).max() <= gmz.POSITION_STEP / 2
+
+
+def raised_by_gradmesh(exc):
+    """Whether the innermost frame of ``exc``'s traceback is in the gradmesh package (its own
+    message), not in numpy, struct or zstandard."""
+    tb = exc.__traceback__
+    while tb.tb_next is not None:
+        tb = tb.tb_next
+    return f"{os.sep}gradmesh{os.sep}" in tb.tb_frame.f_code.co_filename
+
+
+@pytest.mark.parametrize("exact", [False, True], ids=["quantised", "exact"])
+def test_every_payload_bit_flip_reaches_the_payload_parser(monkeypatch, exact):
+    raw = bytearray(raw_payload(gmz.encode(moved_mesh(), exact=exact)))
+    calls = []
+    real = gmz._decode_payload
+    monkeypatch.setattr(gmz, "_decode_payload", lambda r: calls.append(1) or real(r))
+    # 500 single-bit flips spread over the payload (every byte of a short one).
+    rng = np.random.default_rng(8)
+    flips = [(i, int(rng.integers(8))) for i in np.linspace(0, len(raw) - 1, 500).astype(int)]
+    errors = meshes = 0
+    for i, bit in flips:
+        raw[i] ^= 1 << bit
+        try:
+            back = gmz.decode(container(bytes(raw)))
+            assert np.isfinite(back.colors).all() and np.isfinite(back.gradients).all()
+            meshes += 1
+        except ValueError as exc:  # anything else escapes and fails the test
+            assert "\n" not in str(exc) and str(exc), exc
+            assert raised_by_gradmesh(exc), f"{type(exc).__name__} from a library: {exc}"
+            errors += 1
+        raw[i] ^= 1 << bit
+    assert len(calls) == len(flips) == errors + meshes
+    assert errors > 50 and meshes > 50  # flips in the values still decode
