@@ -6,7 +6,8 @@ import os
 import numpy as np
 import pytest
 
-from cli.main import main
+from gradmesh.formats import jsonfile
+from gradmesh.cli.main import main
 from gradmesh.io import read_image, write_image
 from gradmesh.mesh import GradientMesh
 
@@ -63,12 +64,12 @@ def test_deform_mesh_to_mesh_and_image(files, capsys):
     mesh = GradientMesh.regular(64, 48, 6, 8, ("R", "G", "B"))
     mesh.colors[:] = np.random.default_rng(1).random(mesh.colors.shape)
     src = str(files["dir"] / "m.json")
-    mesh.to_json(src)
+    jsonfile.write(mesh, src)
     out = str(files["dir"] / "m2.json")
     code, stdout, err = run(["deform", src, "--cage", files["rest"], "--to", files["moved"],
                              "-o", out, "--interpolant", "mv"], capsys)
     assert code == 0, err
-    moved = GradientMesh.from_json(out)
+    moved = jsonfile.read(out)
     assert moved.n_nodes == mesh.n_nodes and not np.allclose(moved.positions, mesh.positions)
     png = str(files["dir"] / "m2.png")
     code, _, err = run(["deform", src, "--cage", files["rest"], "--to", files["moved"], "-o", png],
@@ -129,7 +130,7 @@ def test_demo_deform_writes_png(tmp_path, capsys):
 
 
 def cages():
-    from gradmesh.cage import Cage
+    from gradmesh.deform import Cage
 
     return Cage("network", REST, CELLS), Cage("network", MOVED, CELLS)
 
@@ -160,7 +161,7 @@ def test_deform_mesh_matches_the_api(files, capsys):
     mesh = GradientMesh.regular(64, 48, 6, 8, ("R", "G", "B"))
     mesh.colors[:] = np.random.default_rng(1).random(mesh.colors.shape)
     src = str(files["dir"] / "m.json")
-    mesh.to_json(src)
+    jsonfile.write(mesh, src)
     rest, moved = cages()
     positions = {}
     for interp in ("cmv", "mv"):
@@ -168,20 +169,19 @@ def test_deform_mesh_matches_the_api(files, capsys):
         code, _, err = run(["deform", src, "--cage", files["rest"], "--to", files["moved"],
                             "-o", out, "--interpolant", interp], capsys)
         assert code == 0, err
-        got = GradientMesh.from_json(out)
-        ref = deform_mesh(GradientMesh.from_json(src), rest, moved, interp)
+        got = jsonfile.read(out)
+        ref = deform_mesh(jsonfile.read(src), rest, moved, interp)
         assert np.abs(got.positions - ref.positions).max() <= 1e-12
         assert np.abs(got.gradients - ref.gradients).max() <= 1e-12
         assert np.array_equal(got.colors, ref.colors)
         positions[interp] = got.positions
     assert np.abs(positions["cmv"] - positions["mv"]).max() > 0.1
-    swapped = deform_mesh(GradientMesh.from_json(src), moved, rest, "cmv")
+    swapped = deform_mesh(jsonfile.read(src), moved, rest, "cmv")
     assert np.abs(swapped.positions - positions["cmv"]).max() > 1.0
 
 
 def test_deform_image_with_a_bspline_cage(files, capsys):
-    from gradmesh.cage import Cage
-    from gradmesh.deform import deform_image
+    from gradmesh.deform import Cage, deform_image
 
     ctrl = [(12.0, 8.0), (50.0, 6.0), (58.0, 30.0), (34.0, 44.0), (8.0, 32.0)]
     moved = [(14.0, 10.0), (54.0, 4.0), (60.0, 34.0), (30.0, 42.0), (6.0, 28.0)]
