@@ -128,14 +128,30 @@ def test_fit_estimated_over_budget_is_refused_up_front(tmp_path, capsys, monkeyp
     assert not (tmp_path / "m.json").exists()
 
 
-def test_fit_memory_model_covers_measured_peaks():
-    from gradmesh._memory import fit_bytes
+def measured_peak(*args):
+    """``tests/memory_probe.py`` run in a fresh interpreter: its JSON figures."""
+    import json
+    import subprocess
+    import sys
 
-    # (height, width, nodes, measured peak RSS minus 440 MB interpreter) from the README.
-    for h, w, nodes, measured in ((1024, 1024, 16641, 280e6), (1024, 1024, 66049, 837e6),
-                                  (2048, 2048, 66049, 977e6), (3000, 4000, 188376, 3.44e9)):
-        est = fit_bytes(h, w, 3, nodes)
-        assert measured <= est <= 3 * measured + 2e8
+    env = dict(os.environ, MALLOC_MMAP_THRESHOLD_="65536")
+    out = subprocess.run([sys.executable, os.path.join(os.path.dirname(__file__),
+                                                       "memory_probe.py"), *map(str, args)],
+                         capture_output=True, text=True, env=env, timeout=600)
+    assert out.returncode == 0, out.stderr
+    return json.loads(out.stdout)
+
+
+@pytest.mark.skipif(not os.path.exists("/proc/self/clear_refs"), reason="needs Linux")
+def test_render_strips_peak_memory_is_within_its_budget():
+    # A 2000 x 2000 RGB render is 96 MB of float64; at a 4 MiB budget its strips,
+    # measured (resident set and tracemalloc), stay within the budget.
+    budget = 4 << 20
+    small, large = measured_peak(budget, 100_000_000)
+    assert small["result"][:3] == [2000, 2000, 2000] and small["result"][3] > 10
+    assert small["rss"] <= budget and small["traced"] <= budget, small
+    # The measurement sees the strips: a budget of 100 MB gives a few large strips.
+    assert large["result"][3] < 10 and large["rss"] > 4 * budget, large
 
 
 # ----------------------------------------------------------------------
