@@ -122,18 +122,29 @@ def near_degenerate(draw):
     return poly, np.array(pts)
 
 
-@FUZZ
-@given(case=near_degenerate())
-def test_coordinates_finite_on_near_degenerate_polygons(case):
-    poly, pts = case
-    for func in (mean_value_coordinates, cmv_coordinates):
-        try:
-            out = func(poly, pts)
-        except ValueError:
-            continue  # a documented refusal (e.g. a polygon of zero area in floating point)
-        arrays = out if isinstance(out, tuple) else (out,)
-        for arr in arrays:
-            assert np.isfinite(np.asarray(arr)).all(), (func.__name__, poly.tolist(), pts.tolist())
+def test_coordinates_finite_on_near_degenerate_polygons():
+    outcomes = {"evaluated": 0, "refused": 0}
+
+    @FUZZ
+    @given(case=near_degenerate())
+    def check(case):
+        poly, pts = case
+        for func in (mean_value_coordinates, cmv_coordinates):
+            try:
+                out = func(poly, pts)
+            except ValueError:
+                # A documented refusal (e.g. a polygon of zero area in floating point).
+                outcomes["refused"] += 1
+                continue
+            outcomes["evaluated"] += 1
+            arrays = out if isinstance(out, tuple) else (out,)
+            for arr in arrays:
+                assert np.isfinite(np.asarray(arr)).all(), (func.__name__, poly.tolist(),
+                                                            pts.tolist())
+
+    check()
+    # Not vacuous: most cases are evaluated, not refused.
+    assert outcomes["evaluated"] >= 0.8 * sum(outcomes.values()), outcomes
 
 
 # A valid command line per command, and options to append with random values.

@@ -9,6 +9,7 @@ import pytest
 from gradmesh.formats import jsonfile
 from gradmesh import _optimize_kernels as K
 from gradmesh.fit import fit_regular
+from gradmesh.mesh import GradientMesh
 from gradmesh.metrics import rms255
 from gradmesh.optimize import optimize_positions
 from gradmesh.raster import render
@@ -356,3 +357,83 @@ def test_small_images_get_a_doubled_work_floor_that_falls_back_to_the_default():
     assert O._min_work(2 * small) == O._min_work(1024 * 1024) == O._MIN_WORK
     floors = [O._min_work(p) for p in range(small, 2 * small + 1, 997)]
     assert all(a >= b for a, b in zip(floors, floors[1:]))
+
+
+def _disc_image(seed=7):
+    xx, yy = _pixel_grid()
+    rng = np.random.default_rng(seed)
+    image = _soft_step(np.hypot(xx - 27.4, yy - 35.1) - 17.3, 0.6)
+    return image + 0.1 * (xx / SIZE)[:, :, None] + 0.01 * rng.standard_normal(image.shape)
+
+
+def _point_segment(p, a, b):
+    d = b - a
+    t = np.clip(((p - a) * d).sum(-1) / (d * d).sum(-1), 0, 1)
+    return np.linalg.norm(p - a - t[..., None] * d, axis=-1)
+
+
+def _closest_gaps(mesh, moved):
+    """Per face, the smallest distance between an edge at a moved node and a non-adjacent
+    edge of the face, and the smallest distance of an edge's far end from the adjacent edge
+    at a moved corner (numpy, segments that do not cross)."""
+    out = []
+    for f in mesh.faces:
+        p, n = mesh.positions[f], len(f)
+        for e in range(n):
+            if not (moved[f[e]] or moved[f[(e + 1) % n]]):
+                continue
+            a, b = p[e], p[(e + 1) % n]
+            for i in range(n):
+                c, d = p[i], p[(i + 1) % n]
+                if i == e:
+                    continue
+                if (i + 1) % n == e:    # edge i ends where e starts
+                    out.append(min(_point_segment(c, a, b), _point_segment(b, c, d)))
+                elif i == (e + 1) % n:  # edge i starts where e ends
+                    out.append(min(_point_segment(d, a, b), _point_segment(a, c, d)))
+                else:
+                    out.append(min(_point_segment(a, c, d), _point_segment(b, c, d),
+                                   _point_segment(c, a, b), _point_segment(d, a, b)))
+    return min(out)
+
+
+def test_gap_is_kept_by_every_moved_edge():
+    image = _disc_image()
+    mesh = fit_regular(image, cell=8)
+    gaps = {}
+    for gap in (0.05, 2.5):
+        out = optimize_positions(mesh, image, rounds=4, gap=gap)
+        moved = np.any(out.positions != mesh.positions, axis=1)
+        assert moved.sum() > 10
+        gaps[gap] = _closest_gaps(out, moved)
+    assert gaps[2.5] >= 2.5 - 1e-9
+    assert gaps[0.05] < 2.5  # the option binds: without it edges come closer
+
+
+def test_non_cmv_meshes_are_refused():
+    image = _disc_image()
+    fitted = fit_regular(image, cell=8)
+    for interp in ("mv", "wachspress"):
+        mesh = GradientMesh(fitted.positions, fitted.faces, width=SIZE, height=SIZE,
+                            channels=fitted.channels, colors=fitted.colors,
+                            gradients=fitted.gradients, interpolant=interp)
+        with pytest.raises(ValueError, match=f"'cmv'.*'{interp}'|{interp}.*cmv"):
+            optimize_positions(mesh, image, rounds=1)
+
+
+def test_an_unlimited_budget_is_no_worse_than_the_default(monkeypatch):
+    import gradmesh.optimize as O
+
+    # Without the work floor (which lets every node of a small image move), the
+    # default budget selects some of the nodes each round; inf selects them all.
+    monkeypatch.setattr(O, "_MIN_WORK", 0.0)
+    image = _disc_image(3)
+    mesh = fit_regular(image, cell=8)
+    runs = {}
+    for budget in (O.DEFAULT_BUDGET, np.inf):
+        history = []
+        out = optimize_positions(mesh, image, rounds=3, budget=budget, callback=history.append)
+        runs[budget] = (rms255(render(out), image), history[0].moves)
+    (default, few), (unlimited, many) = runs[O.DEFAULT_BUDGET], runs[np.inf]
+    assert few < many
+    assert unlimited <= default * (1 + 1e-12) and unlimited < rms255(render(mesh), image)
