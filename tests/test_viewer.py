@@ -184,11 +184,20 @@ def decoded_arrays(browser):
 
 
 @needs_browser
-@pytest.mark.parametrize("kind", ["gmz", "exact", "json"])
+@pytest.mark.parametrize("kind", ["gmz", "gmz against an image", "exact", "json", "v1"])
 def test_js_decoder_agrees_with_python_value_for_value(browser, meshes, tmp_path, kind):
+    if kind == "v1":   # the version-1 fixtures of test_gmz
+        meshes = {name: None for name in ("moved_v1.gmz", "moved_v1_exact.gmz")}
     for name, mesh in meshes.items():
-        data = (jsonfile.to_text(mesh).encode() if kind == "json"
-                else gmz.encode(mesh, exact=kind == "exact"))
+        if kind == "v1":
+            with open(os.path.join(os.path.dirname(__file__), "data", name), "rb") as f:
+                data = f.read()
+        elif kind == "gmz against an image":
+            img = render(mesh)
+            data = gmz.encode(mesh, image=img + np.random.default_rng(3).normal(0, 0.02, img.shape))
+        else:
+            data = (jsonfile.to_text(mesh).encode() if kind == "json"
+                    else gmz.encode(mesh, exact=kind == "exact"))
         ref = gmz.decode(data) if kind != "json" else jsonfile.from_dict(jsonfile.to_dict(mesh))
         assert open_mesh(browser, tmp_path, data, 32, 32)["error"] is None
         got = decoded_arrays(browser)

@@ -1,4 +1,4 @@
-// Readers of gradmesh mesh files: the compact binary .gmz (version 1) and the
+// Readers of gradmesh mesh files: the compact binary .gmz (versions 1 and 2) and the
 // JSON format (version 1), both specified in docs/mesh-format.md.  Everything
 // that knows the file layout lives here, so a new .gmz version changes only
 // this module.
@@ -17,10 +17,16 @@
 import { decompress } from "./vendor/fzstd.js";
 
 export const GMZ_MAGIC = [0x89, 0x47, 0x4d, 0x5a, 0x0d, 0x0a, 0x1a, 0x0a];
-export const GMZ_VERSION = 1;
+export const GMZ_VERSIONS = [1, 2];
 export const INTERPOLANTS = ["cmv", "mv", "wachspress"];
 const MAX_RAW = 2 ** 31;
 const MAX_LATTICE = 2 ** 20;
+const MAX_CODE = 2 ** 40;
+const MAX_SHIFT = 60;
+const NO_REFERENCE = 255;
+const SEC_END = 0;
+const SEC_OPTIONAL = 0x80;
+const SECTIONS = [1, 2, 3]; // faces, positions, values
 
 export class MeshError extends Error {
   constructor(message) {
@@ -107,6 +113,31 @@ class Reader {
   floats(count, what) {
     return new Float64Array(this.words(count, what).buffer);
   }
+
+  done(what) {
+    if (this.pos !== this.bytes.length) throw new MeshError(`corrupt payload: unexpected bytes after ${what}`);
+  }
+
+  // A sub-reader over the next n bytes (a section's body).
+  sub(n) {
+    const at = this.take(n);
+    return new Reader(this.bytes.subarray(at, at + n));
+  }
+}
+
+// 2^-s for an integer 0 <= s, exactly (repeated halving; no Math.pow).
+function pow2neg(s) {
+  let v = 1;
+  for (let i = 0; i < s; i++) v *= 0.5;
+  return v;
+}
+
+// 2^e for an integer |e| <= 1000 as a double, exactly (subnormals included).
+function pow2(e) {
+  let v = 1;
+  if (e >= 0) for (let i = 0; i < e; i++) v *= 2;
+  else for (let i = 0; i < -e; i++) v *= 0.5;
+  return v;
 }
 
 function cumsum(a) {
@@ -124,7 +155,7 @@ function exactProduct(size, u) {
   return Number.isSafeInteger(p) ? p : Number(BigInt(size) * BigInt(u));
 }
 
-function decodePositions(r, width, height, n) {
+function decodePositionsV1(r, width, height, n) {
   const mode = r.u8();
   const out = new Float64Array(2 * n);
   if (mode === 1) return r.floats(2 * n, "position");
@@ -145,7 +176,7 @@ function decodePositions(r, width, height, n) {
   return out;
 }
 
-function decodeValues(r, n, k) {
+function decodeValuesV1(r, n, k) {
   const mode = r.u8();
   if (mode === 1) return [r.floats(n * k, "colour"), r.floats(n * k * 2, "gradient")];
   if (mode !== 0) throw new MeshError(`corrupt payload: value mode ${mode}`);
@@ -175,6 +206,151 @@ function decodeValues(r, n, k) {
   return [colors, gradients];
 }
 
+function decodePositions(r, width, height, n) {
+  const mode = r.u8();
+  if (mode === 1) return r.floats(2 * n, "position");
+  if (mode !== 0) throw new MeshError(`corrupt payload: position mode ${mode}`);
+  const bits = r.u8();
+  const out = new Float64Array(2 * n);
+  [[width, "x"], [height, "y"]].forEach(([size, what], axis) => {
+    const div = r.u32();
+    if (!(div >= 1 && div <= MAX_LATTICE)) {
+      throw new MeshError(`corrupt payload: ${what} lattice of ${div} divisions`);
+    }
+    const j = cumsum(r.signed(n, `${what} lattice`));
+    const extra = r.unsigned(n, `${what} extra bits`);
+    const o = r.signed(n, `${what} offset`);
+    for (let i = 0; i < n; i++) {
+      if (bits + extra[i] > MAX_SHIFT || Math.abs(j[i]) > MAX_CODE || Math.abs(o[i]) > MAX_CODE) {
+        throw new MeshError(`corrupt payload: ${what} position codes out of range`);
+      }
+      out[2 * i + axis] = (size * j[i]) / div + o[i] * pow2neg(bits + extra[i]);
+    }
+  });
+  return out;
+}
+
+// Channel references: u8 per channel, 255 or a channel whose own is 255.
+function references(r, k, what) {
+  const refs = [];
+  for (let c = 0; c < k; c++) refs.push(r.u8());
+  refs.forEach((ref, c) => {
+    if (ref !== NO_REFERENCE && (ref >= k || refs[ref] !== NO_REFERENCE)) {
+      throw new MeshError(`corrupt payload: ${what} channel ${c} has reference ${ref}`);
+    }
+  });
+  return refs;
+}
+
+// A stream stored channel by channel (`per` values per node and channel),
+// references added back; returned node-major: out[(i * k + c) * per + a].
+function channelStream(r, n, k, per, what) {
+  const refs = references(r, k, what);
+  const v = r.signed(n * k * per, what);
+  const out = new Float64Array(n * k * per);
+  for (let c = 0; c < k; c++) {
+    for (let a = 0; a < per; a++) {
+      for (let i = 0; i < n; i++) out[(i * k + c) * per + a] = v[(c * per + a) * n + i];
+    }
+  }
+  refs.forEach((ref, c) => {
+    if (ref === NO_REFERENCE) return;
+    for (let i = 0; i < n; i++) {
+      for (let a = 0; a < per; a++) out[(i * k + c) * per + a] += out[(i * k + ref) * per + a];
+    }
+  });
+  for (let i = 0; i < out.length; i++) {
+    if (Math.abs(out[i]) > MAX_CODE) throw new MeshError("corrupt payload: value codes out of range");
+  }
+  return out;
+}
+
+// Parents of node i: the nodes j < i sharing a face edge with it, increasing (CSR).
+function parentsOf(faceOffsets, faceNodes, n) {
+  const pairs = [];
+  for (let f = 0; f + 1 < faceOffsets.length; f++) {
+    const lo = faceOffsets[f];
+    const len = faceOffsets[f + 1] - lo;
+    for (let t = 0; t < len; t++) {
+      const a = faceNodes[lo + t];
+      const b = faceNodes[lo + (t + 1) % len];
+      pairs.push(Math.max(a, b) * n + Math.min(a, b));
+    }
+  }
+  pairs.sort((x, y) => x - y);
+  const start = new Int32Array(n + 1);
+  const parents = [];
+  let last = -1;
+  for (const key of pairs) {
+    if (key === last) continue;
+    last = key;
+    const child = Math.floor(key / n);
+    parents.push(key - child * n);
+    start[child + 1]++;
+  }
+  for (let i = 0; i < n; i++) start[i + 1] += start[i];
+  return [start, Int32Array.from(parents)];
+}
+
+function decodeValues(r, n, k, faceOffsets, faceNodes, positions) {
+  const mode = r.u8();
+  if (mode === 1) return [r.floats(n * k, "colour"), r.floats(n * k * 2, "gradient")];
+  if (mode !== 0) throw new MeshError(`corrupt payload: value mode ${mode}`);
+  const s = r.f64();
+  const t = r.f64();
+  if (!(Number.isFinite(s) && s > 0 && Number.isFinite(t) && t > 0)) {
+    throw new MeshError("corrupt payload: value steps");
+  }
+  const expo = cumsum(r.signed(n, "gradient step"));
+  for (let i = 0; i < n; i++) {
+    if (Math.abs(expo[i]) > 1000) throw new MeshError("corrupt payload: gradient step out of range");
+  }
+  const gradients = channelStream(r, n, k, 2, "gradient");
+  for (let i = 0; i < n; i++) {
+    const step = t * pow2(expo[i]);
+    for (let j = 0; j < 2 * k; j++) gradients[i * 2 * k + j] *= step;
+  }
+  const codes = channelStream(r, n, k, 1, "colour");   // residuals, then codes in place
+  const [start, parents] = parentsOf(faceOffsets, faceNodes, n);
+  for (let i = 0; i < n; i++) {
+    const lo = start[i];
+    const m = start[i + 1] - lo;
+    for (let c = 0; c < k; c++) {
+      if (m === 0) continue;
+      let acc = 0.0;
+      const gx = gradients[(i * k + c) * 2];
+      const gy = gradients[(i * k + c) * 2 + 1];
+      for (let q = lo; q < lo + m; q++) {
+        const j = parents[q];
+        acc += codes[j * k + c] * s
+          + 0.125 * ((gradients[(j * k + c) * 2] + gx) * (positions[2 * i] - positions[2 * j])
+                     + (gradients[(j * k + c) * 2 + 1] + gy) * (positions[2 * i + 1] - positions[2 * j + 1]));
+      }
+      codes[i * k + c] += Math.floor(acc / m / s + 0.5);
+    }
+  }
+  for (let i = 0; i < n * k; i++) codes[i] *= s;
+  return [codes, gradients];
+}
+
+// The sections of a version-2 payload up to the end tag: {tag: Reader}.
+function sections(r) {
+  const out = {};
+  let last = 0;
+  for (let tag = r.u8(); tag !== SEC_END; tag = r.u8()) {
+    const body = r.sub(r.u32());
+    if (tag & SEC_OPTIONAL) continue;
+    if (!SECTIONS.includes(tag)) throw new MeshError(`corrupt payload: unknown section ${tag} (a newer writer's?)`);
+    if (tag <= last) throw new MeshError(`corrupt payload: section ${tag} out of order or repeated`);
+    out[tag] = body;
+    last = tag;
+  }
+  for (const tag of SECTIONS) {
+    if (!out[tag]) throw new MeshError(`corrupt payload: section ${tag} is missing`);
+  }
+  return out;
+}
+
 /** Decode .gmz bytes (Uint8Array or ArrayBuffer) into a mesh (see the top of this file). */
 export function decodeGmz(data) {
   const bytes = data instanceof Uint8Array ? data : new Uint8Array(data);
@@ -186,11 +362,11 @@ export function decodeGmz(data) {
     throw new MeshError("not a .gmz file (wrong magic bytes)");
   }
   const version = head.getUint16(8, true);
-  if (version !== GMZ_VERSION) {
-    throw new MeshError(`unsupported .gmz version ${version}; this reader knows version ` +
-                        `${GMZ_VERSION}`);
+  if (!GMZ_VERSIONS.includes(version)) {
+    throw new MeshError(`unsupported .gmz version ${version}; this reader knows versions ` +
+                        `${GMZ_VERSIONS.join(", ")}`);
   }
-  const reserved = head.getUint16(10, true);
+  const flags = head.getUint16(10, true);
   const rawSize = head.getUint32(12, true);
   const compSize = head.getUint32(16, true);
   const expected = 24 + compSize;
@@ -202,7 +378,7 @@ export function decodeGmz(data) {
   if (crc32(bytes, expected - 4) !== head.getUint32(expected - 4, true)) {
     throw new MeshError("checksum mismatch: the file is corrupted");
   }
-  if (reserved !== 0 || rawSize > MAX_RAW) throw new MeshError("corrupt header");
+  if (flags !== 0 || rawSize > MAX_RAW) throw new MeshError("corrupt header");
   let raw;
   try {
     raw = decompress(bytes.subarray(20, expected - 4));
@@ -212,10 +388,10 @@ export function decodeGmz(data) {
   if (raw.length !== rawSize) {
     throw new MeshError("corrupt compressed data: wrong decompressed size");
   }
-  return decodePayload(new Reader(raw));
+  return decodePayload(new Reader(raw), version);
 }
 
-function decodePayload(r) {
+function decodePayload(r, version) {
   const width = r.u32();
   const height = r.u32();
   const n = r.u32();
@@ -234,7 +410,9 @@ function decodePayload(r) {
       throw new MeshError("corrupt payload: a channel name is not UTF-8");
     }
   }
-  const lengths = r.unsigned(nFaces, "face length");
+  const bodies = version === 1 ? null : sections(r);
+  const fr = version === 1 ? r : bodies[1];
+  const lengths = fr.unsigned(nFaces, "face length");
   const faceOffsets = new Int32Array(nFaces + 1);
   for (let f = 0; f < nFaces; f++) {
     if (lengths[f] < 3) throw new MeshError(`face ${f}: has ${lengths[f]} nodes, needs at least 3`);
@@ -242,7 +420,7 @@ function decodePayload(r) {
     faceOffsets[f + 1] = faceOffsets[f] + lengths[f];
   }
   const corners = faceOffsets[nFaces];
-  const deltas = r.signed(corners, "face node");
+  const deltas = fr.signed(corners, "face node");
   // Each loop's first node is a delta from the previous loop's first node,
   // every other node a delta from its predecessor in the loop.
   const faceNodes = new Int32Array(corners);
@@ -258,9 +436,16 @@ function decodePayload(r) {
       faceNodes[c] = node;
     }
   }
-  const positions = decodePositions(r, width, height, n);
-  const [colors, gradients] = decodeValues(r, n, k);
-  if (r.pos !== r.bytes.length) throw new MeshError("corrupt payload: unexpected bytes after the mesh");
+  let positions, colors, gradients;
+  if (version === 1) {
+    positions = decodePositionsV1(r, width, height, n);
+    [colors, gradients] = decodeValuesV1(r, n, k);
+  } else {
+    positions = decodePositions(bodies[2], width, height, n);
+    [colors, gradients] = decodeValues(bodies[3], n, k, faceOffsets, faceNodes, positions);
+    for (const tag of SECTIONS) bodies[tag].done(`section ${tag}`);
+  }
+  r.done("the mesh");
   return checkMesh({ width, height, channels, interpolant: INTERPOLANTS[interp], positions,
                      colors, gradients, faceOffsets, faceNodes });
 }
