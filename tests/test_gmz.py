@@ -529,7 +529,8 @@ def test_a_huge_gradient_takes_the_exact_path():
     assert q.gradients.tobytes() == m.gradients.tobytes()
     assert q.colors.tobytes() == m.colors.tobytes()  # the whole value block is exact
     assert plan.color_step is None
-    assert np.abs(q.positions - m.positions).max() <= 2.0 ** -plan.position_bits / 2
+    # Across a gradient of 1e20 any rounding of a position shows: they stay exact too.
+    assert plan.position_bits is None and q.positions.tobytes() == m.positions.tobytes()
 
 
 def raised_by_gradmesh(exc):
