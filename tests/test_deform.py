@@ -429,12 +429,19 @@ def test_invert_grid_inverts_an_affine_grid_exactly():
 
 def spline_region(ctrl, h, w, margin):
     """(inside, outside) pixel masks of the closed quadratic B-spline with control points
-    ``ctrl``, ``margin`` pixels clear of the curve (matplotlib and numpy only)."""
-    outline = np.concatenate([bspline_ref(ctrl, s, np.arange(64) / 64) for s in range(len(ctrl))])
+    ``ctrl``, ``margin`` pixels clear of the curve (matplotlib and scipy only: with the
+    curve sampled every 0.3 px or closer, the distance to the nearest sample exceeds the
+    distance to the curve, d, by at most 0.15^2 / (2 d), under 0.01 px from d = 1.2 px)."""
+    from scipy.spatial import cKDTree
+
+    outline = np.concatenate([bspline_ref(ctrl, s, np.arange(512) / 512)
+                              for s in range(len(ctrl))])
+    assert np.linalg.norm(np.diff(outline, axis=0), axis=1).max() < 0.3
     ys, xs = np.mgrid[0:h, 0:w] + 0.5
-    inside, outside = polygons_region([outline], np.column_stack([xs.ravel(), ys.ravel()]),
-                                      margin)
-    return inside.reshape(h, w), outside.reshape(h, w)
+    pts = np.column_stack([xs.ravel(), ys.ravel()])
+    inside = Path(outline).contains_points(pts)
+    far = cKDTree(outline).query(pts)[0] > margin + 0.01
+    return (inside & far).reshape(h, w), (~inside & far).reshape(h, w)
 
 
 def test_bspline_cage_affine_image_matches_direct_resampling():
