@@ -31,7 +31,9 @@ from .coords._cmv_kernels import cmv_node_weights_block, edge_frames
 
 @njit(cache=True, error_model="numpy")
 def _face_pixels(poly, height, width):
-    return polygon_pixels(poly[:, 0], poly[:, 1], 1.0, 1.0, height, width)
+    # Contiguous copies of the columns: the scanline kernels are then the
+    # ones the simplifier compiled ('C' arrays), not a second set for views.
+    return polygon_pixels(poly[:, 0].copy(), poly[:, 1].copy(), 1.0, 1.0, height, width)
 
 
 @njit(cache=True, error_model="numpy")
@@ -159,9 +161,9 @@ def pixel_boxes(corners, offsets, height, width):
     out = np.zeros((nf, 4), np.int64)
     for f in prange(nf):
         poly = corners[offsets[f]:offsets[f + 1]]
-        ys = poly[:, 1]
+        ys = poly[:, 1].copy()  # contiguous, as in _face_pixels
         spans = np.empty((span_capacity(ys, poly.shape[0], 1.0), 3), np.int64)
-        k = polygon_spans(poly[:, 0], ys, 1.0, 1.0, height, width, spans)
+        k = polygon_spans(poly[:, 0].copy(), ys, 1.0, 1.0, height, width, spans)
         if k > 0:
             out[f, 0] = spans[0, 0]
             out[f, 1] = k
@@ -263,13 +265,16 @@ def block_pattern(nodes, offsets, face_of, ptr, corner):
     nodes sharing a face with i."""
     n = ptr.shape[0] - 1
     indptr = np.zeros(n + 1, np.int64)
+    # np.int64(i): the loop index is unsigned in the threaded body, and
+    # would compile a second _neighbours.
     for i in prange(n):
-        indptr[i + 1] = _neighbours(nodes, offsets, face_of, ptr, corner, i).shape[0]
+        indptr[i + 1] = _neighbours(nodes, offsets, face_of, ptr, corner, np.int64(i)).shape[0]
     for i in range(n):
         indptr[i + 1] += indptr[i]
     indices = np.empty(indptr[n], np.int64)
     for i in prange(n):
-        indices[indptr[i]:indptr[i + 1]] = _neighbours(nodes, offsets, face_of, ptr, corner, i)
+        indices[indptr[i]:indptr[i + 1]] = _neighbours(nodes, offsets, face_of, ptr, corner,
+                                                       np.int64(i))
     return indptr, indices
 
 

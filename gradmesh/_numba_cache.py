@@ -3,12 +3,14 @@
 Numba keys a cached function on its own source file only.  A kernel that
 calls a function from another module (the rasterizer calls the CMV kernel,
 the fitter and simplifier call both) keeps running the old compiled callee
-after that module changes.  So the package stamps a hash of the sources that
-compiled code can depend on (every module that uses numba, and every package
-module those import, transitively) into each cache directory (``__pycache__``,
-or numba's directory for it under ``NUMBA_CACHE_DIR``) and drops the cached
-kernels there when it differs.  Edits elsewhere (the CLI, the
-pipeline, validation) keep the cache: recompiling costs minutes here.
+after that module changes.  So the package stamps, per kernel module, a hash
+of the sources its compiled code can depend on (the module and every package
+module it imports, transitively) into its cache directory (``__pycache__``,
+or numba's directory for it under ``NUMBA_CACHE_DIR``), and drops that
+module's cached kernels when the hash differs.  Editing one kernel module
+recompiles it and the modules that import it, not the others; edits
+elsewhere (the CLI, the pipeline, validation) keep the cache: recompiling
+costs minutes here.
 """
 
 from __future__ import annotations
@@ -55,15 +57,17 @@ def _package_imports(path: str, text: str, package_dir: str) -> set[str]:
     return found
 
 
-def _kernel_texts(package_dir: str) -> dict[str, str]:
-    """``{path: source}`` of the sources compiled kernels can depend on:
-    modules with a numba-compiled function, closed under package imports."""
+def _texts(package_dir: str) -> dict[str, str]:
     texts = {}
     for path in glob.glob(os.path.join(package_dir, "**", "*.py"), recursive=True):
         with open(path, encoding="utf-8") as f:
             texts[path] = f.read()
-    todo = [p for p, t in texts.items() if _COMPILED.search(t)]
-    seen = {}
+    return texts
+
+
+def _closure(start, texts: dict[str, str], package_dir: str) -> dict[str, str]:
+    """``{path: source}`` of the modules ``start`` and all package modules they import."""
+    todo, seen = list(start), {}
     while todo:
         path = todo.pop()
         if path in seen or os.path.basename(path) == os.path.basename(__file__):
@@ -71,6 +75,18 @@ def _kernel_texts(package_dir: str) -> dict[str, str]:
         seen[path] = texts[path]
         todo.extend(_package_imports(path, texts[path], package_dir) - seen.keys())
     return seen
+
+
+def _kernel_modules(texts: dict[str, str]) -> list[str]:
+    """The modules with a numba-compiled function, sorted."""
+    return sorted(p for p, t in texts.items() if _COMPILED.search(t))
+
+
+def _kernel_texts(package_dir: str) -> dict[str, str]:
+    """``{path: source}`` of the sources compiled kernels can depend on:
+    modules with a numba-compiled function, closed under package imports."""
+    texts = _texts(package_dir)
+    return _closure(_kernel_modules(texts), texts, package_dir)
 
 
 def cache_dir(source_dir: str) -> str:
@@ -90,17 +106,23 @@ def kernel_sources(package_dir: str) -> list[str]:
     return sorted(_kernel_texts(package_dir))
 
 
-def refresh(package_dir: str) -> None:
-    """Delete stale ``.nbi``/``.nbc`` files under ``package_dir`` if any kernel
-    source (see :func:`kernel_sources`) changed."""
-    texts = _kernel_texts(package_dir)
-    sources = sorted(texts)
+def _digest(sources: dict[str, str], package_dir: str) -> str:
     h = hashlib.sha256()
-    for path in sources:
-        h.update(os.path.relpath(path, package_dir).encode() + b"\0" + texts[path].encode())
-    digest = h.hexdigest()
-    for cache in {cache_dir(os.path.dirname(p)) for p in sources}:
-        stamp = os.path.join(cache, STAMP)
+    for path in sorted(sources):
+        h.update(os.path.relpath(path, package_dir).encode() + b"\0" + sources[path].encode())
+    return h.hexdigest()
+
+
+def refresh(package_dir: str) -> None:
+    """Delete the stale ``.nbi``/``.nbc`` files of every kernel module under
+    ``package_dir``: those of a module whose own source or any package module
+    it imports (see :func:`kernel_sources`) changed since they were stamped."""
+    texts = _texts(package_dir)
+    for module in _kernel_modules(texts):
+        digest = _digest(_closure([module], texts, package_dir), package_dir)
+        cache = cache_dir(os.path.dirname(module))
+        name = os.path.splitext(os.path.basename(module))[0]
+        stamp = os.path.join(cache, f"{name}.{STAMP}")
         try:
             with open(stamp) as f:
                 if f.read() == digest:
@@ -109,10 +131,13 @@ def refresh(package_dir: str) -> None:
             pass
         try:
             os.makedirs(cache, exist_ok=True)
-            for stale in glob.glob(os.path.join(cache, "*.nb[ic]")):
+            for stale in glob.glob(os.path.join(cache, f"{name}.*.nb[ic]")):
                 os.remove(stale)
-            with open(stamp, "w") as f:
+            # Written whole, then renamed: a process starting meanwhile never
+            # reads half a stamp.
+            with open(stamp + f".{os.getpid()}", "w") as f:
                 f.write(digest)
+            os.replace(stamp + f".{os.getpid()}", stamp)
         except OSError:
             # A read-only install: numba then caches elsewhere or not at all.
             pass

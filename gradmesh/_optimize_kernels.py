@@ -94,8 +94,10 @@ def _polygon(loops, lo, hi, positions):
 def _batch_sq_error(poly, tau, nrm, elen, nodes, colors, gradients, image, px, py, m, scratch,
                     wbuf, vals):
     """Squared error (8-bit units^2) summed over the pixel centres ``(px[:m], py[:m])``."""
-    face_values(CMV, poly, tau, nrm, elen, elen, nodes, colors, gradients, px[:m], py[:m], scratch,
-                wbuf, vals)
+    # int64, not the literal CMV: the scorers' and renderer's compiled
+    # face_values serves here too.
+    face_values(np.int64(CMV), poly, tau, nrm, elen, elen, nodes, colors, gradients, px[:m],
+                py[:m], scratch, wbuf, vals)
     acc = 0.0
     for s in range(m):
         r = int(py[s])
@@ -141,15 +143,17 @@ def face_sq_errors(offsets, loops, order, positions, colors, gradients, image, b
             for s in range(ns):
                 for c in range(max(spans[s, 1], box[j, 0]), min(spans[s, 2], box[j, 1])):
                     if m == BATCH:
+                        # np.int64(m): type inference first sees m as the
+                        # literal 0 and would compile a copy for it.
                         acc += _batch_sq_error(poly, tau, nrm, elen, nodes, colors, gradients,
-                                               image, px, py, m, scratch, wbuf, vals)
+                                               image, px, py, np.int64(m), scratch, wbuf, vals)
                         m = 0
                     px[m] = c + 0.5
                     py[m] = spans[s, 0] + 0.5
                     m += 1
             if m:
                 acc += _batch_sq_error(poly, tau, nrm, elen, nodes, colors, gradients, image, px,
-                                       py, m, scratch, wbuf, vals)
+                                       py, np.int64(m), scratch, wbuf, vals)
         out[j] = acc
 
 

@@ -442,6 +442,9 @@ def straightening(topo, const, scr, v, out0, out1):
             if u != v:
                 out[m] = u
                 m += 1
+        # np.int64(m): type inference first sees m as the literal 0 and
+        # would compile copies of the callees for it.
+        m = np.int64(m)
         if m < 3 or shoelace(pos, out, m) <= 0:
             return -1, -1
         # The new edge ab must not touch any edge of the face not at a or b
@@ -511,7 +514,10 @@ def cache_slot(cache, meta, loop, n):
 
 # -- rescoring ----------------------------------------------------------
 
-@njit(cache=True, error_model="numpy")
+# ``rescore`` and ``refine_top`` are inlined into ``run``, their only caller:
+# every compiled function re-optimizes and re-emits the machine code of all
+# it calls, here the whole face scoring (about 20 s of a first run each).
+@njit(cache=True, error_model="numpy", inline="always")
 def rescore(topo, hp, cache, const, scr, nodes, ops_mask, bound, threads):
     """Recompute the candidates of ``nodes`` (sorted) for the enabled operations
     (see ``score_candidates``)."""
@@ -715,7 +721,7 @@ def apply_op(topo, hp, const, scr, v, op, touched):
     return nt
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def refine_top(topo, hp, cache, const, scr, threads):
     """Score lower bounds in full until the cheapest candidate is exact (up to
     REFINE at a time, in one parallel call)."""

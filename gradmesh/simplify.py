@@ -212,10 +212,13 @@ class Simplifier:
         return _State(topo, _State.empty_heap(2 * n))
 
     def _rescore_all(self, st: _State, ops, bound: float) -> None:
-        mask = np.array([REMOVE in ops, STRAIGHTEN in ops], np.bool_)
-        K.rescore(st.topo, st.heap, self._cache, self._const, self._scr,
-                  np.arange(self.mesh.n_nodes, dtype=np.int64), mask, bound,
-                  numba.get_num_threads())
+        # The candidates of every live, non-corner node, as K.rescore lists
+        # them (node by node, removal first).
+        live = np.flatnonzero(st.topo[0] & ~self._const[2])
+        kinds = np.array([op for op in (REMOVE, STRAIGHTEN) if op in ops], np.int64)
+        cands = np.ascontiguousarray((2 * live[:, None] + kinds[None, :]).ravel(), np.int64)
+        K.score_candidates(st.topo, st.heap, self._cache, self._const, self._scr, cands,
+                           float(bound), numba.get_num_threads())
 
     def _run(self, st: _State, limit: float, ops, bound: float, history, bar=None) -> float:
         """Apply operations while the cheapest costs at most ``limit``; return the cheapest left."""

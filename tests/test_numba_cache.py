@@ -58,6 +58,26 @@ def test_editing_a_kernel_dependency_drops_the_cache(tmp_path):
     assert not cache.exists()
 
 
+def test_editing_one_kernel_module_keeps_the_cache_of_modules_not_importing_it(tmp_path):
+    root = _package(tmp_path)
+    _write(str(root / "_other.py"), "from numba import njit\n\n@njit(cache=True)\ndef g(x):\n"
+           "    return x\n")
+    _numba_cache.refresh(str(root))
+    mine = _compiled(root)
+    other = root / "__pycache__" / "_other.g-3.py311.nbi"
+    _write(str(other), "compiled")
+    _write(str(root / "_shared.py"), "K = 5\n")  # imported by _kernels only
+    _numba_cache.refresh(str(root))
+    assert not mine.exists()
+    assert other.exists()
+    _write(str(root / "_other.py"), "from numba import njit\n\n@njit(cache=True)\ndef g(x):\n"
+           "    return -x\n")
+    mine = _compiled(root)
+    _numba_cache.refresh(str(root))
+    assert not other.exists()
+    assert mine.exists()
+
+
 def _wait_policy(env):
     import subprocess
     import sys

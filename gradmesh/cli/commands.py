@@ -28,15 +28,60 @@ _PIPELINE_KERNELS = ("_fit_kernels", "_raster_kernels", "_simplify_kernels", "_o
 _RENDER_KERNELS = ("_raster_kernels", "coords/_cmv_kernels")
 
 
-def _compile_note(*modules: str) -> None:
-    import sys
-
+def _cold(modules) -> bool:
     import gradmesh
     from gradmesh._numba_cache import cold
 
-    if cold(os.path.dirname(gradmesh.__file__), modules):
-        print("gradmesh: compiling kernels once, about 30 s (cached for later runs)",
+    return cold(os.path.dirname(gradmesh.__file__), modules)
+
+
+def _compile_ahead(steps, workers: int = 2) -> dict:
+    """Compile ``steps`` (see :mod:`gradmesh._warmup`) in ``workers`` processes,
+    with a line on stderr per part and every 15 s; returns ``{step: seconds}``."""
+    import sys
+
+    from gradmesh._warmup import compile_steps
+
+    return compile_steps(steps, workers, lambda line: print(f"gradmesh: {line}", file=sys.stderr,
+                                                            flush=True))
+
+
+def _compile_note(modules, steps) -> None:
+    """On a cold cache, say so and compile ``steps`` ahead in two processes
+    (the kernels of ``modules`` are then loaded from the cache); should that
+    fail, the command compiles as it goes."""
+    import sys
+
+    from gradmesh._text import one_line
+    from gradmesh._warmup import ESTIMATE
+
+    if not _cold(modules):
+        return
+    print(f"gradmesh: compiling kernels once, {ESTIMATE} (cached for later runs; "
+          "`gradmesh warmup` does it ahead)", file=sys.stderr, flush=True)
+    try:
+        _compile_ahead(steps)
+    except (RuntimeError, OSError) as exc:
+        print(f"gradmesh: compiling ahead failed ({one_line(exc)}); compiling as the work goes",
               file=sys.stderr, flush=True)
+
+
+def _pipeline_steps(options) -> tuple:
+    from gradmesh._warmup import vectorize_steps
+
+    return vectorize_steps(options.quadtree, options.threshold > 0, options.optimize > 0,
+                           options.render is not None or options.optimize == 0)
+
+
+def warmup(args) -> None:
+    from gradmesh._warmup import NAMES
+
+    t0 = time.perf_counter()
+    steps = args.steps or NAMES
+    times = _compile_ahead(steps, args.workers)
+    print(f"compiled {len(times)} parts in {time.perf_counter() - t0:.1f} s on {args.workers} "
+          f"processes ({', '.join(f'{k} {v:.0f} s' for k, v in times.items())}); "
+          "cached for every later run")
 
 
 def _clip_text(fraction: float, bits: int) -> str:
@@ -96,10 +141,10 @@ def vectorize(args) -> None:
     check_output(args.output, MESH_EXTENSIONS, "mesh output")
     if args.render:
         check_render_output(args.render, args.bits)
-    _compile_note(*_PIPELINE_KERNELS)
-    t0 = time.perf_counter()
     options = vectorize_options(args, os.path.splitext(args.render)[1].lower() if args.render
                                 else None, os.path.splitext(args.output)[1].lower()[1:])
+    _compile_note(_PIPELINE_KERNELS, _pipeline_steps(options))
+    t0 = time.perf_counter()
     r = vectorize_image(args.image, options, log=print, progress=True)
     write_outputs(r, args.output, args.render)
     print(f"mesh: {r.nodes} nodes, {r.faces} faces, {r.scalars} scalars"
@@ -122,7 +167,7 @@ def rasterize(args) -> None:
     mesh = load_mesh(args.mesh)
     print(f"{args.mesh}: {mesh.n_nodes} nodes, {mesh.n_faces} faces, {mesh.width}x{mesh.height}, "
           f"interpolant {mesh.interpolant}")
-    _compile_note(*_RENDER_KERNELS)
+    _compile_note(_RENDER_KERNELS, ("render",))
     budget = args.max_memory if args.max_memory is not None else DEFAULT_MAX_MEMORY
     stats = render_to_file(mesh, args.output, args.scale, args.width, bits=bits,
                            wireframe=args.wireframe, max_memory=budget, progress=True)
@@ -179,7 +224,7 @@ def simplify_sweep(args) -> None:
           + describe(image, value_scale(image)))
     check(fit_bytes(mesh.height, mesh.width, mesh.n_channels, mesh.n_nodes), args.max_memory,
           f"fitting {mesh.n_nodes} nodes to a {mesh.width}x{mesh.height} image")
-    _compile_note(*_PIPELINE_KERNELS)
+    _compile_note(_PIPELINE_KERNELS, ("grid", "simplify", "optimize", "render"))
     result = sweep(mesh, image, args.thresholds, refit=not args.no_refit, optimize=args.optimize,
                    mesh_format=args.format, exact=args.exact, metric=args.metric,
                    schedule=args.schedule,

@@ -11,6 +11,7 @@ import argparse
 
 import gradmesh
 from gradmesh._text import quote
+from gradmesh._warmup import NAMES as WARMUP_STEPS
 from gradmesh.names import (DEFAULT_PRESET, DEFORM_INTERPOLANTS, METRICS, PRESETS, SCHEDULES,
                             START_KINDS)
 
@@ -262,7 +263,19 @@ def _demo(sub) -> None:
     d.set_defaults(func=commands.demo)
 
 
-COMMANDS = (_demo, _vectorize, _batch, _simplify, _deform, _rasterize, _export)
+def _warmup(sub) -> None:
+    """gradmesh warmup [STEP...]"""
+    w = sub.add_parser("warmup", help="compile the kernels ahead into the cache (for images of "
+                                      "containers and cluster workers; a first run does it anyway)")
+    w.add_argument("steps", nargs="*", choices=WARMUP_STEPS, metavar="STEP",
+                   help=f"parts to compile, with the parts they need: {', '.join(WARMUP_STEPS)} "
+                        "(default all; export and deform compile on first use)")
+    w.add_argument("--workers", type=number(int, 1, 64), default=2,
+                   help="compiling processes, 1..64 (default 2)")
+    w.set_defaults(func=commands.warmup)
+
+
+COMMANDS = (_demo, _vectorize, _batch, _simplify, _deform, _rasterize, _export, _warmup)
 
 
 def build_parser() -> Parser:
