@@ -1,22 +1,32 @@
 """Cold start benchmark: the first ``gradmesh vectorize`` with an empty numba cache.
 
 Usage: python benchmarks/bench_coldstart.py [--image PNG] [--repeat R] [--compare TREE]
-                                            [--table-only]
+                                            [--table-only] [--keep DIR]
+       python benchmarks/bench_coldstart.py --runtime --keep DIR [--compare TREE] [--repeat R]
 
 Each run is a fresh process with an empty ``NUMBA_CACHE_DIR`` running
-``gradmesh vectorize IMAGE -o out.json`` (cold), then the same command again
-on the now filled cache (warm).  ``--compare TREE`` runs another checkout of
-the package (e.g. ``git archive`` of an older commit into a directory) in
-alternation with this one, so both see the same machine load.
+``gradmesh vectorize IMAGE -o out.json`` (cold; default image
+samples/chelsea.png), then the same command again on the now filled cache
+(warm).  ``--compare TREE`` runs another checkout of the package (e.g. ``git
+archive`` of an older commit into a directory) in alternation with this one,
+so both see the same machine load; ``--keep DIR`` keeps the runs' caches,
+compile logs and outputs there.
 
 Prints
-  * cold and warm wall time of every run, with the load average beside it,
-    and the best of each;
+  * cold and warm wall time of every run and the CPU time of its processes,
+    with the load average at its start, the best of each, and (with
+    ``--compare``) whether every run wrote the same mesh bytes;
+  * how many kernels the warm run compiled (0: the cold run cached all);
   * the per-kernel compile table of the best cold run of each tree: every
-    compiled specialisation's compile time, exclusive of the kernels it
-    compiled inside its own typing (numba's ``numba:compile`` events), summed
-    per kernel, with the number of specialisations; kernels compiled in
-    worker processes of a concurrent warm-up report from those workers.
+    compiled specialisation's compile time, exclusive of the kernels
+    compiled inside its own typing (numba's ``numba:compile`` events, from
+    every process of the run, warm-up workers included), summed per kernel,
+    with the number of specialisations, and what the command compiled itself
+    after a warm-up.
+
+``--runtime`` instead times warm ``vectorize`` runs of every sample in both
+trees, alternating (the command's own ``time`` line, best of R), on the caches
+an earlier run with the same ``--keep`` left, and compares the output bytes.
 """
 
 from __future__ import annotations

@@ -136,6 +136,7 @@ def vectorize_options(args, render: str | None, mesh_format: str | None = None):
 
 
 def vectorize(args) -> None:
+    from gradmesh.io import read_image
     from gradmesh.pipeline import vectorize_image, write_outputs
 
     check_output(args.output, MESH_EXTENSIONS, "mesh output")
@@ -143,9 +144,10 @@ def vectorize(args) -> None:
         check_render_output(args.render, args.bits)
     options = vectorize_options(args, os.path.splitext(args.render)[1].lower() if args.render
                                 else None, os.path.splitext(args.output)[1].lower()[1:])
+    image = read_image(args.image)  # a bad input is refused before compiling
     _compile_note(_PIPELINE_KERNELS, _pipeline_steps(options))
     t0 = time.perf_counter()
-    r = vectorize_image(args.image, options, log=print, progress=True)
+    r = vectorize_image(image, options, log=print, progress=True)
     write_outputs(r, args.output, args.render)
     print(f"mesh: {r.nodes} nodes, {r.faces} faces, {r.scalars} scalars"
           + (f", simplified at threshold {options.threshold:g}" if options.threshold > 0 else ""))
