@@ -69,18 +69,21 @@ if log:
             return self.local.s
 
         def on_start(self, event):
-            self._stack().append([time.perf_counter(), 0.0])
+            self._stack().append([time.perf_counter(), 0.0, time.thread_time(), 0.0])
 
         def on_end(self, event):
             s = self._stack()
-            t0, inner = s.pop()
+            t0, inner, c0, cinner = s.pop()
             total = time.perf_counter() - t0
+            cpu = time.thread_time() - c0
             if s:
                 s[-1][1] += total
+                s[-1][3] += cpu
             f = event.data["dispatcher"].py_func
             rec = dict(kernel=f"{f.__module__}.{f.__qualname__}", args=str(event.data["args"]),
                        warmup="_warmup" in sys.argv[0],
-                       exclusive=total - inner, inclusive=total, top=not s, pid=os.getpid())
+                       exclusive=total - inner, inclusive=total, cpu=cpu - cinner, top=not s,
+                       pid=os.getpid())
             with open(log, "a") as fh:
                 fh.write(json.dumps(rec) + "\n")
 
@@ -119,7 +122,8 @@ def _children_cpu() -> float:
 
 
 def _table(log: str) -> list[tuple[str, float, int, float]]:
-    """``(kernel, exclusive s, specialisations, top-level s)`` from a compile log, largest first."""
+    """``(kernel, exclusive CPU s, specialisations, top-level s)`` from a compile log, largest
+    first (CPU: the compiling thread's, robust to the machine's load)."""
     per = {}
     try:
         lines = open(log).read().splitlines()
@@ -128,7 +132,7 @@ def _table(log: str) -> list[tuple[str, float, int, float]]:
     for line in lines:
         r = json.loads(line)
         k = per.setdefault(r["kernel"], [0.0, 0, 0.0])
-        k[0] += r["exclusive"]
+        k[0] += r.get("cpu", r["exclusive"])
         k[1] += 1
         k[2] += r["inclusive"] if r["top"] else 0.0
     return sorted(((k, *v) for k, v in per.items()), key=lambda x: -x[1])
@@ -140,9 +144,9 @@ def _print_table(name: str, log: str) -> None:
     pids = set()
     with contextlib.suppress(OSError):
         pids = {json.loads(line)["pid"] for line in open(log)}
-    print(f"\n{name}: compile time per kernel (exclusive seconds summed over its "
-          f"specialisations, in {len(pids)} process{'es' * (len(pids) != 1)}), "
-          f"total {total:.1f} s")
+    print(f"\n{name}: compile CPU time per kernel (the compiling thread's, exclusive of the "
+          f"kernels compiled inside it, summed over its specialisations; "
+          f"{len(pids)} process{'es' * (len(pids) != 1)}), total {total:.1f} s")
     for kernel, excl, n, _top in rows:
         if excl >= 0.2:
             print(f"  {excl:7.2f} s  {n:3d}  {kernel}")
@@ -151,7 +155,8 @@ def _print_table(name: str, log: str) -> None:
         if any(r.get("warmup") for r in recs):
             late = sorted({r["kernel"] for r in recs if not r.get("warmup")})
             print(f"  compiled ahead in the warm-up processes: "
-                  f"{sum(r['exclusive'] for r in recs if r.get('warmup')):.1f} s; then by the "
+                  f"{sum(r.get('cpu', r['exclusive']) for r in recs if r.get('warmup')):.1f} s; "
+                  "then by the "
                   f"command itself: {len(late)} kernels {', '.join(late)}")
     small = [r for r in rows if r[1] < 0.2]
     if small:

@@ -52,7 +52,7 @@ def test_warmup_command_reports_what_it_compiled(capsys):
     assert main(["warmup", "cmv", "--workers", "1"]) == 0
     out, err = capsys.readouterr()
     assert out.startswith("compiled 1 parts in ") and "cmv " in out
-    assert "gradmesh: compiled CMV coordinates (1 of 1 parts" in err
+    assert "gradmesh: compiling kernels: compiled CMV coordinates (1 of 1 parts" in err
 
 
 @pytest.mark.parametrize("argv, pattern", [
@@ -63,3 +63,44 @@ def test_warmup_bad_arguments_exit_2(capsys, argv, pattern):
     assert main(argv) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("gradmesh: error:") and pattern in err[0]
+
+
+@pytest.fixture
+def tiny_png(tmp_path):
+    from gradmesh.io import write_image
+
+    path = tmp_path / "tiny.png"
+    write_image(str(path), _warmup._image(32, 40).astype(np.float64), bits=8)
+    return str(path)
+
+
+def test_a_cold_vectorize_compiles_its_stages_ahead_then_runs(tmp_path, capsys, monkeypatch,
+                                                              tiny_png):
+    from gradmesh.cli import commands
+
+    asked = []
+    monkeypatch.setattr(commands, "_cold", lambda modules: True)
+    monkeypatch.setattr(commands, "_compile_ahead", lambda steps: asked.append(steps) or {})
+    out = tmp_path / "m.json"
+    assert main(["vectorize", tiny_png, "-o", str(out), "--cell", "8", "--threshold", "4",
+                 "--optimize", "0"]) == 0
+    err = capsys.readouterr().err
+    assert asked == [("grid", "simplify", "render")]
+    assert f"compiling kernels once, {_warmup.ESTIMATE}" in err
+    assert out.exists()
+
+
+def test_a_failed_warm_up_leaves_the_command_to_compile_as_it_goes(tmp_path, capsys, monkeypatch,
+                                                                     tiny_png):
+    from gradmesh.cli import commands
+
+    def fail(steps):
+        raise RuntimeError("compiling CMV coordinates: boom")
+
+    monkeypatch.setattr(commands, "_cold", lambda modules: True)
+    monkeypatch.setattr(commands, "_compile_ahead", fail)
+    out = tmp_path / "m.json"
+    assert main(["vectorize", tiny_png, "-o", str(out), "--cell", "8", "--threshold", "0"]) == 0
+    err = capsys.readouterr().err
+    assert "compiling kernels ahead failed (compiling CMV coordinates: boom)" in err
+    assert out.exists()

@@ -42,8 +42,8 @@ def _compile_ahead(steps, workers: int = 2) -> dict:
 
     from gradmesh._warmup import compile_steps
 
-    return compile_steps(steps, workers, lambda line: print(f"gradmesh: {line}", file=sys.stderr,
-                                                            flush=True))
+    return compile_steps(steps, workers, lambda line: print(f"gradmesh: compiling kernels: {line}",
+                                                            file=sys.stderr, flush=True))
 
 
 def _compile_note(modules, steps) -> None:
@@ -62,8 +62,8 @@ def _compile_note(modules, steps) -> None:
     try:
         _compile_ahead(steps)
     except (RuntimeError, OSError) as exc:
-        print(f"gradmesh: compiling ahead failed ({one_line(exc)}); compiling as the work goes",
-              file=sys.stderr, flush=True)
+        print(f"gradmesh: compiling kernels ahead failed ({one_line(exc)}); compiling as the "
+              "work goes", file=sys.stderr, flush=True)
 
 
 def _pipeline_steps(options) -> tuple:
@@ -377,6 +377,10 @@ def batch(args) -> int:
     options = vectorize_options(args, ".png" if args.render else None)
     jobs = plan(args.inputs, args.out_dir, recursive=args.recursive, render=args.render,
                 mesh_suffix=options.mesh_suffix)
+    if not args.scheduler and jobs:
+        # A local cluster's workers share this machine's cache: compile once,
+        # here, rather than in every worker at once.
+        _compile_note(_PIPELINE_KERNELS, _pipeline_steps(options) + ("cg",))
     n = args.workers or available_cores()
     where = (f" on the cluster at {args.scheduler}" if args.scheduler else
              f" on a local cluster of {n} single-threaded worker{'s' * (n != 1)} (an image "
