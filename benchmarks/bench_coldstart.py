@@ -182,9 +182,10 @@ def _runtime(trees, keep: Path, repeat: int, site: str) -> None:
                 out = run / f"{sample.stem}.json"
                 env = dict(os.environ, NUMBA_CACHE_DIR=str(run / "cache"),
                            PYTHONPATH=os.pathsep.join([str(tree), site]))
+                # cwd: ``python -m`` looks there first, before PYTHONPATH.
                 p = subprocess.run([sys.executable, "-m", "gradmesh.cli.main", "vectorize",
                                     str(sample), "-o", str(out)], env=env, capture_output=True,
-                                   text=True, check=True)
+                                   text=True, check=True, cwd=run)
                 t = float(p.stdout.rsplit("time ", 1)[1].split()[0])
                 best[name] = min(best.get(name, t), t)
                 data[name] = out.read_bytes()

@@ -42,9 +42,11 @@ STEPS = (
 )
 NAMES = tuple(name for name, _, _ in STEPS)
 
-# Measured wall time of the cold compile, for the first-run message (see
-# docs/performance.md, "Cold start").
-ESTIMATE = "about 1 min on 2 idle cores, 2-3 min on a busy machine"
+# The cold compile's wall time, for the first-run message: 5.0 min measured
+# on the 2-core machine at load 10; idle, an estimate from its workers' 79
+# and 96 CPU-s (a loaded CPU-second is about half an idle one: the code
+# before took 185 CPU-s loaded, 89 s idle).  See docs/performance.md.
+ESTIMATE = "about 1 min on an idle 2-core machine, up to 5 min on a busy one"
 
 
 def vectorize_steps(quadtree: bool, simplify: bool, optimize: bool, render: bool) -> tuple:
