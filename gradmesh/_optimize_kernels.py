@@ -94,10 +94,8 @@ def _polygon(loops, lo, hi, positions):
 def _batch_sq_error(poly, tau, nrm, elen, nodes, colors, gradients, image, px, py, m, scratch,
                     wbuf, vals):
     """Squared error (8-bit units^2) summed over the pixel centres ``(px[:m], py[:m])``."""
-    # int64, not the literal CMV: the scorers' and renderer's compiled
-    # face_values serves here too.
-    face_values(np.int64(CMV), poly, tau, nrm, elen, elen, nodes, colors, gradients, px[:m],
-                py[:m], scratch, wbuf, vals)
+    face_values(CMV, poly, tau, nrm, elen, elen, nodes, colors, gradients, px[:m], py[:m], scratch,
+                wbuf, vals)
     acc = 0.0
     for s in range(m):
         r = int(py[s])

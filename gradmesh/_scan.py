@@ -45,9 +45,7 @@ def polygon_spans(xs, ys, sx, sy, height, width, out):
     int
         Number of spans written.
     """
-    # np.int64(0): the literal 0 would compile a copy of polygon_spans_rows
-    # (and face_rows) beside the one the renderer and optimiser use.
-    return polygon_spans_rows(xs, ys, sx, sy, np.int64(0), height, width, out)
+    return polygon_spans_rows(xs, ys, sx, sy, 0, height, width, out)
 
 
 @njit(cache=True, error_model="numpy")
