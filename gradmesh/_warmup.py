@@ -237,10 +237,11 @@ def compile_steps(steps=NAMES, workers: int = 2, report: Callable[[str], None] |
             events.append((i, "exit"))
             cond.notify()
 
-    # Each worker in a session of its own: Linux's scheduler (autogroups)
-    # shares the CPU between sessions, so on a busy machine workers in the
-    # caller's session would split one share and compile no sooner than one
-    # process; and Ctrl-C reaches only the caller, which stops them.
+    # Each worker in a scheduling group of its own (setsid): Linux's
+    # scheduler shares the CPU between such groups (autogroups), so on a
+    # busy machine workers in the caller's group would split its one share
+    # and compile no sooner than one process; and Ctrl-C reaches only the
+    # caller, which stops them.
     procs = [subprocess.Popen([sys.executable, "-m", "gradmesh._warmup"], stdin=subprocess.PIPE,
                               stdout=subprocess.PIPE, text=True, bufsize=1,
                               start_new_session=True)
