@@ -516,7 +516,7 @@ def cache_slot(cache, meta, loop, n):
 
 # ``rescore`` and ``refine_top`` are inlined into ``run``, their only caller:
 # every compiled function re-optimizes and re-emits the machine code of all
-# it calls, here the whole face scoring (about 20 s of a first run each).
+# it calls, here the whole face scoring (about 6 CPU-s of compile each).
 @njit(cache=True, error_model="numpy", inline="always")
 def rescore(topo, hp, cache, const, scr, nodes, ops_mask, bound, threads):
     """Recompute the candidates of ``nodes`` (sorted) for the enabled operations
