@@ -59,11 +59,11 @@ PRESET = "balanced"   # the vectorize default
 CONVENTION = {"mupdf": (0.0, -0.5), "poppler": (0.5, 0.5), "pdfjs": (0.0, 0.0)}
 
 
-def default_mesh(pixels, channels):
-    """What ``vectorize`` writes at the preset: start budget, simplification, optimisation."""
+def default_mesh(pixels, channels, preset=PRESET):
+    """What ``vectorize`` writes at ``preset``: start budget, simplification, optimisation."""
     from gradmesh.optimize import optimize_positions, schedule
 
-    options = VectorizeOptions(**PRESETS[PRESET])
+    options = VectorizeOptions(**PRESETS[preset])
     mesh = start_mesh(pixels, options, channels=channels)[0]
     mesh = simplify(mesh, pixels, options.threshold, metric=options.metric)[0].mesh
     if not options.optimize:

@@ -36,6 +36,7 @@ from typing import TYPE_CHECKING
 
 from . import formats
 from ._atomic import atomic_write
+from ._checks import real
 from ._text import progress_bar
 from .names import METRICS, RENDER_EXTENSIONS, START_KINDS
 
@@ -80,6 +81,9 @@ class VectorizeOptions:
         The mesh file's format (see ``docs/mesh-format.md``).
     exact : bool
         For ``gmz``: keep float64 values losslessly.
+    file_loss : float
+        For ``gmz`` (not ``exact``): the PSNR against the image, in dB, that
+        quantising may lose (0..10; see :func:`gradmesh.formats.gmz.quantise`).
     optimize : int
         Rounds of node position optimisation after simplifying (0 = none;
         see :func:`gradmesh.optimize.optimize_positions`); on images of at
@@ -108,6 +112,7 @@ class VectorizeOptions:
     bits: int | None = None
     mesh_format: str = "json"
     exact: bool = False
+    file_loss: float = formats.gmz.DEFAULT_FILE_LOSS
     optimize: int = 0
     max_memory: int | None = None
     max_start_nodes: int | None = None
@@ -145,6 +150,8 @@ class VectorizeOptions:
             raise ValueError(f"metric must be one of {', '.join(METRICS)}, got {self.metric!r}")
         if self.start not in START_KINDS:
             raise ValueError(f"start must be one of {', '.join(START_KINDS)}, got {self.start!r}")
+        if real(self.file_loss, "file_loss", 0.0, unit="dB") > 10:
+            raise ValueError(f"file_loss must be at most 10 dB, got {self.file_loss!r}")
         if self.mesh_format not in ("json", "gmz"):
             raise ValueError(f"mesh format must be json or gmz, got {self.mesh_format!r}")
 
@@ -312,8 +319,9 @@ def _ssim_or_na(a, b, scale: float):
 
 
 def sweep(mesh, image, thresholds, *, refit: bool = True, optimize: int = 0,
-          mesh_format: str = "json", exact: bool = False, progress: bool = True,
-          **options) -> SweepResult:
+          mesh_format: str = "json", exact: bool = False,
+          file_loss: float = formats.gmz.DEFAULT_FILE_LOSS,
+          progress: bool = True, **options) -> SweepResult:
     """A whole threshold sweep in one pass, with the table and curves ``gradmesh simplify`` writes.
 
     Parameters
@@ -334,6 +342,8 @@ def sweep(mesh, image, thresholds, *, refit: bool = True, optimize: int = 0,
         The format of each point's ``data``.
     exact : bool
         ``.gmz``: float64 values losslessly.
+    file_loss : float
+        ``.gmz`` (not ``exact``): the PSNR against the image (dB) quantising may lose.
     **options
         For :class:`gradmesh.simplify.Simplifier` (``metric``, ``schedule``,
         ``cap``, ``max_corners``).
@@ -370,7 +380,7 @@ def sweep(mesh, image, thresholds, *, refit: bool = True, optimize: int = 0,
                                         progress=progress)
             s.seconds += time.perf_counter() - t0
             img = render(s.mesh)
-        compact = formats.mesh_bytes(s.mesh, "gmz", exact)
+        compact = formats.mesh_bytes(s.mesh, "gmz", exact, image.pixels, file_loss)
         data = compact if mesh_format == "gmz" else formats.mesh_bytes(s.mesh, mesh_format)
         row = {"threshold": t, "nodes": s.mesh.n_nodes, "faces": s.mesh.n_faces,
                "scalars": s.mesh.n_scalars, "file_bytes": len(data), "gmz_bytes": len(compact),
@@ -554,7 +564,14 @@ def vectorize_image(path, options: VectorizeOptions, *,
         final_psnr = psnr(img, image.pixels, peak=scale)
     else:
         final_psnr = psnr_from_rms255(done[-1].error, peak=scale)
-    mesh_bytes = formats.mesh_bytes(mesh, options.mesh_format, options.exact)
+    if options.mesh_format == "gmz" and not options.exact:
+        t = time.perf_counter()
+        plan = formats.gmz.quantise(mesh, image.pixels, options.file_loss)
+        log(f"gmz: {plan.summary()} (budget {options.file_loss:g} dB, "
+            f"{time.perf_counter() - t:.2f} s)")
+        mesh_bytes = formats.gmz.encode(mesh, plan=plan)
+    else:
+        mesh_bytes = formats.mesh_bytes(mesh, options.mesh_format, options.exact)
     render_bytes = None
     if options.render:
         bits = options.bits if options.bits is not None else default_bits(options.render,

@@ -11,6 +11,7 @@ import argparse
 
 import gradmesh
 from gradmesh._text import quote
+from gradmesh._warmup import NAMES as WARMUP_STEPS
 from gradmesh.names import (DEFAULT_PRESET, DEFORM_INTERPOLANTS, METRICS, PRESETS, SCHEDULES,
                             START_KINDS)
 
@@ -91,6 +92,13 @@ def color_spec(text):
     return vals
 
 
+def add_file_loss(p) -> None:
+    """``--file-loss``: the PSNR a quantised .gmz may lose (gradmesh.formats.gmz.DEFAULT_FILE_LOSS)."""
+    p.add_argument("--file-loss", type=number(float, 0.0, 10.0), default=0.1, metavar="DB",
+                   help=".gmz output: PSNR against the image that quantising may lose, in dB, "
+                        "0..10 (default 0.1); --exact keeps everything")
+
+
 def add_vectorize_options(p) -> None:
     """The fitting options ``vectorize`` and ``batch`` share (read by commands.vectorize_options)."""
     p.add_argument("--preset", choices=sorted(PRESETS), default=DEFAULT_PRESET,
@@ -120,6 +128,7 @@ def add_vectorize_options(p) -> None:
                         "--metric; >= 0; preset default); 0 keeps the start mesh")
     p.add_argument("--no-refit", action="store_true", help="keep fitted node data after simplifying")
     p.add_argument("--exact", action="store_true", help=".gmz output: keep float64 values losslessly")
+    add_file_loss(p)
     p.add_argument("--optimize", type=number(int, 0, 1000), default=None, metavar="N",
                    help="then N rounds of node position optimisation, 0..1000 (preset default;"
                         " images up to 2^17 pixels: 4N rounds of one sweep)")
@@ -187,6 +196,7 @@ def _simplify(sub) -> None:
     s.add_argument("--format", choices=("json", "gmz"), default="json",
                    help="format of DIR/mesh_tT.* (default json)")
     s.add_argument("--exact", action="store_true", help="gmz: keep float64 values losslessly")
+    add_file_loss(s)
     s.add_argument("--optimize", type=number(int, 0, 1000), default=0, metavar="N",
                    help="N rounds of node position optimisation per result, 0..1000 (default 0;"
                         " images up to 2^17 pixels: 4N rounds of one sweep)")
@@ -216,14 +226,17 @@ def _rasterize(sub) -> None:
 
 def _export(sub) -> None:
     """gradmesh export MESH -o FILE"""
-    e = sub.add_parser("export", help="write a mesh as vector PDF or SVG 2 (mesh gradients)")
-    e.add_argument("mesh", help="input mesh (.json or .gmz): gray, RGB or RGBA (alpha is dropped)")
+    e = sub.add_parser("export", help="write a mesh as vector PDF, SVG 2 (mesh gradients) or "
+                                      "a self-contained WebGL2 viewer page (HTML)")
+    e.add_argument("mesh", help="input mesh (.json or .gmz): gray, RGB or RGBA (alpha is dropped "
+                                "from PDF and SVG)")
     e.add_argument("-o", "--output", required=True,
-                   help="output by extension: .pdf (portable: MuPDF, poppler, pdf.js) or .svg "
-                        "(Inkscape; browsers do not draw mesh gradients)")
+                   help="output by extension: .pdf (portable: MuPDF, poppler, pdf.js), .svg "
+                        "(Inkscape; browsers do not draw mesh gradients) or .html (the exact mesh "
+                        "in any browser with WebGL2; one file, no network)")
     e.add_argument("--tolerance", type=number(float, 0.0, 255.0, lo_open=True), default=None,
-                   help="largest colour error of the shading against the mesh at half-pixel "
-                        "steps, 8-bit units, (0, 255] (default 2 for PDF, 8 for SVG)")
+                   help="PDF and SVG: largest colour error of the shading against the mesh at "
+                        "half-pixel steps, 8-bit units, (0, 255] (default 2 for PDF, 8 for SVG)")
     e.add_argument("--dpi", type=number(float, 1.0, 10000.0), default=72.0,
                    help="PDF page size: image pixels per inch, 1..10000 (default 72: 1 px = 1 pt)")
     e.set_defaults(func=commands.export)
@@ -264,7 +277,28 @@ def _demo(sub) -> None:
     d.set_defaults(func=commands.demo)
 
 
-COMMANDS = (_demo, _vectorize, _batch, _simplify, _deform, _rasterize, _export)
+def _warmup(sub) -> None:
+    """gradmesh warmup [STEP...]"""
+    w = sub.add_parser("warmup", help="compile the kernels ahead into the cache (for images of "
+                                      "containers and cluster workers; a first run does it anyway)")
+    w.add_argument("steps", nargs="*", choices=WARMUP_STEPS, metavar="STEP",
+                   help=f"parts to compile, with the parts they need: {', '.join(WARMUP_STEPS)} "
+                        "(default all; export and deform compile on first use)")
+    w.add_argument("--workers", type=number(int, 1, 64), default=2,
+                   help="compiling processes, 1..64 (default 2)")
+    w.set_defaults(func=commands.warmup)
+
+
+def _viewer_js(sub) -> None:
+    """gradmesh viewer-js -o DIR"""
+    j = sub.add_parser("viewer-js", help="copy the viewer's JavaScript modules, for embedding")
+    j.add_argument("-o", "--output", required=True, metavar="DIR",
+                   help="directory to write gradmesh.js, gmz.js and vendor/ into (created)")
+    j.set_defaults(func=commands.viewer_js)
+
+
+COMMANDS = (_demo, _vectorize, _batch, _simplify, _deform, _rasterize, _export, _viewer_js,
+            _warmup)
 
 
 def build_parser() -> Parser:

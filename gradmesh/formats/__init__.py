@@ -41,14 +41,16 @@ def load_mesh(path: str | os.PathLike) -> GradientMesh:
     return (gmz if _mesh_kind(path) == ".gmz" else jsonfile).read(path)
 
 
-def mesh_bytes(mesh: GradientMesh, fmt: str, exact: bool = False) -> bytes:
+def mesh_bytes(mesh: GradientMesh, fmt: str, exact: bool = False, image=None,
+               file_loss: float = gmz.DEFAULT_FILE_LOSS) -> bytes:
     """The bytes of a mesh file of format ``fmt`` (``"json"`` or ``"gmz"``).
 
     ``exact`` (``.gmz``) stores float64 values losslessly instead of
-    quantising them; JSON is always lossless.
+    quantising them, which otherwise loses at most ``file_loss`` dB of PSNR
+    against ``image`` (see :func:`gmz.quantise`); JSON is always lossless.
     """
     if fmt == "gmz":
-        return gmz.encode(mesh, exact=exact)
+        return gmz.encode(mesh, exact=exact, image=image, file_loss=file_loss)
     if fmt == "json":
         return jsonfile.to_text(mesh).encode("utf-8")
     raise ValueError(f"mesh format must be json or gmz, got {fmt!r}")
