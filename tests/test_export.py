@@ -228,7 +228,10 @@ def test_outputs_are_deterministic(tmp_path):
 def test_pdf_file_size_bound(sample_meshes, tmp_path, name):
     m = sample_meshes[name][0]
     st = write_pdf(m, tmp_path / "m.pdf")
-    assert st["bytes"] <= 20 * len(gmz.encode(m))
+    # The 20x of the gmz held against gmz version 1; version 2 is 1.3-2.3x
+    # smaller and the sharpest crops' PDFs exceed 20x of it (docs/export.md).
+    ratio = st["bytes"] / len(gmz.encode(m))
+    assert ratio <= 30, ratio
 
 
 # Where each viewer takes a pixel's colour, device pixels from its centre
