@@ -230,13 +230,14 @@ def _export(sub) -> None:
 def _deform(sub) -> None:
     """gradmesh deform INPUT --cage REST --to DEFORMED -o OUT"""
     df = sub.add_parser("deform", help="warp an image or a mesh with a cage")
-    df.add_argument("input", help="input image, or mesh (.json)")
+    df.add_argument("input", help="input image, or mesh (.json or .gmz)")
     df.add_argument("--cage", required=True, metavar="REST.json",
                     help="rest cage (docs/cage-format.md)")
     df.add_argument("--to", required=True, metavar="DEFORMED.json",
                     help="deformed cage, same structure as the rest cage")
     df.add_argument("-o", "--output", required=True,
-                    help="output image (.png, .tif, .exr), or mesh (.json) for a mesh input")
+                    help="output image (.png, .tif, .exr), or mesh (.json or .gmz) for a mesh "
+                         "input")
     df.add_argument("--interpolant", choices=DEFORM_INTERPOLANTS, default=DEFORM_INTERPOLANTS[0],
                     help="network interpolant: cmv (C1 across shared edges, default) or mv")
     df.add_argument("--background", type=color_spec, default=None, metavar="V[,V...]",
