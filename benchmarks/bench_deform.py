@@ -106,7 +106,7 @@ def main() -> None:
               f"imports): {cold:.1f} s; load from cache: {cached:.2f} s")
 
     # Baseline in the same run: the coordinates library's own CMV kernel on the
-    # bench_coords job (1M points in a quad; README: 0.037 s on 2 idle threads),
+    # bench_coords job (1M points in a quad; docs/performance.md: 0.037 s on 2 idle threads),
     # to tell a loaded machine from a slow map.
     from gradmesh.coords import _cmv_kernels as CK
 

@@ -126,7 +126,7 @@ def main():
     t = time.perf_counter()
     render(mesh)
     print(f"load gauge: one render of the 1024x1024 mesh {time.perf_counter() - t:.3f} s "
-          f"(README figure on an idle machine: ~0.15 s)")
+          f"(docs/performance.md, quiet machine: ~0.15 s)")
     (_, before), (_, after) = compare("astronaut 1024", label, mesh, pixels, rounds, old,
                                       optimize)
     for label, history in (("before", before), ("after", after)):

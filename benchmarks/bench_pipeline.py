@@ -18,7 +18,7 @@ Prints
     same-size raster baseline (INTER_AREA down to at most 3 scalars per node
     and channel, INTER_CUBIC back up), and both SSIMs.
 
-With ``--cell2``, the fit at scale instead (issue 8): the 1024 x 1024
+With ``--cell2``, the fit at scale instead: the 1024 x 1024
 astronaut of ``bench_simplify.large_image`` at cell 2 (263,169 nodes), split
 setup / assembly / solve in wall and CPU seconds with the peak resident set,
 and the refit (``fit_mesh``) of the four snapshots of a sweep from cell 8

@@ -1,8 +1,8 @@
 """Up-front memory estimates, so a command refuses work it cannot finish.
 
 The estimates are deliberately conservative linear models of peak resident
-memory above the interpreter's own, fitted to measurements (README,
-"Memory"): a fit keeps the image, its smoothed copy and per-pixel weight
+memory above the interpreter's own, fitted to measurements
+(docs/performance.md, "Fit"): a fit keeps the image, its smoothed copy and per-pixel weight
 blocks (bytes per pixel and channel), and the sparse normal equations and
 their factorisation (bytes per node and channel).
 """

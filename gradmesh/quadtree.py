@@ -7,8 +7,8 @@ into four while its pixels are further than ``tol`` from a cubic polynomial
 (RMS over pixels and channels, in 1/255 of the value range, the unit of the
 simplifier's thresholds; degrees of freedom of the cubic taken out).  CMV
 patches reproduce cubics (Li et al. 2013, Section 3), so a cell that a cubic
-fits well is a face the simplifier would most likely have merged anyway; the
-README's performance section measures what the shortcut costs and saves.
+fits well is a face the simplifier would most likely have merged anyway;
+docs/performance.md measures what the shortcut costs and saves.
 
 Neighbouring leaves differ by at most one level (2:1 balance), so a leaf has
 at most one hanging node per side: the midpoint, a corner of the two smaller

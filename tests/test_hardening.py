@@ -1,8 +1,8 @@
-"""The hostile-input cases of issue 13: each has its right outcome.
+"""Hostile input: bad files, huge outputs, float images, tiny images; each has its right outcome.
 
 Big outputs are exercised through small memory budgets on small meshes
 (the strip logic is the same); the measured 12000 x 12000 figures are in
-the README.
+docs/performance.md.
 """
 
 import json
@@ -131,7 +131,7 @@ def test_fit_estimated_over_budget_is_refused_up_front(tmp_path, capsys, monkeyp
 def test_fit_memory_model_covers_measured_peaks():
     from gradmesh._memory import fit_bytes
 
-    # (height, width, nodes, measured peak RSS minus 440 MB interpreter) from the README.
+    # (height, width, nodes, measured peak RSS minus 440 MB interpreter), docs/performance.md.
     for h, w, nodes, measured in ((1024, 1024, 16641, 280e6), (1024, 1024, 66049, 837e6),
                                   (2048, 2048, 66049, 977e6), (3000, 4000, 188376, 3.44e9)):
         est = fit_bytes(h, w, 3, nodes)
