@@ -2,7 +2,8 @@
 
 README.md, everything under docs/, and the comments and docstrings of the package
 (read with :mod:`tokenize`) must not name work sessions, numbered issues or team
-roles; README's synopsis names every command and docs/cli.md every flag.
+roles; README's synopsis names every command, docs/cli.md every flag, and both
+give the presets the library has.
 """
 
 from __future__ import annotations
@@ -187,3 +188,23 @@ def test_cli_reference_lists_every_flag_of_every_command():
                         f", {flag}" not in section:
                     missing.append(f"{name} {flag}")
     assert not missing
+
+
+@pytest.mark.parametrize("page", ["README.md", os.path.join("docs", "cli.md")])
+def test_preset_tables_match_the_library(page):
+    from gradmesh.names import PRESETS
+
+    with open(os.path.join(ROOT, page), encoding="utf-8") as f:
+        rows = re.findall(r"^\| `(\w+)`(?: \(default\))? \|(.*)\|$", f.read(), re.M)
+    table = {name: [c.strip() for c in cells.split("|")] for name, cells in rows
+             if name in PRESETS}
+    assert sorted(table) == sorted(PRESETS)
+    for name, (start, cell, threshold, rounds, most, metric) in table.items():
+        p = PRESETS[name]
+        assert ("quadtree" if "quadtree" in start else "grid") == p["start"]
+        assert float(cell.removesuffix(" px")) == p["cell"]
+        assert float(threshold) == p["threshold"]
+        assert int(rounds) == p["optimize"]
+        assert (None if most in ("-", "none") else int(most.replace(",", ""))) == \
+            p["max_start_nodes"]
+        assert metric == p["metric"]
