@@ -71,9 +71,13 @@ def _text(path: str) -> str | None:
         return None
 
 
+# Code spans (``name`` or `name`) name code, such as a DevTools ``session`` argument: not prose.
+CODE_SPAN = re.compile(r"``[^`\n]+``|`[^`\n]+`")
+
+
 def _hits(pattern: re.Pattern, lines) -> list[str]:
     return [f"{where}: {m.group(0)!r} in {text.strip()[:80]!r}"
-            for where, text in lines for m in pattern.finditer(text)]
+            for where, text in lines for m in pattern.finditer(CODE_SPAN.sub("", text))]
 
 
 def _page_lines(path: str):
@@ -141,6 +145,12 @@ def g():
                      '"single-quoted docstring"']
     found = _hits(HISTORY, [(str(n), t) for n, t in comments_and_docstrings(source)])
     assert [h.split(":")[0] for h in found] == ["1", "2", "6", "13"]
+
+
+def test_code_spans_are_not_prose():
+    lines = [("a", "Send it to ``session``, the DevTools target."), ("b", "`issue 5` is a name"),
+             ("c", "as in session 4, with ``x``")]
+    assert [h.split(":")[0] for h in _hits(HISTORY, lines)] == ["c"]
 
 
 @pytest.mark.parametrize("text, flagged", [
