@@ -87,7 +87,7 @@ def vectorize_options(args, render: str | None, mesh_format: str | None = None):
         grid=args.grid, refit=not args.no_refit, render=render, bits=args.bits,
         max_memory=getattr(args, "max_memory", None),
         mesh_format=mesh_format or getattr(args, "format", "json"),
-        exact=getattr(args, "exact", False))
+        exact=getattr(args, "exact", False), file_loss=args.file_loss)
 
 
 def vectorize(args) -> None:
@@ -214,7 +214,8 @@ def simplify_sweep(args) -> None:
           f"fitting {mesh.n_nodes} nodes to a {mesh.width}x{mesh.height} image")
     _compile_note(*_PIPELINE_KERNELS)
     result = sweep(mesh, image, args.thresholds, refit=not args.no_refit, optimize=args.optimize,
-                   mesh_format=args.format, exact=args.exact, metric=args.metric,
+                   mesh_format=args.format, exact=args.exact, file_loss=args.file_loss,
+                   metric=args.metric,
                    schedule=args.schedule,
                    **{k: v for k, v in (("cap", args.cap), ("max_corners", args.max_corners))
                       if v is not None})
