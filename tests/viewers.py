@@ -110,14 +110,14 @@ class _Pipe:
         os.close(from_chrome_w)
         self.buf, self.next_id, self.timeout = b"", 0, timeout
 
-    def call(self, method, session=None, **params):
+    def call(self, method, tab=None, **params):
         import select
         import time
 
         self.next_id += 1
         msg = {"id": self.next_id, "method": method, "params": params}
-        if session:
-            msg["sessionId"] = session
+        if tab:
+            msg["sessionId"] = tab
         os.write(self._w, self.json.dumps(msg).encode() + b"\0")
         end = time.monotonic() + self.timeout
         while True:
@@ -148,7 +148,7 @@ class _Pipe:
 
 
 def pdfjs(path, scale: float, k: int = 3, timeout: float = 300) -> np.ndarray:
-    # Chromium's helper processes may still write to the profile as it exits.
+    # Chromium's child processes may still write to the profile as it exits.
     with tempfile.TemporaryDirectory(ignore_cleanup_errors=True) as tmp:
         shutil.copy(path, os.path.join(tmp, "doc.pdf"))
         os.symlink(PDFJS, os.path.join(tmp, "pdfjs"))
@@ -170,16 +170,16 @@ def pdfjs(path, scale: float, k: int = 3, timeout: float = 300) -> np.ndarray:
                 if pages:
                     break
                 time.sleep(0.05)
-            session = chrome.call("Target.attachToTarget", targetId=pages[0]["targetId"],
+            tab = chrome.call("Target.attachToTarget", targetId=pages[0]["targetId"],
                                   flatten=True)["sessionId"]
             for _ in range(400):
-                ready = chrome.call("Runtime.evaluate", session,
+                ready = chrome.call("Runtime.evaluate", tab,
                                     expression="window.rendered !== undefined",
                                     returnByValue=True)["result"].get("value")
                 if ready:
                     break
                 time.sleep(0.05)
-            res = chrome.call("Runtime.evaluate", session, expression="window.rendered",
+            res = chrome.call("Runtime.evaluate", tab, expression="window.rendered",
                               awaitPromise=True, returnByValue=True)
         finally:
             chrome.close()
