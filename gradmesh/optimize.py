@@ -165,6 +165,19 @@ def _subset(offsets, loops, rows):
     return off, loops[np.repeat(offsets[rows] - off[:-1], lens) + np.arange(off[-1])]
 
 
+def parabola_step(plus, minus, stay, h):
+    """Minimum of the parabola through ``(-h, minus)``, ``(0, stay)``, ``(h, plus)``, in ``[-h, h]``.
+
+    All arguments are arrays of one shape; 0 where the parabola is not convex or
+    a score is not finite (an inadmissible trial).
+    """
+    curv = plus + minus - 2.0 * stay
+    ok = np.isfinite(plus) & np.isfinite(minus) & (curv > 0.0)
+    t = np.zeros(np.shape(plus))
+    t[ok] = np.clip(0.5 * h[ok] * (minus[ok] - plus[ok]) / curv[ok], -h[ok], h[ok])
+    return t
+
+
 class _Optimizer:
     def __init__(self, mesh: GradientMesh, image: np.ndarray, step: float, gap: float):
         self.mesh = mesh
@@ -257,6 +270,55 @@ class _Optimizer:
         loops[toff[:-1] + corner] = len(self.movable) + trial_of
         return faces, corner, trial_of, first, toff, loops
 
+    def model_moves(self, nodes, pos, td, score, stay):
+        """Nodes (a subset of ``nodes``) and positions at the minimum of the quadratic model of
+        each node's star error through its trials.
+
+        Along each trial axis of node ``v`` (step ``s``), the scores ``f+``, ``f-`` of
+        the trials either side and ``f0`` of staying give a parabola; where it is
+        convex its minimum, clipped to ``[-s, s]``, is the move along that axis.
+        A node gets a model move unless it is zero on every axis or lands on one of
+        its trials (those are scored already).
+        """
+        free = self.slide[nodes] < 0
+        count = np.where(free, 4, 2)
+        start = np.concatenate([[0], np.cumsum(count)[:-1]])
+        s = self.step[nodes]
+        move = np.zeros((len(nodes), 2))
+        steps = np.zeros((len(nodes), 2))
+        for axis in (0, 1):
+            has = free if axis else np.ones(len(nodes), bool)
+            i = start[has] + 2 * axis
+            t = parabola_step(score[i], score[i + 1], stay[has], s[has])
+            steps[has, axis] = t
+            move[has] += t[:, None] * td[i]
+        nonzero = (steps != 0.0).sum(axis=1)
+        on_trial = (nonzero == 1) & (np.abs(steps).max(axis=1) == s)
+        keep = (nonzero > 0) & ~on_trial
+        return nodes[keep], pos[nodes[keep]] + move[keep]
+
+    def exact_scores(self, tn, tpos, pos, colors, gradients):
+        """Exact star errors of moving nodes ``tn`` to ``tpos`` (``inf`` where inadmissible).
+
+        Returns each trial face's squared error, face index and trial, and each
+        trial's star error.
+        """
+        faces, corner, trial_of, first, toff, loops = self.trial_loops(tn)
+        epos = np.concatenate([pos, tpos])
+        err = np.full(len(faces), np.inf)
+        if not len(tn):
+            return err, faces, trial_of, np.zeros(0)
+        ok = np.empty(len(faces), np.bool_)
+        K.trial_faces(toff, loops, corner, epos, self.gap, ok)
+        trial_ok = np.logical_and.reduceat(ok, first)
+        rows = np.flatnonzero(trial_ok[trial_of])
+        err[rows] = _face_errors(*_subset(toff, loops, rows), epos,
+                                 np.concatenate([colors, colors[tn]]),
+                                 np.concatenate([gradients, gradients[tn]]), self.image,
+                                 self.face_work[faces[rows]],
+                                 np.tile([0, self.width, 0, self.height], (len(rows), 1)))
+        return err, faces, trial_of, np.add.reduceat(err, first)
+
     def sweep(self, pos, colors, gradients, face_err, sweep: int) -> int:
         """One pass over all colour classes; moves ``pos`` in place, returns the moves taken.
 
@@ -322,14 +384,28 @@ class _Optimizer:
                                      self.image, self.face_work[faces[rows]],
                                      np.tile(full, (len(rows), 1)))
             exact = np.add.reduceat(err, first)
-            moved = best[exact[best] < base[best] * (1.0 - _REL_TOL)]
+            value = np.full(len(nodes), np.inf)   # best exact star error found per node
+            value[node_of[best]] = exact[best]
+            # The minimum of the quadratic model through the trials, scored exactly.
+            cand, cpos = self.model_moves(nodes, pos, td[:nt], score[:nt], score[nt:])
+            cerr, cfaces, ctrial, cexact = self.exact_scores(cand, cpos, pos, colors, gradients)
+            at = np.searchsorted(nodes, cand)
+            by_model = cexact < value[at]
+            value[at[by_model]] = cexact[by_model]
+            take = value < base[nt:] * (1.0 - _REL_TOL)
+            moved = best[take[node_of[best]]]
+            moved = moved[~np.isin(tn[moved], cand[by_model])]
             pos[tn[moved]] = tpos[moved]
             accepted = np.zeros(len(tn), bool)
             accepted[moved] = True
             rows = accepted[trial_of]
             face_err[faces[rows]] = err[rows]
-            self.step[np.setdiff1d(nodes, tn[moved])] *= 0.5
-            moves += moved.size
+            modelled = by_model & take[at]
+            pos[cand[modelled]] = cpos[modelled]
+            rows = modelled[ctrial]
+            face_err[cfaces[rows]] = cerr[rows]
+            self.step[nodes[~take]] *= 0.5
+            moves += int(take.sum())
         return moves
 
 

@@ -356,3 +356,66 @@ def test_small_images_get_a_doubled_work_floor_that_falls_back_to_the_default():
     assert O._min_work(2 * small) == O._min_work(1024 * 1024) == O._MIN_WORK
     floors = [O._min_work(p) for p in range(small, 2 * small + 1, 997)]
     assert all(a >= b for a, b in zip(floors, floors[1:]))
+
+
+def _reference_star_error(mesh, image, node, p):
+    """Squared error (8-bit units^2) over the pixels of ``node``'s star with the node at ``p``,
+    by quadrature of the CMV definition (``reference``), pixels by winding number."""
+    import reference as ref
+
+    pos = mesh.positions.copy()
+    pos[node] = p
+    total = 0.0
+    for face in mesh.faces:
+        if node not in face:
+            continue
+        poly = pos[list(face)]
+        data = ref.data_from_gradients(poly, mesh.colors[list(face)],
+                                       mesh.gradients[list(face)])
+        lo = np.floor(poly.min(axis=0)).astype(int)
+        hi = np.ceil(poly.max(axis=0)).astype(int)
+        for r in range(max(lo[1], 0), min(hi[1], image.shape[0])):
+            for c in range(max(lo[0], 0), min(hi[0], image.shape[1])):
+                pt = np.array([c + 0.5, r + 0.5])
+                if ref.winding_number(poly, pt) == 0:
+                    continue
+                value = ref.combine(ref.cmv_coordinates_quadrature(poly, pt), data)
+                total += float((((value - image[r, c]) * 255.0) ** 2).sum())
+    return total
+
+
+def test_model_step_slopes_match_central_differences_of_an_independent_render():
+    from gradmesh.optimize import _Optimizer, parabola_step
+
+    yy, xx = np.mgrid[0:8, 0:8] + 0.5
+    image = _soft_step(0.8 * (xx - 3.1) + 0.6 * (yy - 4.4), 1.5)
+    mesh = fit_regular(image, cell=4)
+    node = int(np.flatnonzero((mesh.positions == 4.0).all(axis=1))[0])
+    p = mesh.positions[node]
+    h = 0.02
+    opt = _Optimizer(mesh.copy(), image, 0.25, 0.05)
+    axes = np.eye(2)
+    tn = np.array([node] * 5)
+    trials = np.concatenate([p + h * np.repeat(axes, 2, axis=0) * [[1], [-1], [1], [-1]], [p]])
+    star = opt.exact_scores(tn, trials, mesh.positions, np.ascontiguousarray(mesh.colors),
+                            np.ascontiguousarray(mesh.gradients))[3]
+    ref = np.array([_reference_star_error(mesh, image, node, q) for q in trials])
+    np.testing.assert_allclose(star, ref, rtol=1e-8)
+    # The parabola's slope at the node is a central difference of step h; it
+    # approximates the derivative (central differences of step 1e-3) closely.
+    slope = (star[[0, 2]] - star[[1, 3]]) / (2 * h)
+    d = 1e-3
+    fine = np.array([(_reference_star_error(mesh, image, node, p + d * e)
+                      - _reference_star_error(mesh, image, node, p - d * e)) / (2 * d)
+                     for e in axes])
+    assert np.abs(fine).min() > 1.0  # a real slope on both axes
+    np.testing.assert_allclose(slope, fine, rtol=0.05)
+    # The model's move is the parabola's minimum on each axis.
+    t = parabola_step(star[[0, 2]], star[[1, 3]], star[[4, 4]], np.array([h, h]))
+    curv = (ref[[0, 2]] + ref[[1, 3]] - 2 * ref[4]) / h ** 2
+    assert (curv > 0).all()
+    np.testing.assert_allclose(t, np.clip(-fine / curv, -h, h), rtol=0.05, atol=1e-3)
+    opt.step[node] = h
+    cand, cpos = opt.model_moves(np.array([node]), mesh.positions, np.repeat(axes, 2, axis=0)
+                                 * [[1], [-1], [1], [-1]], star[:4], star[4:])
+    assert list(cand) == [node] and np.allclose(cpos[0], p + t)
