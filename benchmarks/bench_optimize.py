@@ -21,7 +21,8 @@ optimises, then the optimiser of ``--before`` and of this tree, each with
 its own ``schedule``, alternating, ``--repeats`` times; the best wall time
 of each, the PSNR gain, and the load average beside each pair.
 ``--end-to-end`` adds ``vectorize_image`` of both revisions (their
-``pipeline`` and optimiser; the rest is this tree's) at the default preset.
+``pipeline`` and optimiser; the rest is this tree's) at the default preset,
+on the photographs and, once each, on the bundled samples.
 """
 
 from __future__ import annotations
@@ -128,7 +129,7 @@ def rounds_of(module, mesh, height, width, rounds):
         return module.schedule(height, width, rounds)
 
 
-def photo_rows(old, new, old_pipeline, repeats, end_to_end):
+def photo_rows(old, new, old_pipeline, repeats, end_to_end, overrides=None, only="", only_setting=""):
     """The ``--photos`` table (see the module docstring)."""
     import tempfile
 
@@ -142,15 +143,21 @@ def photo_rows(old, new, old_pipeline, repeats, end_to_end):
     preset = VectorizeOptions(**PRESETS[DEFAULT_PRESET])
     cell8 = VectorizeOptions(8.0, 4.0, optimize=4)
     with tempfile.TemporaryDirectory() as where:
-        images = photos(where)
+        images = photos(where) + ([(os.path.basename(p), p) for p in sorted(
+            glob.glob(os.path.join(ROOT, "samples", "*.png")))] if end_to_end else [])
         print(f"{'image':>14s} {'setting':>9s} {'nodes':>6s} {'PSNR':>6s} | "
               f"{'before: gain':>12s} {'best s':>7s} | {'after: gain':>11s} {'best s':>7s} "
               f"{'ratio':>6s} | load per pair")
         for name, path in images:
+            if only not in name:
+                continue
             image = read_image(path)
             pixels = image.pixels
             h, w = pixels.shape[:2]
-            for label, options in ((DEFAULT_PRESET, preset), ("cell8 t4", cell8)):
+            sample = name.endswith(".png")  # bundled: end to end only, once
+            for label, options in () if sample else ((DEFAULT_PRESET, preset), ("cell8 t4", cell8)):
+                if only_setting and only_setting != label:
+                    continue
                 mesh = start_mesh(pixels, options)[0]
                 mesh = simplify_refit(mesh, image, options.threshold, options.refit,
                                       progress=False, metric=options.metric)[0].mesh
@@ -161,8 +168,10 @@ def photo_rows(old, new, old_pipeline, repeats, end_to_end):
                     loads.append(load())
                     for key, module in (("old", old), ("new", new)):
                         r, sw = rounds_of(module, mesh, h, w, options.optimize)
+                        extra = overrides if module is new and overrides else {}
                         t = time.perf_counter()
-                        out = module.optimize_positions(mesh, pixels, rounds=r, sweeps=sw)
+                        out = module.optimize_positions(mesh, pixels, **{"rounds": r,
+                                                                         "sweeps": sw, **extra})
                         wall = time.perf_counter() - t
                         gain = psnr(render(out), pixels) - p0
                         if key not in best or wall < best[key][0]:
@@ -175,7 +184,7 @@ def photo_rows(old, new, old_pipeline, repeats, end_to_end):
                 continue
             best = {}
             loads = []
-            for _ in range(repeats):
+            for _ in range(1 if sample else repeats):
                 loads.append(load())
                 for key, module in (("old", old_pipeline), ("new", pipeline)):
                     out = module.vectorize_image(path, preset)
@@ -195,6 +204,10 @@ def main():
     ap.add_argument("--photos", action="store_true", help="the 0.3 MP and 1 MP photographs")
     ap.add_argument("--repeats", type=int, default=3, help="runs of each, alternating (3)")
     ap.add_argument("--end-to-end", action="store_true", help="with --photos: vectorize too")
+    ap.add_argument("--only", default="", help="with --photos: images whose name has this")
+    ap.add_argument("--setting", default="", help="with --photos: only this setting")
+    ap.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
+                    help="with --photos: an optimize_positions option of this tree's run")
     a = ap.parse_args()
     import numba
 
@@ -216,7 +229,10 @@ def main():
 
         old_pipeline = (modules_before(a.before, "", ["_optimize_kernels", "optimize", "pipeline"])
                         ["pipeline"] if a.end_to_end else None)
-        photo_rows(old, optimize, old_pipeline, a.repeats, a.end_to_end)
+        overrides = {k: float(v) if "." in v else int(v)
+                     for k, v in (x.split("=") for x in a.set)}
+        photo_rows(old, optimize, old_pipeline, a.repeats, a.end_to_end, overrides, a.only,
+                   a.setting)
         return
     header(a.before)
     runs = settings(a.cell8)

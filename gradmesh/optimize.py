@@ -16,11 +16,14 @@ their border, the four corners stay).  The trials are first compared
 cheaply, over the pixel centres of the star within a window around the
 node (the same pixels for every trial and for the node where it is); the
 best one, if it is better there than staying, is scored exactly over the
-whole star and taken if that lowers the star's error, otherwise the step
-halves.  Nodes are coloured so that no two nodes of a colour share a face:
-one colour's trial faces are scored in one kernel call, and since their
-stars are disjoint the outcome does not depend on the order or the thread
-count.
+whole star.  The trials also give, along each of the node's two trial
+axes, a parabola through the two trials and the node where it is; the
+minimum of their sum (within the step) is scored exactly over the whole star
+too.  The lower of the two is taken if that lowers the star's error,
+otherwise the step halves.  Nodes are coloured so that no two nodes of a
+colour share a face: one colour's trial faces are scored in one kernel
+call, and since their stars are disjoint the outcome does not depend on the
+order or the thread count.
 
 Constraints: a trial face must stay simple with positive area, its moved
 edges at least ``gap`` pixels from every other edge of the face.  Then the
@@ -63,10 +66,16 @@ from .fit import DEFAULT_REG, DEFAULT_SMOOTH_SIGMA, _cmv_mesh_image, fit_mesh
 from .mesh import GradientMesh
 
 __all__ = ["optimize_positions", "schedule", "SMALL_IMAGE", "Round", "DEFAULT_ROUNDS",
-           "DEFAULT_SWEEPS", "DEFAULT_STEP", "DEFAULT_BUDGET"]
+           "DEFAULT_SWEEPS", "SMALL_ROUNDS", "DEFAULT_STEP", "DEFAULT_BUDGET"]
 
 DEFAULT_ROUNDS = 4
-DEFAULT_SWEEPS = 4
+# With the model move a sweep gains more than the compass's best trial alone:
+# 3 sweeps gain as much as 4 did (+0.85 against +0.83 dB, and +3.76 against
+# +3.54 dB at cell 8 and 4 rounds, on a 548^2 photograph, in 0.81 and 0.88 of
+# the time; benchmarks/bench_optimize.py --photos).
+DEFAULT_SWEEPS = 3
+# Rounds of one sweep per requested round on small images (see ``schedule``).
+SMALL_ROUNDS = 4
 # First step of a node, as a fraction of the square root of its smallest
 # incident face's area (a quarter cell on a regular mesh).
 DEFAULT_STEP = 0.25
@@ -115,9 +124,9 @@ def schedule(height: int, width: int, rounds: int) -> tuple[int, int]:
     """``(rounds, sweeps)`` for :func:`optimize_positions` asked for ``rounds``
     rounds on a ``height x width`` image: as given with the default sweeps,
     or, for an image of at most :data:`SMALL_IMAGE` pixels, ``rounds *
-    DEFAULT_SWEEPS`` rounds of one sweep (the same sweeps, each refitted)."""
+    SMALL_ROUNDS`` rounds of one sweep (each refitted)."""
     if height * width <= SMALL_IMAGE:
-        return rounds * DEFAULT_SWEEPS, 1
+        return rounds * SMALL_ROUNDS, 1
     return rounds, DEFAULT_SWEEPS
 
 
@@ -277,8 +286,9 @@ class _Optimizer:
         Along each trial axis of node ``v`` (step ``s``), the scores ``f+``, ``f-`` of
         the trials either side and ``f0`` of staying give a parabola; where it is
         convex its minimum, clipped to ``[-s, s]``, is the move along that axis.
-        A node gets a model move unless it is zero on every axis or lands on one of
-        its trials (those are scored already).
+        A node gets a model move unless it is zero on every axis, lands on one of
+        its trials (those are scored already), or the model (the parabolas' sum)
+        does not predict it lower than the node's best trial and than staying.
         """
         free = self.slide[nodes] < 0
         count = np.where(free, 4, 2)
@@ -286,15 +296,24 @@ class _Optimizer:
         s = self.step[nodes]
         move = np.zeros((len(nodes), 2))
         steps = np.zeros((len(nodes), 2))
+        predicted = stay.copy()
         for axis in (0, 1):
             has = free if axis else np.ones(len(nodes), bool)
             i = start[has] + 2 * axis
-            t = parabola_step(score[i], score[i + 1], stay[has], s[has])
+            plus, minus, h = score[i], score[i + 1], s[has]
+            t = parabola_step(plus, minus, stay[has], h)
             steps[has, axis] = t
             move[has] += t[:, None] * td[i]
+            moved = t != 0.0
+            u = t[moved] / h[moved]
+            predicted[np.flatnonzero(has)[moved]] += (
+                0.5 * u * (plus[moved] - minus[moved])
+                + 0.5 * u * u * (plus[moved] + minus[moved] - 2.0 * stay[has][moved]))
         nonzero = (steps != 0.0).sum(axis=1)
         on_trial = (nonzero == 1) & (np.abs(steps).max(axis=1) == s)
-        keep = (nonzero > 0) & ~on_trial
+        # Only where the model promises more than the best trial and staying.
+        better = predicted < np.minimum(np.minimum.reduceat(score, start), stay)
+        keep = (nonzero > 0) & ~on_trial & better
         return nodes[keep], pos[nodes[keep]] + move[keep]
 
     def exact_scores(self, tn, tpos, pos, colors, gradients):

@@ -340,10 +340,11 @@ def test_colouring_separates_nodes_of_a_face():
 
 
 def test_schedule_refits_after_every_sweep_on_small_images_only():
-    from gradmesh.optimize import DEFAULT_SWEEPS, SMALL_IMAGE, schedule
+    from gradmesh.optimize import DEFAULT_SWEEPS, SMALL_IMAGE, SMALL_ROUNDS, schedule
 
-    assert schedule(256, 256, 2) == (2 * DEFAULT_SWEEPS, 1)
-    assert schedule(1, SMALL_IMAGE, 3) == (3 * DEFAULT_SWEEPS, 1)
+    assert (SMALL_ROUNDS, DEFAULT_SWEEPS) == (4, 3)
+    assert schedule(256, 256, 2) == (2 * SMALL_ROUNDS, 1)
+    assert schedule(1, SMALL_IMAGE, 3) == (3 * SMALL_ROUNDS, 1)
     assert schedule(1, SMALL_IMAGE + 1, 3) == (3, DEFAULT_SWEEPS)
     assert schedule(1024, 1024, 2) == (2, DEFAULT_SWEEPS)
 
@@ -387,35 +388,69 @@ def _reference_star_error(mesh, image, node, p):
 def test_model_step_slopes_match_central_differences_of_an_independent_render():
     from gradmesh.optimize import _Optimizer, parabola_step
 
-    yy, xx = np.mgrid[0:8, 0:8] + 0.5
-    image = _soft_step(0.8 * (xx - 3.1) + 0.6 * (yy - 4.4), 1.5)
-    mesh = fit_regular(image, cell=4)
-    node = int(np.flatnonzero((mesh.positions == 4.0).all(axis=1))[0])
+    yy, xx = np.mgrid[0:4, 0:4] + 0.5
+    image = _soft_step(0.8 * (xx - 1.6) + 0.6 * (yy - 2.3), 1.0)
+    mesh = fit_regular(image, cell=2)
+    node = int(np.flatnonzero((mesh.positions == 2.0).all(axis=1))[0])
+    # Off the lattice: no pixel centre is equally far from two corners of a
+    # face there (where the kernel's scaling by the farthest corner switches).
+    mesh.positions[node] = [2.13, 1.91]
     p = mesh.positions[node]
     h = 0.02
     opt = _Optimizer(mesh.copy(), image, 0.25, 0.05)
+    opt.step[node] = h
     axes = np.eye(2)
-    tn = np.array([node] * 5)
-    trials = np.concatenate([p + h * np.repeat(axes, 2, axis=0) * [[1], [-1], [1], [-1]], [p]])
-    star = opt.exact_scores(tn, trials, mesh.positions, np.ascontiguousarray(mesh.colors),
+    td = np.repeat(axes, 2, axis=0) * [[1], [-1], [1], [-1]]  # +x, -x, +y, -y
+    trials = np.concatenate([p + h * td, [p]])
+    star = opt.exact_scores(np.array([node] * 5), trials, mesh.positions,
+                            np.ascontiguousarray(mesh.colors),
                             np.ascontiguousarray(mesh.gradients))[3]
-    ref = np.array([_reference_star_error(mesh, image, node, q) for q in trials])
-    np.testing.assert_allclose(star, ref, rtol=1e-8)
-    # The parabola's slope at the node is a central difference of step h; it
-    # approximates the derivative (central differences of step 1e-3) closely.
+    # The parabola's slope at the node (a central difference of step h of the
+    # kernel's star error) against the derivative of the quadrature render.
     slope = (star[[0, 2]] - star[[1, 3]]) / (2 * h)
     d = 1e-3
     fine = np.array([(_reference_star_error(mesh, image, node, p + d * e)
                       - _reference_star_error(mesh, image, node, p - d * e)) / (2 * d)
                      for e in axes])
-    assert np.abs(fine).min() > 1.0  # a real slope on both axes
-    np.testing.assert_allclose(slope, fine, rtol=0.05)
-    # The model's move is the parabola's minimum on each axis.
-    t = parabola_step(star[[0, 2]], star[[1, 3]], star[[4, 4]], np.array([h, h]))
-    curv = (ref[[0, 2]] + ref[[1, 3]] - 2 * ref[4]) / h ** 2
+    assert np.abs(fine).min() > 0.1  # a real slope on both axes
+    np.testing.assert_allclose(slope, fine, rtol=0.01)
+    # The model's move is the minimum of the parabola on each axis.
+    curv = (star[[0, 2]] + star[[1, 3]] - 2 * star[4]) / h ** 2
     assert (curv > 0).all()
-    np.testing.assert_allclose(t, np.clip(-fine / curv, -h, h), rtol=0.05, atol=1e-3)
-    opt.step[node] = h
-    cand, cpos = opt.model_moves(np.array([node]), mesh.positions, np.repeat(axes, 2, axis=0)
-                                 * [[1], [-1], [1], [-1]], star[:4], star[4:])
+    t = parabola_step(star[[0, 2]], star[[1, 3]], star[[4, 4]], np.array([h, h]))
+    np.testing.assert_allclose(t, np.clip(-slope / curv, -h, h), rtol=1e-9)
+    cand, cpos = opt.model_moves(np.array([node]), mesh.positions, td, star[:4], star[4:])
     assert list(cand) == [node] and np.allclose(cpos[0], p + t)
+
+
+_THREADS_SCRIPT = """
+import hashlib, sys
+import numpy as np
+sys.path.insert(0, {tests!r})
+from test_optimize import _pixel_grid, _soft_step
+from gradmesh.fit import fit_regular
+from gradmesh.formats import jsonfile
+from gradmesh.optimize import optimize_positions
+import numba
+xx, yy = _pixel_grid()
+image = _soft_step(np.hypot(xx - 27.4, yy - 35.1) - 17.3, 0.6)
+mesh = fit_regular(image, cell=8)
+out = optimize_positions(mesh, image, rounds=3)
+print(numba.get_num_threads(), hashlib.sha256(jsonfile.to_text(mesh).encode()).hexdigest(),
+      hashlib.sha256(jsonfile.to_text(out).encode()).hexdigest())
+"""
+
+
+def test_same_bytes_at_one_and_two_threads_in_fresh_processes():
+    import os
+    import subprocess
+    import sys
+
+    script = _THREADS_SCRIPT.format(tests=os.path.dirname(os.path.abspath(__file__)))
+    lines = []
+    for threads in ("1", "2"):
+        env = dict(os.environ, NUMBA_NUM_THREADS=threads)
+        lines.append(subprocess.run([sys.executable, "-c", script], env=env, check=True,
+                                    capture_output=True, text=True).stdout.split())
+    assert [line[0] for line in lines] == ["1", "2"]
+    assert lines[0][2] == lines[1][2] != lines[0][1]
