@@ -16,10 +16,10 @@ their border, the four corners stay).  The trials are first compared
 cheaply, over the pixel centres of the star within a window around the
 node (the same pixels for every trial and for the node where it is); the
 best one, if it is better there than staying, is scored exactly over the
-whole star.  Where the star lies inside the window (its trials were scored
-exactly), the trials also give, along each of the node's two trial axes, a
-parabola through the two trials and the node where it is; the minimum of
-their sum (within the step) is scored exactly too.  The lower of the two is taken if that lowers the star's error,
+whole star.  The trials also give, along each of the node's two trial
+axes, a parabola through the two trials and the node where it is; the
+minimum of their sum (within the step) is scored exactly over the whole star
+too.  The lower of the two is taken if that lowers the star's error,
 otherwise the step halves.  Nodes are coloured so that no two nodes of a
 colour share a face: one colour's trial faces are scored in one kernel
 call, and since their stars are disjoint the outcome does not depend on the
@@ -405,13 +405,8 @@ class _Optimizer:
             exact = np.add.reduceat(err, first)
             value = np.full(len(nodes), np.inf)   # best exact star error found per node
             value[node_of[best]] = exact[best]
-            # The minimum of the quadratic model through the trials, scored exactly,
-            # for the nodes whose trials were (a windowed node's whole star costs
-            # more than its trials: on a 1 MP photograph with 1809 nodes the model
-            # there made the optimiser slower for +0.01 dB).
+            # The minimum of the quadratic model through the trials, scored exactly.
             cand, cpos = self.model_moves(nodes, pos, td[:nt], score[:nt], score[nt:])
-            inside = whole[np.searchsorted(nodes, cand)]
-            cand, cpos = cand[inside], cpos[inside]
             cerr, cfaces, ctrial, cexact = self.exact_scores(cand, cpos, pos, colors, gradients)
             at = np.searchsorted(nodes, cand)
             by_model = cexact < value[at]
