@@ -149,7 +149,7 @@ def photo_rows(old, new, old_pipeline, repeats, end_to_end, overrides=None, only
               f"{'before: gain':>12s} {'best s':>7s} | {'after: gain':>11s} {'best s':>7s} "
               f"{'ratio':>6s} | load per pair")
         for name, path in images:
-            if only not in name:
+            if not any(part in name for part in only.split(",")):
                 continue
             image = read_image(path)
             pixels = image.pixels
@@ -204,7 +204,7 @@ def main():
     ap.add_argument("--photos", action="store_true", help="the 0.3 MP and 1 MP photographs")
     ap.add_argument("--repeats", type=int, default=3, help="runs of each, alternating (3)")
     ap.add_argument("--end-to-end", action="store_true", help="with --photos: vectorize too")
-    ap.add_argument("--only", default="", help="with --photos: images whose name has this")
+    ap.add_argument("--only", default="", help="with --photos: images whose name has one of these (comma-separated)")
     ap.add_argument("--setting", default="", help="with --photos: only this setting")
     ap.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
                     help="with --photos: an optimize_positions option of this tree's run")
