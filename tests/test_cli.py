@@ -566,7 +566,7 @@ def test_vectorize_with_optimisation_prints_the_psnr_of_the_written_mesh(tmp_pat
     code, stdout, err = run(["vectorize", edge_image, "-o", str(out), "--cell", "6",
                              "--threshold", "2", "--optimize", "2"], capsys)
     assert code == 0, err
-    # A small image: 2 rounds of 4 sweeps become 8 rounds of one (optimize.schedule).
+    # A small image: 2 rounds become 8 rounds of one sweep (optimize.schedule).
     kept = re.search(r"(\d+) of 8 rounds kept", stdout)
     assert kept and int(kept.group(1)) > 0
     mesh = jsonfile.read(str(out))
