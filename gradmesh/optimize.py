@@ -19,7 +19,7 @@ best one, if it is better there than staying, is scored exactly over the
 whole star.  The trials also give, along each of the node's two trial
 axes, a parabola through the two trials and the node where it is; the
 minimum of their sum (within the step) is scored exactly over the whole star
-too.  The lower of the two is taken if that lowers the star's error,
+too, unless the star covers more than ``_MODEL_AREA`` times the window.  The lower of the two is taken if that lowers the star's error,
 otherwise the step halves.  Nodes are coloured so that no two nodes of a
 colour share a face: one colour's trial faces are scored in one kernel
 call, and since their stars are disjoint the outcome does not depend on the
@@ -130,6 +130,11 @@ def schedule(height: int, width: int, rounds: int) -> tuple[int, int]:
     return rounds, DEFAULT_SWEEPS
 
 
+# A windowed node gets the model move only if its star covers at most this many
+# times its window's pixels (the move is scored over the whole star): on a 1 MP
+# photograph with 1809 nodes the optimiser took 1.19 of the compass search's
+# time for every node, 0.80 with this bound, both +0.43 dB against +0.42.
+_MODEL_AREA = 2.0
 # Nodes whose step has shrunk below this (pixels) stop moving.
 MIN_STEP = 1.0 / 32
 # Least distance (pixels) a moved edge keeps from the other edges of its face.
@@ -407,6 +412,10 @@ class _Optimizer:
             value[node_of[best]] = exact[best]
             # The minimum of the quadratic model through the trials, scored exactly.
             cand, cpos = self.model_moves(nodes, pos, td[:nt], score[:nt], score[nt:])
+            own = np.searchsorted(nodes, cand)
+            star_area = np.add.reduceat(self.area[self.node_face], self.node_ptr[:-1])[cand]
+            cheap = whole[own] | (star_area <= _MODEL_AREA * (2.0 * half[own] + 1.0) ** 2)
+            cand, cpos = cand[cheap], cpos[cheap]
             cerr, cfaces, ctrial, cexact = self.exact_scores(cand, cpos, pos, colors, gradients)
             at = np.searchsorted(nodes, cand)
             by_model = cexact < value[at]
