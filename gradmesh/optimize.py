@@ -70,9 +70,9 @@ __all__ = ["optimize_positions", "schedule", "SMALL_IMAGE", "Round", "DEFAULT_RO
 
 DEFAULT_ROUNDS = 4
 # With the model move a sweep gains more than the compass's best trial alone:
-# 3 sweeps gain as much as 4 did (+0.85 against +0.83 dB, and +3.76 against
-# +3.54 dB at cell 8 and 4 rounds, on a 548^2 photograph, in 0.81 and 0.88 of
-# the time; benchmarks/bench_optimize.py --photos).
+# 3 sweeps gain as much as 4 did (+0.85 against +0.83 dB, and +3.74 against
+# +3.54 dB at cell 8 and 4 rounds, on a 548^2 photograph;
+# benchmarks/bench_optimize.py --photos).
 DEFAULT_SWEEPS = 3
 # Rounds of one sweep per requested round on small images (see ``schedule``).
 SMALL_ROUNDS = 4
@@ -133,7 +133,8 @@ def schedule(height: int, width: int, rounds: int) -> tuple[int, int]:
 # A windowed node gets the model move only if its star covers at most this many
 # times its window's pixels (the move is scored over the whole star): on a 1 MP
 # photograph with 1809 nodes the optimiser took 1.19 of the compass search's
-# time for every node, 0.80 with this bound, both +0.43 dB against +0.42.
+# time with the move at every node, 0.80 with this bound (runs at load 9-11),
+# both +0.43 dB against +0.42.
 _MODEL_AREA = 2.0
 # Nodes whose step has shrunk below this (pixels) stop moving.
 MIN_STEP = 1.0 / 32
