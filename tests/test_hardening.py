@@ -1,8 +1,8 @@
-"""The hostile-input cases of issue 13: each has its right outcome.
+"""Hostile input: bad files, huge outputs, float images, tiny images; each has its right outcome.
 
 Big outputs are exercised through small memory budgets on small meshes
 (the strip logic is the same); the measured 12000 x 12000 figures are in
-the README.
+docs/performance.md.
 """
 
 import json

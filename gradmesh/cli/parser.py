@@ -11,6 +11,7 @@ import argparse
 
 import gradmesh
 from gradmesh._text import quote
+from gradmesh._warmup import NAMES as WARMUP_STEPS
 from gradmesh.names import (DEFAULT_PRESET, DEFORM_INTERPOLANTS, METRICS, PRESETS, SCHEDULES,
                             START_KINDS)
 
@@ -241,13 +242,14 @@ def _export(sub) -> None:
 def _deform(sub) -> None:
     """gradmesh deform INPUT --cage REST --to DEFORMED -o OUT"""
     df = sub.add_parser("deform", help="warp an image or a mesh with a cage")
-    df.add_argument("input", help="input image, or mesh (.json)")
+    df.add_argument("input", help="input image, or mesh (.json or .gmz)")
     df.add_argument("--cage", required=True, metavar="REST.json",
                     help="rest cage (docs/cage-format.md)")
     df.add_argument("--to", required=True, metavar="DEFORMED.json",
                     help="deformed cage, same structure as the rest cage")
     df.add_argument("-o", "--output", required=True,
-                    help="output image (.png, .tif, .exr), or mesh (.json) for a mesh input")
+                    help="output image (.png, .tif, .exr), or mesh (.json or .gmz) for a mesh "
+                         "input")
     df.add_argument("--interpolant", choices=DEFORM_INTERPOLANTS, default=DEFORM_INTERPOLANTS[0],
                     help="network interpolant: cmv (C1 across shared edges, default) or mv")
     df.add_argument("--background", type=color_spec, default=None, metavar="V[,V...]",
@@ -273,6 +275,18 @@ def _demo(sub) -> None:
     d.set_defaults(func=commands.demo)
 
 
+def _warmup(sub) -> None:
+    """gradmesh warmup [STEP...]"""
+    w = sub.add_parser("warmup", help="compile the kernels ahead into the cache (for images of "
+                                      "containers and cluster workers; a first run does it anyway)")
+    w.add_argument("steps", nargs="*", choices=WARMUP_STEPS, metavar="STEP",
+                   help=f"parts to compile, with the parts they need: {', '.join(WARMUP_STEPS)} "
+                        "(default all; export and deform compile on first use)")
+    w.add_argument("--workers", type=number(int, 1, 64), default=2,
+                   help="compiling processes, 1..64 (default 2)")
+    w.set_defaults(func=commands.warmup)
+
+
 def _viewer_js(sub) -> None:
     """gradmesh viewer-js -o DIR"""
     j = sub.add_parser("viewer-js", help="copy the viewer's JavaScript modules, for embedding")
@@ -281,7 +295,8 @@ def _viewer_js(sub) -> None:
     j.set_defaults(func=commands.viewer_js)
 
 
-COMMANDS = (_demo, _vectorize, _batch, _simplify, _deform, _rasterize, _export, _viewer_js)
+COMMANDS = (_demo, _vectorize, _batch, _simplify, _deform, _rasterize, _export, _viewer_js,
+            _warmup)
 
 
 def build_parser() -> Parser:
