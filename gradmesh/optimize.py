@@ -16,11 +16,14 @@ their border, the four corners stay).  The trials are first compared
 cheaply, over the pixel centres of the star within a window around the
 node (the same pixels for every trial and for the node where it is); the
 best one, if it is better there than staying, is scored exactly over the
-whole star and taken if that lowers the star's error, otherwise the step
-halves.  Nodes are coloured so that no two nodes of a colour share a face:
-one colour's trial faces are scored in one kernel call, and since their
-stars are disjoint the outcome does not depend on the order or the thread
-count.
+whole star.  The trials also give, along each of the node's two trial
+axes, a parabola through the two trials and the node where it is; the
+minimum of their sum (within the step) is scored exactly over the whole star
+too, unless the star covers more than ``_MODEL_AREA`` times the window.  The lower of the two is taken if that lowers the star's error,
+otherwise the step halves.  Nodes are coloured so that no two nodes of a
+colour share a face: one colour's trial faces are scored in one kernel
+call, and since their stars are disjoint the outcome does not depend on the
+order or the thread count.
 
 Constraints: a trial face must stay simple with positive area, its moved
 edges at least ``gap`` pixels from every other edge of the face.  Then the
@@ -63,10 +66,16 @@ from .fit import DEFAULT_REG, DEFAULT_SMOOTH_SIGMA, _cmv_mesh_image, fit_mesh
 from .mesh import GradientMesh
 
 __all__ = ["optimize_positions", "schedule", "SMALL_IMAGE", "Round", "DEFAULT_ROUNDS",
-           "DEFAULT_SWEEPS", "DEFAULT_STEP", "DEFAULT_BUDGET"]
+           "DEFAULT_SWEEPS", "SMALL_ROUNDS", "DEFAULT_STEP", "DEFAULT_BUDGET"]
 
 DEFAULT_ROUNDS = 4
-DEFAULT_SWEEPS = 4
+# With the model move a sweep gains more than the compass's best trial alone:
+# 3 sweeps gain as much as 4 did (+0.85 against +0.83 dB, and +3.74 against
+# +3.54 dB at cell 8 and 4 rounds, on a 548^2 photograph;
+# benchmarks/bench_optimize.py --photos).
+DEFAULT_SWEEPS = 3
+# Rounds of one sweep per requested round on small images (see ``schedule``).
+SMALL_ROUNDS = 4
 # First step of a node, as a fraction of the square root of its smallest
 # incident face's area (a quarter cell on a regular mesh).
 DEFAULT_STEP = 0.25
@@ -115,12 +124,18 @@ def schedule(height: int, width: int, rounds: int) -> tuple[int, int]:
     """``(rounds, sweeps)`` for :func:`optimize_positions` asked for ``rounds``
     rounds on a ``height x width`` image: as given with the default sweeps,
     or, for an image of at most :data:`SMALL_IMAGE` pixels, ``rounds *
-    DEFAULT_SWEEPS`` rounds of one sweep (the same sweeps, each refitted)."""
+    SMALL_ROUNDS`` rounds of one sweep (each refitted)."""
     if height * width <= SMALL_IMAGE:
-        return rounds * DEFAULT_SWEEPS, 1
+        return rounds * SMALL_ROUNDS, 1
     return rounds, DEFAULT_SWEEPS
 
 
+# A windowed node gets the model move only if its star covers at most this many
+# times its window's pixels (the move is scored over the whole star): on a 1 MP
+# photograph with 1809 nodes the optimiser took 1.19 of the compass search's
+# time with the move at every node, 0.80 with this bound (runs at load 9-11),
+# both +0.43 dB against +0.42.
+_MODEL_AREA = 2.0
 # Nodes whose step has shrunk below this (pixels) stop moving.
 MIN_STEP = 1.0 / 32
 # Least distance (pixels) a moved edge keeps from the other edges of its face.
@@ -163,6 +178,19 @@ def _subset(offsets, loops, rows):
     lens = offsets[rows + 1] - offsets[rows]
     off = np.concatenate([[0], np.cumsum(lens)])
     return off, loops[np.repeat(offsets[rows] - off[:-1], lens) + np.arange(off[-1])]
+
+
+def parabola_step(plus, minus, stay, h):
+    """Minimum of the parabola through ``(-h, minus)``, ``(0, stay)``, ``(h, plus)``, in ``[-h, h]``.
+
+    All arguments are arrays of one shape; 0 where the parabola is not convex or
+    a score is not finite (an inadmissible trial).
+    """
+    curv = plus + minus - 2.0 * stay
+    ok = np.isfinite(plus) & np.isfinite(minus) & (curv > 0.0)
+    t = np.zeros(np.shape(plus))
+    t[ok] = np.clip(0.5 * h[ok] * (minus[ok] - plus[ok]) / curv[ok], -h[ok], h[ok])
+    return t
 
 
 class _Optimizer:
@@ -257,6 +285,65 @@ class _Optimizer:
         loops[toff[:-1] + corner] = len(self.movable) + trial_of
         return faces, corner, trial_of, first, toff, loops
 
+    def model_moves(self, nodes, pos, td, score, stay):
+        """Nodes (a subset of ``nodes``) and positions at the minimum of the quadratic model of
+        each node's star error through its trials.
+
+        Along each trial axis of node ``v`` (step ``s``), the scores ``f+``, ``f-`` of
+        the trials either side and ``f0`` of staying give a parabola; where it is
+        convex its minimum, clipped to ``[-s, s]``, is the move along that axis.
+        A node gets a model move unless it is zero on every axis, lands on one of
+        its trials (those are scored already), or the model (the parabolas' sum)
+        does not predict it lower than the node's best trial and than staying.
+        """
+        free = self.slide[nodes] < 0
+        count = np.where(free, 4, 2)
+        start = np.concatenate([[0], np.cumsum(count)[:-1]])
+        s = self.step[nodes]
+        move = np.zeros((len(nodes), 2))
+        steps = np.zeros((len(nodes), 2))
+        predicted = stay.copy()
+        for axis in (0, 1):
+            has = free if axis else np.ones(len(nodes), bool)
+            i = start[has] + 2 * axis
+            plus, minus, h = score[i], score[i + 1], s[has]
+            t = parabola_step(plus, minus, stay[has], h)
+            steps[has, axis] = t
+            move[has] += t[:, None] * td[i]
+            moved = t != 0.0
+            u = t[moved] / h[moved]
+            predicted[np.flatnonzero(has)[moved]] += (
+                0.5 * u * (plus[moved] - minus[moved])
+                + 0.5 * u * u * (plus[moved] + minus[moved] - 2.0 * stay[has][moved]))
+        nonzero = (steps != 0.0).sum(axis=1)
+        on_trial = (nonzero == 1) & (np.abs(steps).max(axis=1) == s)
+        # Only where the model promises more than the best trial and staying.
+        better = predicted < np.minimum(np.minimum.reduceat(score, start), stay)
+        keep = (nonzero > 0) & ~on_trial & better
+        return nodes[keep], pos[nodes[keep]] + move[keep]
+
+    def exact_scores(self, tn, tpos, pos, colors, gradients):
+        """Exact star errors of moving nodes ``tn`` to ``tpos`` (``inf`` where inadmissible).
+
+        Returns each trial face's squared error, face index and trial, and each
+        trial's star error.
+        """
+        faces, corner, trial_of, first, toff, loops = self.trial_loops(tn)
+        epos = np.concatenate([pos, tpos])
+        err = np.full(len(faces), np.inf)
+        if not len(tn):
+            return err, faces, trial_of, np.zeros(0)
+        ok = np.empty(len(faces), np.bool_)
+        K.trial_faces(toff, loops, corner, epos, self.gap, ok)
+        trial_ok = np.logical_and.reduceat(ok, first)
+        rows = np.flatnonzero(trial_ok[trial_of])
+        err[rows] = _face_errors(*_subset(toff, loops, rows), epos,
+                                 np.concatenate([colors, colors[tn]]),
+                                 np.concatenate([gradients, gradients[tn]]), self.image,
+                                 self.face_work[faces[rows]],
+                                 np.tile([0, self.width, 0, self.height], (len(rows), 1)))
+        return err, faces, trial_of, np.add.reduceat(err, first)
+
     def sweep(self, pos, colors, gradients, face_err, sweep: int) -> int:
         """One pass over all colour classes; moves ``pos`` in place, returns the moves taken.
 
@@ -322,14 +409,32 @@ class _Optimizer:
                                      self.image, self.face_work[faces[rows]],
                                      np.tile(full, (len(rows), 1)))
             exact = np.add.reduceat(err, first)
-            moved = best[exact[best] < base[best] * (1.0 - _REL_TOL)]
+            value = np.full(len(nodes), np.inf)   # best exact star error found per node
+            value[node_of[best]] = exact[best]
+            # The minimum of the quadratic model through the trials, scored exactly.
+            cand, cpos = self.model_moves(nodes, pos, td[:nt], score[:nt], score[nt:])
+            own = np.searchsorted(nodes, cand)
+            star_area = np.add.reduceat(self.area[self.node_face], self.node_ptr[:-1])[cand]
+            cheap = whole[own] | (star_area <= _MODEL_AREA * (2.0 * half[own] + 1.0) ** 2)
+            cand, cpos = cand[cheap], cpos[cheap]
+            cerr, cfaces, ctrial, cexact = self.exact_scores(cand, cpos, pos, colors, gradients)
+            at = np.searchsorted(nodes, cand)
+            by_model = cexact < value[at]
+            value[at[by_model]] = cexact[by_model]
+            take = value < base[nt:] * (1.0 - _REL_TOL)
+            moved = best[take[node_of[best]]]
+            moved = moved[~np.isin(tn[moved], cand[by_model])]
             pos[tn[moved]] = tpos[moved]
             accepted = np.zeros(len(tn), bool)
             accepted[moved] = True
             rows = accepted[trial_of]
             face_err[faces[rows]] = err[rows]
-            self.step[np.setdiff1d(nodes, tn[moved])] *= 0.5
-            moves += moved.size
+            modelled = by_model & take[at]
+            pos[cand[modelled]] = cpos[modelled]
+            rows = modelled[ctrial]
+            face_err[cfaces[rows]] = cerr[rows]
+            self.step[nodes[~take]] *= 0.5
+            moves += int(take.sum())
         return moves
 
 
