@@ -28,7 +28,7 @@ raster
 pipeline, batch
     Image to mesh file in one call; many images on Dask.
 export
-    Vector export: PDF (type 4 shading) and SVG 2 mesh gradients.
+    Vector export: PDF (type 5 lattice shadings) and SVG 2 mesh gradients.
 deform
     Cage deformation of points, images and meshes.
 metrics

@@ -180,23 +180,30 @@ def rasterize(args) -> None:
 
 
 def export(args) -> None:
-    from gradmesh.export import DEFAULT_TOLERANCE
+    from gradmesh.export import TOLERANCES, WRITERS
     from gradmesh.export import export as write_vector
+    from gradmesh.export.pdf import color_mesh
     from gradmesh.formats import load_mesh
 
-    check_output(args.output, (".pdf", ".svg", ".html"), "export output")
+    check_output(args.output, tuple(WRITERS) + (".html",), "export output")
     t0 = time.perf_counter()
     mesh = load_mesh(args.mesh)
     if args.output.lower().endswith(".html"):
         return _export_html(args, mesh, t0)
-    if mesh.n_channels not in (1, 3):
-        raise UsageError(f"{args.mesh}: export needs a gray or RGB mesh, this one has channels "
-                         f"{', '.join(mesh.channels)}")
-    tolerance = DEFAULT_TOLERANCE if args.tolerance is None else args.tolerance
-    stats = write_vector(mesh, args.output, tolerance=tolerance, dpi=args.dpi)
-    print(f"{args.mesh}: {mesh.n_nodes} nodes, {mesh.n_faces} faces, {mesh.width}x{mesh.height}")
-    print(f"{stats['triangles']} triangles within {tolerance:g}/255 of the mesh "
-          f"({stats['triangles'] / mesh.n_faces:.1f} per face)")
+    try:
+        colour = color_mesh(mesh)
+    except ValueError as exc:
+        raise UsageError(f"{args.mesh}: {exc}") from None
+    print(f"{args.mesh}: {mesh.n_nodes} nodes, {mesh.n_faces} faces, {mesh.width}x{mesh.height}"
+          + ("" if colour is mesh else f"; alpha channel {mesh.channels[-1]} not exported"))
+    ext = os.path.splitext(args.output)[1].lower()
+    tolerance = TOLERANCES[ext] if args.tolerance is None else args.tolerance
+    options = {"dpi": args.dpi} if ext == ".pdf" else {}
+    _compile_note(("export/_kernels",) + _RENDER_KERNELS, ("render",))
+    stats = write_vector(colour, args.output, tolerance=tolerance, **options)
+    parts = ", ".join(f"{stats[key]} {key}" for key in ("tiles", "vertices", "patches")
+                      if key in stats)
+    print(f"{parts}, largest colour error {stats['error']:.2f}/255 (tolerance {tolerance:g})")
     print(f"wrote {args.output} ({stats['bytes']} bytes, {stats['bytes'] / mesh.n_faces:.0f} "
           f"bytes/face), time {time.perf_counter() - t0:.2f} s")
 

@@ -228,12 +228,15 @@ def _export(sub) -> None:
     """gradmesh export MESH -o FILE"""
     e = sub.add_parser("export", help="write a mesh as vector PDF, SVG 2 (mesh gradients) or "
                                       "a self-contained WebGL2 viewer page (HTML)")
-    e.add_argument("mesh", help="input mesh (.json or .gmz); gray or RGB for PDF and SVG")
+    e.add_argument("mesh", help="input mesh (.json or .gmz): gray, RGB or RGBA (alpha is dropped "
+                                "from PDF and SVG)")
     e.add_argument("-o", "--output", required=True,
-                   help="output .pdf (portable), .svg (Inkscape; browsers do not draw it) or "
-                        ".html (the exact mesh in any browser with WebGL2; one file, no network)")
-    e.add_argument("--tolerance", type=number(float, 0.01, 255.0), default=None,
-                   help="largest colour error of the shading, 8-bit units, 0.01..255 (default 2)")
+                   help="output by extension: .pdf (portable: MuPDF, poppler, pdf.js), .svg "
+                        "(Inkscape; browsers do not draw mesh gradients) or .html (the exact mesh "
+                        "in any browser with WebGL2; one file, no network)")
+    e.add_argument("--tolerance", type=number(float, 0.0, 255.0, lo_open=True), default=None,
+                   help="PDF and SVG: largest colour error of the shading against the mesh at "
+                        "half-pixel steps, 8-bit units, (0, 255] (default 2 for PDF, 8 for SVG)")
     e.add_argument("--dpi", type=number(float, 1.0, 10000.0), default=72.0,
                    help="PDF page size: image pixels per inch, 1..10000 (default 72: 1 px = 1 pt)")
     e.set_defaults(func=commands.export)
