@@ -234,7 +234,9 @@ def test_ctrl_c_on_the_local_cluster_leaves_whole_files(tmp_path, capsys, cluste
     os.killpg(proc.pid, signal.SIGINT)  # what Ctrl-C in a terminal does
     out, err = proc.communicate(timeout=120)
     assert proc.returncode == 130, (out, err)
-    assert err.strip().splitlines() == ["gradmesh: interrupted"], err
+    # A cold cache adds the compile-ahead progress lines; nothing else may come.
+    lines = [ln for ln in err.strip().splitlines() if not ln.startswith("gradmesh: compiling")]
+    assert lines == ["gradmesh: interrupted"], err
     assert_only_whole_outputs(out_dir)
     names = os.listdir(out_dir)
     # An image is done when both its files are (Ctrl-C may come between them).
