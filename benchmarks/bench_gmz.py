@@ -40,7 +40,7 @@ sys.path.insert(0, os.path.join(ROOT, "benchmarks"))
 
 from bench_export import default_mesh  # noqa: E402
 from gradmesh.formats import gmz  # noqa: E402
-from gradmesh.names import DEFAULT_PRESET, PRESETS  # noqa: E402
+from gradmesh.names import DEFAULT_PRESET  # noqa: E402
 from gradmesh.io import read_image  # noqa: E402
 from gradmesh.metrics import psnr  # noqa: E402
 from gradmesh.raster import render  # noqa: E402
@@ -148,8 +148,6 @@ def coder_table(meshes, images):
 
 def large():
     import cv2
-
-    from gradmesh.pipeline import VectorizeOptions  # noqa: F401  (the preset's options)
 
     src = read_image(os.path.join(ROOT, "samples", "astronaut.png")).pixels
     up = cv2.resize(src, (1024, 1024), interpolation=cv2.INTER_CUBIC)
