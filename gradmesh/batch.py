@@ -274,13 +274,18 @@ def _numba_threads(client) -> dict[str, int]:
     return {a: max(1, cores.get(a, 1) // per_host[w["host"]]) for a, w in workers.items()}
 
 
-def _task(source: str, options: VectorizeOptions, threads: dict[str, int]) -> Vectorized | str:
-    """Run on a worker: the result, or the one-line reason it failed."""
+def use_threads(threads: dict[str, int]) -> None:
+    """On a worker: numba's threads as :func:`_numba_threads` gave them for this worker."""
     import numba
     from distributed import get_worker
 
     n = threads.get(get_worker().address, 1)
     numba.set_num_threads(max(1, min(n, numba.config.NUMBA_NUM_THREADS)))
+
+
+def _task(source: str, options: VectorizeOptions, threads: dict[str, int]) -> Vectorized | str:
+    """Run on a worker: the result, or the one-line reason it failed."""
+    use_threads(threads)
     try:
         return vectorize_image(source, options)
     except Exception as exc:  # one bad image is a failed row, not a failed batch

@@ -53,7 +53,7 @@ from .io import CHANNEL_NAMES
 from .mesh import GradientMesh
 
 __all__ = ["fit_regular", "fit_quadtree", "quadtree_lattice", "fit_mesh", "grid_shape", "cell_for_nodes", "DEFAULT_CELL", "DEFAULT_REG",
-           "DEFAULT_SMOOTH_SIGMA"]
+           "DEFAULT_SMOOTH_SIGMA", "Pins"]
 
 DEFAULT_CELL = 16
 DEFAULT_REG = 1e-4
@@ -84,6 +84,48 @@ _CG_MAXITER = 2000
 _CG_MIN_NODES = 2_000
 
 Progress = Callable[[str, float], None]
+
+
+class Pins(NamedTuple):
+    """Node data fixed in advance, for the nodes at given positions.
+
+    A fit with pins solves the least squares for the other nodes only, the
+    pinned nodes keeping exactly these colours and gradients; the simplifier
+    keeps pinned nodes and the optimiser does not move them.  Nodes are
+    found by exact position, so pins survive renumbering (simplification).
+
+    Attributes
+    ----------
+    positions : (m, 2) float64
+    colors : (m, k) float64
+    gradients : (m, k, 2) float64
+    """
+
+    positions: np.ndarray
+    colors: np.ndarray
+    gradients: np.ndarray
+
+    def match(self, mesh: GradientMesh) -> np.ndarray:
+        """Index of the mesh node at each pin's position ``(m,) int64``.
+
+        Raises
+        ------
+        ValueError
+            If some pin has no node at its exact position.
+        """
+        where = {(float(x), float(y)): i for i, (x, y) in enumerate(mesh.positions)}
+        found = np.array([where.get((float(x), float(y)), -1) for x, y in self.positions],
+                         np.int64)
+        if (found < 0).any():
+            x, y = self.positions[int(np.flatnonzero(found < 0)[0])]
+            raise ValueError(f"no node of the mesh at pinned position ({x}, {y})")
+        return found
+
+    def mask(self, mesh: GradientMesh) -> np.ndarray:
+        """``(N,) bool``: the mesh's pinned nodes."""
+        out = np.zeros(mesh.n_nodes, bool)
+        out[self.match(mesh)] = True
+        return out
 
 
 def grid_shape(height: int, width: int, cell: float = DEFAULT_CELL,
@@ -322,9 +364,17 @@ def fit_quadtree(pixels, cell: float = DEFAULT_CELL, tol: float = DEFAULT_QUADTR
         For bad pixels, ``cell``, ``tol``, ``levels``, ``max_nodes``,
         ``reg``, ``smooth_sigma`` or ``channels``.
     """
+    img = _as_image(pixels)
+    reg, smooth_sigma = _check_weights(reg, smooth_sigma)
+    mesh = _quadtree_topology(img, cell, tol, levels, max_nodes, channels)
+    return _fit(mesh, img, reg, smooth_sigma, progress, _face_equations)
+
+
+def _quadtree_topology(img: np.ndarray, cell: float, tol: float, levels: int,
+                       max_nodes: int | None, channels) -> GradientMesh:
+    """The unfitted mesh of :func:`fit_quadtree` (arguments checked here)."""
     from . import quadtree as Q
 
-    img = _as_image(pixels)
     height, width, k = img.shape
     names = _channel_names(channels, k)
     _checks.real(cell, "cell", 2, unit="pixels")
@@ -332,7 +382,6 @@ def fit_quadtree(pixels, cell: float = DEFAULT_CELL, tol: float = DEFAULT_QUADTR
     _checks.integer(levels, "levels", 0, 8)
     if max_nodes is not None:
         _checks.integer(max_nodes, "max_nodes", 4)
-    reg, smooth_sigma = _check_weights(reg, smooth_sigma)
     rows0, cols0, levels = quadtree_lattice(height, width, cell, int(levels), max_nodes)
     # Residuals of every level's cells, in the unit of tol.
     pyramid = [255.0 * Q.cubic_residuals(img, rows0 << lv, cols0 << lv) for lv in range(levels)]
@@ -351,13 +400,12 @@ def fit_quadtree(pixels, cell: float = DEFAULT_CELL, tol: float = DEFAULT_QUADTR
             mid = math.sqrt(lo * hi) if lo > 0 else hi / 1024.0
             lo, hi = (mid, hi) if over(depths(mid)) else (lo, mid)
         depth = depths(hi)
-    mesh = Q.quadtree_mesh(width, height, depth, levels, names)
-    return _fit(mesh, img, reg, smooth_sigma, progress, _face_equations)
+    return Q.quadtree_mesh(width, height, depth, levels, names)
 
 
 def fit_mesh(mesh: GradientMesh, pixels, reg: float = DEFAULT_REG,
              smooth_sigma: float = DEFAULT_SMOOTH_SIGMA,
-             progress: Progress | None = None) -> GradientMesh:
+             progress: Progress | None = None, pins: Pins | None = None) -> GradientMesh:
     """Refit the colours and gradients of a mesh to an image, keeping its geometry.
 
     Parameters
@@ -369,23 +417,27 @@ def fit_mesh(mesh: GradientMesh, pixels, reg: float = DEFAULT_REG,
         The image, finite values.
     reg, smooth_sigma, progress
         As for :func:`fit_regular`.
+    pins : Pins, optional
+        Nodes whose data are given: the others are fitted with these fixed.
 
     Returns
     -------
     GradientMesh
         A copy of ``mesh`` with the same positions and faces and the fitted
-        ``colors (N, k)`` and ``gradients (N, k, 2)``.
+        ``colors (N, k)`` and ``gradients (N, k, 2)``; pinned nodes hold
+        exactly their pins' values.
 
     Raises
     ------
     ValueError
         For a mesh that is invalid or not CMV, pixels of the wrong shape or
-        not finite floats, bad ``reg`` or ``smooth_sigma``, or a singular
-        system (only possible with ``reg = 0``).
+        not finite floats, bad ``reg`` or ``smooth_sigma``, pins that match
+        no node or do not have the mesh's channels, or a singular system
+        (only possible with ``reg = 0``).
     """
     img = _cmv_mesh_image(mesh, pixels, "fit_mesh")
     reg, smooth_sigma = _check_weights(reg, smooth_sigma)
-    return _fit(mesh.copy(), img, reg, smooth_sigma, progress, _face_equations)
+    return _fit(mesh.copy(), img, reg, smooth_sigma, progress, _face_equations, pins)
 
 
 # ----------------------------------------------------------------------
@@ -441,17 +493,59 @@ def _check_weights(reg, smooth_sigma) -> tuple[float, float]:
 # Normal equations
 
 def _fit(mesh: GradientMesh, img: np.ndarray, reg: float, smooth_sigma: float,
-         progress: Progress | None, equations) -> GradientMesh:
+         progress: Progress | None, equations, pins: Pins | None = None) -> GradientMesh:
     """Fill ``mesh``'s colours and gradients (in place) and return it."""
     report = progress or (lambda stage, fraction: None)
     x0 = _prior(img, mesh.positions, smooth_sigma)
     gram, rhs, faces = equations(mesh, img, report)
+    if pins is not None:
+        nodes, given = _pinned_unknowns(mesh, pins)
+        _pin(gram, rhs, x0, nodes, given)
     report("solve", 0.0)
     u = _solve(gram, rhs, x0, reg, faces).reshape(mesh.n_nodes, 3, -1)
+    if pins is not None:
+        u[nodes] = given  # exact: the solve returns them only to rounding
     report("solve", 1.0)
     mesh.colors = np.ascontiguousarray(u[:, 0])
     mesh.gradients = np.ascontiguousarray(np.moveaxis(u[:, 1:], 1, 2))
     return mesh
+
+
+def _pinned_unknowns(mesh: GradientMesh, pins: Pins) -> tuple[np.ndarray, np.ndarray]:
+    """The pinned nodes and their unknowns ``(m, 3, k)`` in the solver's layout."""
+    k = mesh.n_channels
+    colors, gradients = np.asarray(pins.colors, float), np.asarray(pins.gradients, float)
+    m = len(pins.positions)
+    if colors.shape != (m, k) or gradients.shape != (m, k, 2):
+        raise ValueError(f"pins must have colours ({m}, {k}) and gradients ({m}, {k}, 2) for "
+                         f"the mesh's {k} channels, got {colors.shape} and {gradients.shape}")
+    if not (np.isfinite(colors).all() and np.isfinite(gradients).all()):
+        raise ValueError("pins hold non-finite values")
+    given = np.concatenate([colors[:, None, :], np.moveaxis(gradients, 2, 1)], axis=1)
+    return pins.match(mesh), given
+
+
+def _pin(gram, rhs: np.ndarray, x0: np.ndarray, nodes: np.ndarray, given: np.ndarray) -> None:
+    """Turn the normal equations (in place) into those of the unpinned unknowns.
+
+    The pinned unknowns' columns move to the right-hand side and their rows
+    become ``u = given``, so the system stays symmetric positive definite
+    and both solvers apply unchanged; the prior of a pinned unknown is its
+    value, so the regularization leaves it where it is.
+    """
+    indptr, indices, blocks = gram
+    n = len(indptr) - 1
+    k = rhs.shape[1]
+    fixed = np.zeros((n, 3, k))
+    fixed[nodes] = given
+    rhs -= as_sparse(gram) @ fixed.reshape(3 * n, k)
+    pinned = np.zeros(n, bool)
+    pinned[nodes] = True
+    row = np.repeat(np.arange(n), np.diff(indptr))
+    blocks[pinned[row] | pinned[indices]] = 0.0
+    blocks[pinned[row] & (row == indices)] = np.eye(3)
+    rhs.reshape(n, 3, k)[nodes] = given
+    x0.reshape(n, 3, k)[nodes] = given
 
 
 def _flat(mesh: GradientMesh):

@@ -38,7 +38,8 @@ from ._atomic import atomic_path
 from ._text import one_line
 from .names import RENDER_BITS
 
-__all__ = ["Image", "read_image", "write_image", "open_image", "ImageWriter", "CHANNEL_NAMES"]
+__all__ = ["Image", "ImageInfo", "read_image", "read_region", "image_info", "write_image",
+           "open_image", "ImageWriter", "CHANNEL_NAMES"]
 
 #: Channel names for each supported channel count ``k``.
 CHANNEL_NAMES: dict[int, tuple[str, ...]] = {
@@ -131,11 +132,33 @@ def read_image(path: str | os.PathLike) -> Image:
         uint16 or float, or holds non-finite float samples.
     """
     path = os.fspath(path)
+    with _opened(path) as (inp, info, read_as, scale):
+        data = inp.read_image(read_as)
+        if data is None:
+            raise _read_error(path, inp.geterror())
+    return _image(path, info, scale, np.asarray(data).reshape(info.height, info.width, -1))
+
+
+@dataclass(frozen=True)
+class ImageInfo:
+    """An image file's size and sample layout (:func:`image_info`)."""
+
+    width: int
+    height: int
+    channels: tuple[str, ...]
+    bits: int
+    #: Tile size of a tiled file, (0, 0) for a scanline file.
+    tile: tuple[int, int] = (0, 0)
+
+
+@contextlib.contextmanager
+def _opened(path: str):
+    """The open ``ImageInput``, the checked :class:`ImageInfo`, the type to read as and
+    the scale of integer samples (None for float)."""
     if not os.path.exists(path):
         raise _read_error(path, "no such file")
     if not os.path.isfile(path):
         raise _read_error(path, "not a regular file")
-
     config = oiio.ImageSpec()
     config.attribute(_UNASSOCIATED, 1)
     inp = oiio.ImageInput.open(path, config)
@@ -155,22 +178,103 @@ def read_image(path: str | os.PathLike) -> Image:
             raise _read_error(path, f"unsupported sample type {spec.format}; expected "
                                     "uint8, uint16 or a float type")
         read_as, scale, bits = _READ_TYPES[spec.format.basetype]
-        data = inp.read_image(read_as)
-        if data is None:
-            raise _read_error(path, inp.geterror())
+        yield inp, ImageInfo(width, height, CHANNEL_NAMES[k], bits,
+                             (spec.tile_width, spec.tile_height)), read_as, scale
     finally:
         inp.close()
 
-    pixels = np.asarray(data).reshape(height, width, k).astype(np.float32)
+
+def _image(path: str, info: ImageInfo, scale: float | None, data: np.ndarray, x0: int = 0,
+           y0: int = 0, finite: bool = True) -> Image:
+    """Samples as read (``(h, w, k)``, the file's type) as an :class:`Image`: scaled,
+    checked finite (if ``finite``); ``x0, y0`` place them in the file for the error message."""
+    pixels = data.astype(np.float32)
     if scale is not None:
         pixels /= np.float32(scale)
-    else:
+    elif finite:
         bad = ~np.isfinite(pixels)
         if bad.any():
             r, c, ch = np.argwhere(bad)[0]
             raise _read_error(path, f"{int(bad.sum())} non-finite samples, first at "
-                                    f"row {r}, column {c}, channel {ch}: {pixels[r, c, ch]}")
-    return Image(pixels=pixels, channels=CHANNEL_NAMES[k], bits=bits, path=path)
+                                    f"row {r + y0}, column {c + x0}, channel {ch}: "
+                                    f"{pixels[r, c, ch]}")
+    return Image(pixels=pixels, channels=info.channels, bits=info.bits, path=path)
+
+
+def image_info(path: str | os.PathLike) -> ImageInfo:
+    """The size and layout of an image file, without reading its pixels.
+
+    Raises
+    ------
+    ValueError
+        As :func:`read_image`, for a file it would refuse by its header.
+    """
+    with _opened(os.fspath(path)) as opened:
+        return opened[1]
+
+
+def read_region(path: str | os.PathLike, x0: int, y0: int, x1: int, y1: int,
+                max_bytes: int = 1 << 24, finite: bool = True) -> Image:
+    """Read the pixels ``[x0, x1) x [y0, y1)`` of an image file, and no more than needed.
+
+    A tiled file (TIFF, EXR) is read tile by tile over the tiles the region
+    touches; a scanline file by bands of whole rows of at most ``max_bytes``
+    (but one row at least), each cropped to the region at once, so the
+    memory held is the region's plus one band, whatever the image's size.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+    x0, y0, x1, y1 : int
+        The region, ``0 <= x0 < x1 <= width`` and ``0 <= y0 < y1 <= height``.
+    max_bytes : int, optional
+        Largest band of a scanline file, in bytes as stored.
+    finite : bool, optional
+        Refuse non-finite float samples (as :func:`read_image`); False keeps them.
+
+    Returns
+    -------
+    Image
+        ``pixels (y1 - y0, x1 - x0, k) float32``, exactly the values
+        :func:`read_image` gives there.
+
+    Raises
+    ------
+    ValueError
+        As :func:`read_image` (for samples of the region), or for a region
+        outside the image.
+    """
+    path = os.fspath(path)
+    with _opened(path) as (inp, info, read_as, scale):
+        if not (0 <= x0 < x1 <= info.width and 0 <= y0 < y1 <= info.height):
+            raise ValueError(f"region x {x0}-{x1}, y {y0}-{y1} is not inside the "
+                             f"{info.width}x{info.height} image {path!r}")
+        k = len(info.channels)
+        tw, th = info.tile
+        out = np.empty((y1 - y0, x1 - x0, k), np.dtype(read_as if read_as != "float" else
+                                                       "float32"))
+        if tw > 0 and th > 0:
+            # Whole tiles only: the region grown to the tile grid, then cropped.
+            tx0, ty0 = x0 - x0 % tw, y0 - y0 % th
+            tx1, ty1 = min(info.width, -(-x1 // tw) * tw), min(info.height, -(-y1 // th) * th)
+            for ty in range(ty0, ty1, th):
+                ye = min(ty + th, ty1)
+                data = inp.read_tiles(0, 0, tx0, tx1, ty, ye, 0, 1, 0, k, read_as)
+                if data is None:
+                    raise _read_error(path, inp.geterror())
+                data = np.asarray(data).reshape(ye - ty, tx1 - tx0, k)
+                a, b = max(y0, ty), min(y1, ye)
+                out[a - y0:b - y0] = data[a - ty:b - ty, x0 - tx0:x1 - tx0]
+        else:
+            row = info.width * k * np.dtype(out.dtype).itemsize
+            band = max(1, max_bytes // row)
+            for y in range(y0, y1, band):
+                ye = min(y + band, y1)
+                data = inp.read_scanlines(0, 0, y, ye, 0, 0, k, read_as)
+                if data is None:
+                    raise _read_error(path, inp.geterror())
+                out[y - y0:ye - y0] = np.asarray(data).reshape(ye - y, info.width, k)[:, x0:x1]
+    return _image(path, info, scale, out, x0, y0, finite)
 
 
 def _as_pixels(pixels) -> np.ndarray:

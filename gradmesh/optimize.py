@@ -62,7 +62,7 @@ import numpy as np
 from . import _checks, _optimize_kernels as K
 from ._text import progress_bar
 from ._threads import balanced_order
-from .fit import DEFAULT_REG, DEFAULT_SMOOTH_SIGMA, _cmv_mesh_image, fit_mesh
+from .fit import DEFAULT_REG, DEFAULT_SMOOTH_SIGMA, Pins, _cmv_mesh_image, fit_mesh
 from .mesh import GradientMesh
 
 __all__ = ["optimize_positions", "schedule", "SMALL_IMAGE", "Round", "DEFAULT_ROUNDS",
@@ -194,7 +194,8 @@ def parabola_step(plus, minus, stay, h):
 
 
 class _Optimizer:
-    def __init__(self, mesh: GradientMesh, image: np.ndarray, step: float, gap: float):
+    def __init__(self, mesh: GradientMesh, image: np.ndarray, step: float, gap: float,
+                 fixed: np.ndarray | None = None):
         self.mesh = mesh
         self.image = image
         self.gap = gap
@@ -212,6 +213,8 @@ class _Optimizer:
         on_x = (x == 0) | (x == mesh.width)   # slides along y
         on_y = (y == 0) | (y == mesh.height)  # slides along x
         self.movable = ~(on_x & on_y)
+        if fixed is not None:
+            self.movable &= ~fixed
         self.slide = np.where(on_x, 1, np.where(on_y, 0, -1))  # fixed coordinate's axis, -1 free
         self.color = K.face_conflict_colors(self.offsets, self.flat, self.node_ptr,
                                             self.node_face, self.movable)
@@ -443,7 +446,7 @@ def optimize_positions(mesh: GradientMesh, image, rounds: int = DEFAULT_ROUNDS, 
                        gap: float = GAP, budget: float = DEFAULT_BUDGET, reg: float = DEFAULT_REG,
                        smooth_sigma: float = DEFAULT_SMOOTH_SIGMA,
                        callback: Callable[[Round], None] | None = None,
-                       progress: bool = False) -> GradientMesh:
+                       progress: bool = False, pins: Pins | None = None) -> GradientMesh:
     """Move a mesh's nodes to lower its error against an image, refitting node data.
 
     Parameters
@@ -475,6 +478,9 @@ def optimize_positions(mesh: GradientMesh, image, rounds: int = DEFAULT_ROUNDS, 
         Called with a :class:`Round` after every accepted round.
     progress : bool, optional
         Show a progress bar over the rounds.
+    pins : gradmesh.fit.Pins, optional
+        Nodes that stay where they are with exactly these data (the refits
+        fit the others around them).
 
     Returns
     -------
@@ -501,7 +507,7 @@ def optimize_positions(mesh: GradientMesh, image, rounds: int = DEFAULT_ROUNDS, 
     best = mesh.copy()
     if rounds == 0:
         return best
-    opt = _Optimizer(best, img, step, gap)
+    opt = _Optimizer(best, img, step, gap, None if pins is None else pins.mask(best))
     face_err = opt.errors(best)
     error = float(face_err.sum())
     bar = None
@@ -532,7 +538,8 @@ def optimize_positions(mesh: GradientMesh, image, rounds: int = DEFAULT_ROUNDS, 
             last = error - moved_error < _MIN_GAIN * error
             best, face_err, error = moved, work_err, moved_error
             if not last:
-                trial = fit_mesh(moved, img, reg=reg, smooth_sigma=smooth_sigma)  # validates
+                trial = fit_mesh(moved, img, reg=reg, smooth_sigma=smooth_sigma,
+                                 pins=pins)  # validates
                 trial_err = opt.errors(trial)
                 if trial_err.sum() < moved_error:
                     best, face_err, error = trial, trial_err, float(trial_err.sum())

@@ -46,7 +46,7 @@ if TYPE_CHECKING:
     from .simplify import Snapshot
 
 __all__ = ["SweepPoint", "SweepResult", "VectorizeOptions", "Vectorized", "sweep", "start_mesh", "vectorize_image",
-           "write_outputs", "write_render"]
+           "vectorize_mesh", "write_outputs", "write_render"]
 
 
 
@@ -265,21 +265,24 @@ class StageBar:
         self.bar.close()
 
 
-def simplify_refit(mesh, image, thresholds, refit, progress=True, **options):
-    """Simplify ``image`` (an :class:`gradmesh.io.Image`), then refit each result with a bar."""
+def simplify_refit(mesh, image, thresholds, refit, progress=True, pins=None, **options):
+    """Simplify ``image`` (an :class:`gradmesh.io.Image`), then refit each result with a bar;
+    ``pins`` (:class:`gradmesh.fit.Pins`) are kept through both."""
     import time as _time
 
     from gradmesh.fit import fit_mesh
     from gradmesh.simplify import simplify
 
-    snaps = simplify(mesh, image.pixels, thresholds, refit=False, progress=progress, **options)
+    keep = None if pins is None else pins.mask(mesh)
+    snaps = simplify(mesh, image.pixels, thresholds, refit=False, progress=progress, keep=keep,
+                     **options)
     if refit:
         bar = StageBar("refit", len(snaps)) if progress else (lambda stage, fraction: None)
         extra = 0.0
         try:
             for s in snaps:
                 t = _time.perf_counter()
-                s.mesh = fit_mesh(s.mesh, image.pixels, progress=bar)
+                s.mesh = fit_mesh(s.mesh, image.pixels, progress=bar, pins=pins)
                 extra += _time.perf_counter() - t
                 s.seconds += extra
                 if progress:
@@ -428,7 +431,7 @@ def quadtree_tol(options: VectorizeOptions) -> float:
 
 
 def start_mesh(pixels, options: VectorizeOptions, scale: float = 1.0, channels=None,
-               progress=None):
+               progress=None, border=None):
     """The fitted start mesh of ``options`` (before simplification), and its cell.
 
     Parameters
@@ -442,6 +445,9 @@ def start_mesh(pixels, options: VectorizeOptions, scale: float = 1.0, channels=N
         1/255 of it.
     channels, progress
         As for :func:`gradmesh.fit.fit_regular`.
+    border : gradmesh.tiles.TileBorder, optional
+        Border nodes given in advance (a tile's shared borders): the start
+        topology is reshaped to them and fitted around their pinned data.
 
     Returns
     -------
@@ -474,7 +480,19 @@ def start_mesh(pixels, options: VectorizeOptions, scale: float = 1.0, channels=N
         nodes = (rows + 1) * (cols + 1)
     check(fit_bytes(h, w, k, nodes), options.max_memory,
           f"fitting {nodes} nodes to a {w}x{h} image")
-    if options.quadtree:
+    if border is not None:
+        from .fit import _as_image, _quadtree_topology, fit_mesh
+        from .mesh import GradientMesh
+
+        img = _as_image(pixels)
+        if options.quadtree:
+            topology = _quadtree_topology(img, cell, quadtree_tol(options) * scale,
+                                          DEFAULT_LEVELS, options.max_start_nodes, channels)
+        else:
+            rows, cols = grid_shape(h, w, cell, options.grid)
+            topology = GradientMesh.regular(w, h, rows, cols, channels)
+        mesh = fit_mesh(border.reshape(topology), img, progress=progress, pins=border.pins)
+    elif options.quadtree:
         mesh = fit_quadtree(pixels, cell=cell, tol=quadtree_tol(options) * scale,
                             levels=DEFAULT_LEVELS, max_nodes=options.max_start_nodes,
                             channels=channels, progress=progress)
@@ -482,6 +500,73 @@ def start_mesh(pixels, options: VectorizeOptions, scale: float = 1.0, channels=N
         mesh = fit_regular(pixels, cell=cell, grid=options.grid, channels=channels,
                            progress=progress)
     return mesh, cell
+
+
+def vectorize_mesh(image, options: VectorizeOptions, scale: float,
+                   log: Callable[[str], None], progress: bool = False, border=None,
+                   cost_factor: float = 1.0):
+    """The mesh of :func:`vectorize_image` before it is measured and encoded.
+
+    Parameters
+    ----------
+    image : gradmesh.io.Image
+    options : VectorizeOptions
+    scale : float
+        :func:`value_scale` of the image (of the whole image, for a tile).
+    log, progress
+        As for :func:`vectorize_image`.
+    border : gradmesh.tiles.TileBorder, optional
+        Pinned border nodes, kept through every step (see :func:`start_mesh`).
+    cost_factor : float, optional
+        Multiplies the simplifier's threshold (a tile's ``area`` costs are
+        relative to the tile's size: see :func:`gradmesh.tiles.run_tile`).
+
+    Returns
+    -------
+    (GradientMesh, list of gradmesh.optimize.Round)
+        The mesh, and the optimiser's accepted rounds.
+    """
+    t0 = time.perf_counter()
+    h, w = image.pixels.shape[:2]
+    pins = None if border is None else border.pins
+    done = []  # the optimiser's rounds
+    bar = StageBar("fit") if progress else None
+    try:
+        mesh, cell = start_mesh(image.pixels, options, scale, image.channels, bar, border)
+    finally:
+        if bar is not None:
+            bar.close()
+    if options.quadtree:
+        import numpy as np
+
+        nodes, offsets = mesh.flat_faces()
+        x = mesh.positions[nodes, 0]
+        sides = np.maximum.reduceat(x, offsets[:-1]) - np.minimum.reduceat(x, offsets[:-1])
+        log(f"quadtree mesh: {mesh.n_nodes} nodes, {mesh.n_faces} faces, cells of "
+            f"{sides.min():.3g} pixels where a cubic misses by more than "
+            f"{quadtree_tol(options):g}, up to {sides.max():.3g} elsewhere "
+            f"({time.perf_counter() - t0:.2f} s)")
+    else:
+        grown = (f", cell {cell:g} (not {options.cell:g}: at most {options.max_start_nodes} "
+                 "start nodes)" if cell != options.cell else "")
+        log(f"regular mesh: {mesh.n_nodes} nodes, {mesh.n_faces} faces{grown} "
+            f"({time.perf_counter() - t0:.2f} s)")
+    if options.threshold > 0:
+        limit = options.threshold * scale * cost_factor
+        mesh = simplify_refit(mesh, image, limit, options.refit, progress=progress, pins=pins,
+                              metric=options.metric)[0].mesh
+    if options.optimize:
+        from .optimize import optimize_positions, schedule
+
+        t = time.perf_counter()
+        rounds, sweeps = schedule(h, w, options.optimize)
+        mesh = optimize_positions(mesh, image.pixels, rounds=rounds, sweeps=sweeps,
+                                  callback=done.append, progress=progress, pins=pins)
+        change = (f"RMS error {done[0].before:.3f} -> {done[-1].error:.3f}" if done
+                  else "no move lowered the error")
+        log(f"optimised node positions: {len(done)} of {rounds} rounds kept, "
+            f"{sum(r.moves for r in done)} moves, {change} ({time.perf_counter() - t:.2f} s)")
+    return mesh, done
 
 
 def vectorize_image(path, options: VectorizeOptions, *,
@@ -516,47 +601,12 @@ def vectorize_image(path, options: VectorizeOptions, *,
     from .raster import render
 
     log = log or (lambda line: None)
-    done = []  # the optimiser's rounds
     t0 = time.perf_counter()
     image = path if isinstance(path, Image) else read_image(path)
     h, w, k = image.pixels.shape
     scale = value_scale(image)
     log(describe(image, scale))
-    bar = StageBar("fit") if progress else None
-    try:
-        mesh, cell = start_mesh(image.pixels, options, scale, image.channels, bar)
-    finally:
-        if bar is not None:
-            bar.close()
-    if options.quadtree:
-        import numpy as np
-
-        nodes, offsets = mesh.flat_faces()
-        x = mesh.positions[nodes, 0]
-        sides = np.maximum.reduceat(x, offsets[:-1]) - np.minimum.reduceat(x, offsets[:-1])
-        log(f"quadtree mesh: {mesh.n_nodes} nodes, {mesh.n_faces} faces, cells of "
-            f"{sides.min():.3g} pixels where a cubic misses by more than "
-            f"{quadtree_tol(options):g}, up to {sides.max():.3g} elsewhere "
-            f"({time.perf_counter() - t0:.2f} s)")
-    else:
-        grown = (f", cell {cell:g} (not {options.cell:g}: at most {options.max_start_nodes} "
-                 "start nodes)" if cell != options.cell else "")
-        log(f"regular mesh: {mesh.n_nodes} nodes, {mesh.n_faces} faces{grown} "
-            f"({time.perf_counter() - t0:.2f} s)")
-    if options.threshold > 0:
-        mesh = simplify_refit(mesh, image, options.threshold * scale, options.refit,
-                              progress=progress, metric=options.metric)[0].mesh
-    if options.optimize:
-        from .optimize import optimize_positions, schedule
-
-        t = time.perf_counter()
-        rounds, sweeps = schedule(h, w, options.optimize)
-        mesh = optimize_positions(mesh, image.pixels, rounds=rounds, sweeps=sweeps,
-                                  callback=done.append, progress=progress)
-        change = (f"RMS error {done[0].before:.3f} -> {done[-1].error:.3f}" if done
-                  else "no move lowered the error")
-        log(f"optimised node positions: {len(done)} of {rounds} rounds kept, "
-            f"{sum(r.moves for r in done)} moves, {change} ({time.perf_counter() - t:.2f} s)")
+    mesh, done = vectorize_mesh(image, options, scale, log, progress)
     # The optimiser's last round knows the final error (face by face, the
     # render's to 1e-9); render only for the output image or without it.
     img = render(mesh) if options.render or not done else None

@@ -126,6 +126,9 @@ class Simplifier:
     interpolant : {"cmv", "mv"}, optional
         Interpolant used for scoring (default: the mesh's).  Neither it nor
         the mesh's may be ``"wachspress"``: merged faces are not convex.
+    keep : (N,) bool array_like, optional
+        Nodes never removed nor straightened away, like the image's corners
+        (the shared border nodes of a tile, see :mod:`gradmesh.tiles`).
 
     Attributes
     ----------
@@ -138,7 +141,7 @@ class Simplifier:
 
     def __init__(self, mesh: GradientMesh, image, *, metric: str = "rms", cap: int = DEFAULT_CAP,
                  max_corners: int = DEFAULT_MAX_CORNERS, schedule: str = "interleaved",
-                 interpolant: str | None = None):
+                 interpolant: str | None = None, keep=None):
         img = np.asarray(image, dtype=np.float64)
         if img.ndim == 2:
             img = img[:, :, None]
@@ -174,6 +177,12 @@ class Simplifier:
         # Border side of each node: bit 0 left, 1 right, 2 top, 3 bottom.
         self.sides = ((x == 0) * 1 | (x == W) * 2 | (y == 0) * 4 | (y == H) * 8).astype(np.int64)
         corner = np.array([bin(s).count("1") >= 2 for s in self.sides], dtype=np.bool_)
+        if keep is not None:
+            keep = np.asarray(keep)
+            if keep.shape != (mesh.n_nodes,) or keep.dtype != np.bool_:
+                raise ValueError(f"keep must be a bool array of shape ({mesh.n_nodes},), got "
+                                 f"{keep.dtype} {keep.shape}")
+            corner |= keep
         nodes, offsets = mesh.flat_faces()
         self._flat = nodes.astype(np.int64), offsets.astype(np.int64)
         buflen = int(max(self.max_corners, np.diff(offsets).max())) + 1
@@ -321,8 +330,8 @@ def simplify(mesh: GradientMesh, image, thresholds, *, refit: bool = True, progr
         result's topology (:func:`gradmesh.fit.fit_mesh`).
     progress : bool
     **options
-        ``metric``, ``cap``, ``max_corners``, ``schedule``, ``interpolant``
-        of :class:`Simplifier`.
+        ``metric``, ``cap``, ``max_corners``, ``schedule``, ``interpolant``,
+        ``keep`` of :class:`Simplifier`.
 
     Returns
     -------

@@ -135,7 +135,7 @@ def vectorize_options(args, render: str | None, mesh_format: str | None = None):
         exact=getattr(args, "exact", False), file_loss=args.file_loss)
 
 
-def vectorize(args) -> None:
+def vectorize(args) -> int | None:
     from gradmesh.io import read_image
     from gradmesh.pipeline import vectorize_image, write_outputs
 
@@ -144,6 +144,11 @@ def vectorize(args) -> None:
         check_render_output(args.render, args.bits)
     options = vectorize_options(args, os.path.splitext(args.render)[1].lower() if args.render
                                 else None, os.path.splitext(args.output)[1].lower()[1:])
+    if args.tiles is not None:
+        return _vectorize_tiled(args, options)
+    if args.workers is not None or args.scheduler is not None:
+        raise UsageError("--workers and --scheduler need --tiles (a single image runs in this "
+                         "process)")
     image = read_image(args.image)  # a bad input is refused before compiling
     _compile_note(_PIPELINE_KERNELS, _pipeline_steps(options))
     t0 = time.perf_counter()
@@ -156,6 +161,73 @@ def vectorize(args) -> None:
     if args.render:
         print(f"wrote {args.render} ({_size(args.render)})")
     print(f"time {time.perf_counter() - t0:.2f} s")
+
+
+def _vectorize_tiled(args, options) -> int:
+    """``vectorize --tiles``: the tiles on Dask, the stitched mesh written here."""
+    from gradmesh._atomic import atomic_write
+    from gradmesh._text import progress_bar
+    from gradmesh.batch import available_cores, connect
+    from gradmesh.formats import mesh_bytes
+    from gradmesh.io import image_info
+    from gradmesh.pipeline import default_bits
+    from gradmesh.tiles import plan_tiles, remove_work_dir, vectorize_tiled
+
+    if args.grid is not None:
+        raise UsageError("--grid covers the whole image; give --cell with --tiles")
+    info = image_info(args.image)  # a bad input is refused before compiling
+    plan = plan_tiles(info.width, info.height, args.tiles, options)
+    if not args.scheduler:
+        _compile_note(_PIPELINE_KERNELS, _pipeline_steps(options) + ("cg",))
+    n = args.workers or available_cores()
+    where = (f"the cluster at {args.scheduler}" if args.scheduler else
+             f"a local cluster of {n} single-threaded worker{'s' * (n != 1)}")
+    work_dir = args.output + ".tiles"
+    bar = None
+
+    def start(todo, reused):
+        nonlocal bar
+        print(f"{args.image}: {info.width}x{info.height}, {len(info.channels)} channel"
+              f"{'s' * (len(info.channels) > 1)}; {plan.rows}x{plan.cols} tiles of {args.tiles} "
+              f"px, seam nodes every {plan.step:g} px; {reused} kept from an earlier run, "
+              f"{todo} to run" + (f" on {where}" if todo else ""))
+        bar = progress_bar(todo, "tiles", "tile")
+
+    def done(tile, reason):
+        if reason is not None:
+            bar.write(f"failed: {tile}: {reason}")
+        bar.update()
+
+    t0 = time.perf_counter()
+    try:
+        r = vectorize_tiled(args.image, options, args.tiles, work_dir=work_dir, on_start=start,
+                            on_tile=done, connect=lambda: connect(args.scheduler, args.workers))
+    finally:
+        if bar is not None:
+            bar.close()
+    if r.failed:
+        print(f"{len(r.failed)} of {r.tiles} tiles failed; the {r.tiles - len(r.failed)} "
+              f"finished are kept in {work_dir} for a rerun")
+        return 1
+    # Quantising a .gmz measures whole renders against the image; tiles keep float64.
+    data = mesh_bytes(r.mesh, options.mesh_format, exact=True)
+    with atomic_write(args.output) as f:
+        f.write(data)
+    print(f"mesh: {r.nodes} nodes, {r.faces} faces, stitched from {r.tiles} tiles"
+          + (f", simplified at threshold {options.threshold:g}" if options.threshold > 0 else ""))
+    print(f"PSNR {r.psnr:.2f} dB; largest worker peak memory {r.peak_rss / 2 ** 20:.0f} MiB")
+    print(f"wrote {args.output} ({_mesh_size(len(data), r.nodes)}"
+          + (", float64 values" if options.mesh_format == "gmz" else "") + ")")
+    if args.render:
+        from gradmesh.raster import DEFAULT_MAX_MEMORY, render_to_file
+
+        bits = args.bits if args.bits is not None else default_bits(args.render, info.bits)
+        render_to_file(r.mesh, args.render, 1.0, None, bits=bits, max_memory=DEFAULT_MAX_MEMORY,
+                       progress=True)
+        print(f"wrote {args.render} ({_size(args.render)})")
+    remove_work_dir(work_dir)
+    print(f"time {time.perf_counter() - t0:.2f} s")
+    return 0
 
 
 def rasterize(args) -> None:

@@ -144,7 +144,23 @@ def _vectorize(sub) -> None:
     v.add_argument("--max-memory", type=memory_size, default=None, metavar="SIZE",
                    help="refuse up front a fit estimated to need more memory, e.g. 2G "
                         "(default: the machine's available memory)")
+    v.add_argument("--tiles", type=number(int, 64, 1 << 20), default=None, metavar="SIZE",
+                   help="cut the image into tiles of SIZE pixels (>= 64), vectorized side by "
+                        "side on Dask with shared borders and stitched into one mesh; only "
+                        "the tiles are ever in memory, and a rerun keeps finished tiles")
+    add_cluster_options(v, "with --tiles: ")
     v.set_defaults(func=commands.vectorize)
+
+
+def add_cluster_options(p, prefix: str = "") -> None:
+    """``--scheduler`` or ``--workers``: where ``batch`` and tiled ``vectorize`` run."""
+    where = p.add_mutually_exclusive_group()
+    where.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT",
+                       help=prefix + "run on this existing Dask cluster (default: a local "
+                                     "cluster)")
+    where.add_argument("--workers", type=number(int, 1, 1024), default=None,
+                       help=prefix + "local cluster worker processes, 1..1024 (default one per "
+                                     "core)")
 
 
 def _batch(sub) -> None:
@@ -162,11 +178,7 @@ def _batch(sub) -> None:
                    help="mesh file format (default json; gmz is compact)")
     b.add_argument("--force", action="store_true",
                    help="redo images whose outputs are newer than the input")
-    where = b.add_mutually_exclusive_group()
-    where.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT",
-                       help="run on this existing Dask cluster (default: a local cluster)")
-    where.add_argument("--workers", type=number(int, 1, 1024), default=None,
-                       help="local cluster worker processes, 1..1024 (default one per core)")
+    add_cluster_options(b)
     b.set_defaults(func=commands.batch)
 
 
