@@ -1,7 +1,7 @@
 """Tiled vectorization benchmark: quality against an untiled run, seams, scaling, memory.
 
 Usage: python benchmarks/bench_tiles.py [--size N] [--tile T] [--workers 1,2]
-       [--sample chelsea] [--preset balanced] [--no-untiled] [--dir DIR]
+       [--sample chelsea] [--preset balanced] [--no-untiled] [--regular-seams] [--dir DIR]
 
 Makes an N x N RGB 8-bit TIFF under DIR (default /tmp/gradmesh-bench-tiles): a bundled
 sample upscaled (bicubic, in bands, so the image is never whole in memory) plus noise
@@ -117,6 +117,8 @@ def main() -> None:
     ap.add_argument("--sample", default="chelsea")
     ap.add_argument("--preset", default="balanced")
     ap.add_argument("--no-untiled", action="store_true")
+    ap.add_argument("--regular-seams", action="store_true",
+                    help="seam nodes at the regular spacing only (no split segments)")
     ap.add_argument("--dir", default="/tmp/gradmesh-bench-tiles")
     args = ap.parse_args()
 
@@ -159,7 +161,7 @@ def main() -> None:
         shutil.rmtree(work, ignore_errors=True)
         t = time.perf_counter()
         r = vectorize_tiled(str(path), options, args.tile, work_dir=str(work),
-                            connect=lambda: connect(None, w))
+                            connect=lambda: connect(None, w), split_seams=not args.regular_seams)
         times[w] = time.perf_counter() - t
         assert not r.failed, r.failed
         data[w] = mesh_bytes(r.mesh, "gmz", exact=True)

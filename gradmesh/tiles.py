@@ -221,12 +221,16 @@ def _strip_mesh(across: np.ndarray, along: np.ndarray, vertical: bool, width: in
     return GradientMesh(positions, list(quads), width=width, height=height, channels=channels)
 
 
-def fit_seam(path: str, plan: TilePlan, vertical: bool, index: int, *crossing: Pins) -> Pins:
+def fit_seam(path: str, plan: TilePlan, vertical: bool, index: int, *crossing: Pins,
+             tol: float | None = None, finest: float = 2.0) -> Pins:
     """The pinned nodes of one border line, fitted to a strip of the image around it.
 
     The strip reaches :attr:`TilePlan.strip` pixels to each side (less at
     the image border); it is covered by two rows of quads whose middle nodes
     are the seam nodes, fitted by least squares (:func:`gradmesh.fit.fit_mesh`).
+    With ``tol``, a segment whose two quads miss the strip by an RMS above
+    ``tol`` is halved, while it is at least ``2 * finest`` long, and the strip
+    refitted, as a quadtree splits its cells.
 
     Parameters
     ----------
@@ -239,11 +243,16 @@ def fit_seam(path: str, plan: TilePlan, vertical: bool, index: int, *crossing: P
     *crossing : Pins
         For a horizontal line, the vertical lines' pins: where they cross it
         their data are kept.
+    tol : float, optional
+        Split bound, in the image's units (None: no split).
+    finest : float, optional
+        Shortest segment, in pixels.
 
     Returns
     -------
     Pins
-        Positions in image coordinates, as :meth:`TilePlan.seam_positions`.
+        Positions in image coordinates: :meth:`TilePlan.seam_positions` and
+        the midpoints of the split segments, in order along the line.
     """
     from .fit import fit_mesh
     from .io import read_region
@@ -256,9 +265,10 @@ def fit_seam(path: str, plan: TilePlan, vertical: bool, index: int, *crossing: P
         image = read_region(path, line - lo, 0, line + hi, plan.height)
     else:
         image = read_region(path, 0, line - lo, plan.width, line + hi)
-    h, w = image.pixels.shape[:2]
+    from .raster import render
+
+    h, w, k = image.pixels.shape
     along = nodes[:, 1] if vertical else nodes[:, 0]
-    mesh = _strip_mesh(np.array([0.0, lo, lo + hi]), along, vertical, w, h, image.channels)
     pins = None
     if crossing:
         at = np.concatenate([p.positions for p in crossing])
@@ -267,9 +277,25 @@ def fit_seam(path: str, plan: TilePlan, vertical: bool, index: int, *crossing: P
             shift = np.array([0.0, line - lo])
             pins = Pins(at[on] - shift, np.concatenate([p.colors for p in crossing])[on],
                         np.concatenate([p.gradients for p in crossing])[on])
-    fitted = fit_mesh(mesh, image.pixels, pins=pins)
+    while True:
+        mesh = _strip_mesh(np.array([0.0, lo, lo + hi]), along, vertical, w, h, image.channels)
+        fitted = fit_mesh(mesh, image.pixels, pins=pins)
+        if tol is None:
+            break
+        # Squared error per pixel row (vertical) or column, then per segment.
+        err = np.square(render(fitted) - image.pixels).sum(axis=(1, 2) if vertical else (0, 2))
+        cum = np.concatenate([[0.0], np.cumsum(err)])
+        first = np.searchsorted(np.arange(len(err)) + 0.5, along)
+        count = np.maximum(np.diff(first), 1) * (w if vertical else h) * k
+        rms = np.sqrt(np.diff(cum[first]) / count)
+        split = (rms > tol) & (np.diff(along) >= 2 * finest)
+        if not split.any():
+            break
+        along = np.sort(np.concatenate([along, 0.5 * (along[:-1] + along[1:])[split]]))
     middle = np.arange(1, 3 * len(along), 3)
-    return Pins(nodes, fitted.colors[middle], fitted.gradients[middle])
+    line_at = np.full(len(along), float(line))
+    positions = np.stack([line_at, along] if vertical else [along, line_at], axis=1)
+    return Pins(positions, fitted.colors[middle], fitted.gradients[middle])
 
 
 class TileBorder:
@@ -346,7 +372,7 @@ class TileBorder:
             have = {pos[i][along] for i in on}
             missing = [float(t) for t in targets if float(t) not in have]
             if missing:
-                loops = [self._insert(loop, pos, axis, value, missing) for loop in loops]
+                loops = [loop and self._insert(loop, pos, axis, value, missing) for loop in loops]
             wanted = {float(t) for t in targets}
             extra = sorted((i for i in on if pos[i][along] not in wanted),
                            key=lambda i: pos[i][along])
@@ -568,7 +594,7 @@ class Tiled:
     mesh: GradientMesh | None = None
 
 
-def _key(source: str, options: VectorizeOptions, plan: TilePlan, tile: Tile) -> str:
+def _key(source: str, options: VectorizeOptions, plan: TilePlan, tile: Tile, *extra) -> str:
     """What a saved tile was computed from: the file (path, size, time), the options, the tile."""
     from . import __version__
 
@@ -576,7 +602,7 @@ def _key(source: str, options: VectorizeOptions, plan: TilePlan, tile: Tile) -> 
     opts = tuple((f.name, getattr(options, f.name)) for f in fields(options)
                  if f.name not in ("render", "bits", "mesh_format", "exact", "file_loss"))
     text = repr((__version__, os.path.abspath(source), st.st_size, st.st_mtime_ns, opts, plan,
-                 tile))
+                 tile, extra))
     return hashlib.sha256(text.encode()).hexdigest()
 
 
@@ -630,7 +656,7 @@ def _tile_task(path, plan, tile, options, scale, threads, names, *seams):
         return _reason(exc)
 
 
-def _seam_task(path, plan, vertical, index, threads, *crossing):
+def _seam_task(path, plan, vertical, index, threads, split, *crossing):
     """Run on a worker: :func:`fit_seam`, or the one-line reason it failed."""
     from .batch import _reason, use_threads
 
@@ -638,7 +664,7 @@ def _seam_task(path, plan, vertical, index, threads, *crossing):
     if any(isinstance(c, str) for c in crossing):
         return "a crossing seam failed"
     try:
-        return fit_seam(path, plan, vertical, index, *crossing)
+        return fit_seam(path, plan, vertical, index, *crossing, tol=split[0], finest=split[1])
     except Exception as exc:
         return f"seam {'x' if vertical else 'y'} = {index * plan.size}: {_reason(exc)}"
 
@@ -646,7 +672,8 @@ def _seam_task(path, plan, vertical, index, threads, *crossing):
 def vectorize_tiled(path: str, options: VectorizeOptions, size: int = DEFAULT_TILE, *,
                     connect: Callable[[], ContextManager], work_dir: str,
                     on_start: Callable[[int, int], None] | None = None,
-                    on_tile: Callable[[Tile, str | None], None] | None = None) -> Tiled:
+                    on_tile: Callable[[Tile, str | None], None] | None = None,
+                    split_seams: bool = True) -> Tiled:
     """Vectorize one image file tile by tile on Dask and stitch the tiles into one mesh.
 
     Parameters
@@ -671,6 +698,10 @@ def vectorize_tiled(path: str, options: VectorizeOptions, size: int = DEFAULT_TI
     on_tile : callable, optional
         ``on_tile(tile, reason)`` as each tile finishes (reason None) or
         fails for good.
+    split_seams : bool, optional
+        Add seam nodes where the strip fit misses the image by more than the
+        quadtree's split bound (:func:`fit_seam`); False keeps the regular
+        spacing only.
 
     Returns
     -------
@@ -690,6 +721,7 @@ def vectorize_tiled(path: str, options: VectorizeOptions, size: int = DEFAULT_TI
     from .batch import _killed_reason, _numba_threads, _reason
     from .io import image_info
     from .metrics import psnr_from_rms255
+    from .pipeline import quadtree_tol
 
     t0 = time.perf_counter()
     info = image_info(path)
@@ -699,7 +731,7 @@ def vectorize_tiled(path: str, options: VectorizeOptions, size: int = DEFAULT_TI
     os.makedirs(work_dir, exist_ok=True)
     files = {t: os.path.join(work_dir, t.name + ".npz") for t in tiles}
     remove_stale(list(files.values()))
-    keys = {t: _key(source, options, plan, t) for t in tiles}
+    keys = {t: _key(source, options, plan, t, split_seams) for t in tiles}
     todo = [t for t in tiles if _load(files[t], keys[t]) is None]
     if on_start:
         on_start(len(todo), len(tiles) - len(todo))
@@ -709,11 +741,13 @@ def vectorize_tiled(path: str, options: VectorizeOptions, size: int = DEFAULT_TI
     if todo:
         with connect() as client:
             threads = _numba_threads(client)
+            split = ((quadtree_tol(options) * scale / 255.0, options.cell) if split_seams
+                     else (None, options.cell))
             seams = {}
             for vertical, index in plan.seams():
                 crossing = [] if vertical else [seams[v] for v in plan.seams() if v[0]]
                 seams[vertical, index] = client.submit(_seam_task, source, plan, vertical, index,
-                                                       threads, *crossing, pure=False)
+                                                       threads, split, *crossing, pure=False)
             attempts = {t: 0 for t in todo}
 
             def submit(t):

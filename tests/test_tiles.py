@@ -154,27 +154,36 @@ def test_pins_survive_simplification_and_optimisation():
 
 @pytest.mark.parametrize("start", ["quadtree", "grid"])
 def test_reshaped_start_has_exactly_the_seam_nodes(start):
+    # Seam nodes on the start's coarse lattice (every 32 px) and some split midpoints
+    # between (inserted); the start's finer border nodes go (merged away).
     img = photo_image(224, 224)
-    options = VectorizeOptions(cell=4, threshold=8, start=start, max_start_nodes=3000)
-    plan = plan_tiles(224, 224, 96, options)
+    plan = TilePlan(224, 224, 96, 32.0)
     tile = plan.tiles()[plan.cols + 1]  # the inner tile: seams on all four sides
     assert len(plan.tile_seams(tile)) == 4
     sub = img[tile.y0:tile.y1, tile.x0:tile.x1]
     seams = {}
     for v, i in plan.tile_seams(tile):
         nodes = plan.seam_positions(v, i)
+        a = 1 if v else 0
+        extra = 0.5 * (nodes[:-1] + nodes[1:])[::3]   # every third segment split
+        extra = np.concatenate([extra, 0.5 * (extra + nodes[:-1][::3])])
+        nodes = np.concatenate([nodes, extra])
+        nodes = nodes[np.argsort(nodes[:, a])]
         seams[v, i] = Pins(nodes, np.zeros((len(nodes), 3)), np.zeros((len(nodes), 3, 2)))
     border = TileBorder(tile, plan, seams, 3)
     if start == "quadtree":
-        mesh = fit_quadtree(sub, cell=2, tol=2.0, levels=4)
+        mesh = fit_quadtree(sub, cell=2, tol=2.0, levels=4)   # coarse cells of 32 px
     else:
-        mesh = fit_regular(sub, cell=7)
+        mesh = fit_regular(sub, cell=8)
     out = border.reshape(mesh)  # validated on construction: tiles the tile, no T-junction
     w, h = tile.x1 - tile.x0, tile.y1 - tile.y0
     x, y = out.positions.T
     on_border = (x == 0) | (x == w) | (y == 0) | (y == h)
     got = {tuple(p) for p in out.positions[on_border]}
     assert got == {tuple(p) for p in border.pins.positions}
+    x0, y0 = mesh.positions.T
+    inner = (x0 > 0) & (x0 < w) & (y0 > 0) & (y0 < h)
+    assert inner.sum() == ((x > 0) & (x < w) & (y > 0) & (y < h)).sum()  # inside untouched
 
 
 # ----------------------------------------------------------------------
