@@ -291,7 +291,12 @@ def test_a_corrupt_region_fails_its_tile_by_name_and_the_others_finish(tmp_path,
     img = photo_image(256, 384).astype(np.float32)
     img[170:200, 300:330] = np.nan   # inside tile r1c2 (x 256-384, y 128-256), off the seams
     src = str(tmp_path / "bad.tif")
-    write_image(src, img, bits=32)
+    import OpenImageIO as oiio   # write_image refuses non-finite samples
+
+    out = oiio.ImageOutput.create(src)
+    assert out.open(src, oiio.ImageSpec(img.shape[1], img.shape[0], 3, "float"))
+    assert out.write_image(img)
+    out.close()
     out = str(tmp_path / "out.gmz")
     code, text, err = run(["vectorize", src, "-o", out, "--tiles", "128", *QUICK,
                            "--scheduler", cluster.scheduler_address], capsys)
