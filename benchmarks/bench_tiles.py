@@ -171,8 +171,9 @@ def main() -> None:
         if untiled is not None:
             extra = (f"  ({100 * (r.nodes / untiled.n_nodes - 1):+.1f} % nodes, "
                      f"{r.psnr - p:+.3f} dB against untiled)")
-        print(f"tiled {w}w: {r.nodes:7d} nodes  PSNR {r.psnr:.3f} dB  {times[w]:8.1f} s  worker "
-              f"peak RSS {r.peak_rss / 2 ** 30:.2f} GiB{extra}")
+        print(f"tiled {w}w: {r.nodes:7d} nodes  PSNR {r.psnr:.3f} dB  {times[w]:8.1f} s (tiles "
+              f"{r.tile_seconds:.1f} s summed)  worker peak RSS {r.peak_rss / 2 ** 30:.2f} GiB"
+              f"{extra}")
     ws = sorted(times)
     if len(ws) > 1:
         print(f"speed-up {ws[-1]} workers over {ws[0]}: {times[ws[0]] / times[ws[-1]]:.2f}x; "

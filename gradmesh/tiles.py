@@ -576,6 +576,8 @@ class Tiled:
     peak_rss : int
         Largest peak resident set of a worker process that ran a tile of
         this run, in bytes (0 if all were reused).
+    tile_seconds : float
+        The tiles' own times, summed over the tiles run now.
     mesh : GradientMesh or None
     """
 
@@ -591,6 +593,7 @@ class Tiled:
     psnr: float | None = None
     seconds: float = 0.0
     peak_rss: int = 0
+    tile_seconds: float = 0.0
     mesh: GradientMesh | None = None
 
 
@@ -736,7 +739,7 @@ def vectorize_tiled(path: str, options: VectorizeOptions, size: int = DEFAULT_TI
     if on_start:
         on_start(len(todo), len(tiles) - len(todo))
     failed: dict[Tile, str] = {}
-    rss = 0
+    rss, busy = 0, 0.0
     scale = float_scale(source, info)
     if todo:
         with connect() as client:
@@ -777,11 +780,12 @@ def vectorize_tiled(path: str, options: VectorizeOptions, size: int = DEFAULT_TI
                 else:
                     _save(files[t], keys[t], r)
                     rss = max(rss, int(r["rss"]))
+                    busy += float(r["seconds"])
                 if on_tile:
                     on_tile(t, failed.get(t))
     result = Tiled(info.width, info.height, info.channels, info.bits, len(tiles),
                    len(tiles) - len(todo), [f"{t}: {failed[t]}" for t in tiles if t in failed],
-                   peak_rss=rss)
+                   peak_rss=rss, tile_seconds=busy)
     if not failed:
         loaded = [(t, _load(files[t], keys[t])) for t in tiles]
         sse = sum(float(r["sse"]) for _, r in loaded)
