@@ -3,9 +3,9 @@
 import numpy as np
 from numba import njit, prange
 
-from ._raster_kernels import CMV, face_values, make_scratch
+from ._raster_kernels import CMV, face_geometry, face_values, make_scratch
 from ._scan import face_rows, polygon_spans_rows
-from .coords._cmv_kernels import BATCH, edge_frames
+from .coords._cmv_kernels import BATCH
 
 
 @njit(cache=True, error_model="numpy")
@@ -91,11 +91,10 @@ def _polygon(loops, lo, hi, positions):
 
 
 @njit(cache=True, error_model="numpy")
-def _batch_sq_error(poly, tau, nrm, elen, nodes, colors, gradients, image, px, py, m, scratch,
-                    wbuf, vals):
-    """Squared error (8-bit units^2) summed over the pixel centres ``(px[:m], py[:m])``."""
-    face_values(CMV, poly, tau, nrm, elen, elen, nodes, colors, gradients, px[:m], py[:m], scratch,
-                wbuf, vals)
+def _batch_sq_error(face, colors, gradients, image, px, py, m, scratch, wbuf, vals):
+    """Squared error (8-bit units^2) of ``face``'s CMV interpolant summed over the
+    pixel centres ``(px[:m], py[:m])``."""
+    face_values(CMV, face, colors, gradients, px[:m], py[:m], scratch, wbuf, vals)
     acc = 0.0
     for s in range(m):
         r = int(py[s])
@@ -130,8 +129,7 @@ def face_sq_errors(offsets, loops, order, positions, colors, gradients, image, b
         if r1 > r0:
             spans = np.empty(((r1 - r0) * (n // 2 + 1), 3), np.int64)
             ns = polygon_spans_rows(poly[:, 0].copy(), ys, 1.0, 1.0, r0, r1, W, spans)
-            nodes = loops[lo:hi]
-            tau, nrm, elen = edge_frames(poly)
+            face = face_geometry(CMV, poly, loops[lo:hi])
             scratch = make_scratch(n)
             px = np.empty(BATCH)
             py = np.empty(BATCH)
@@ -143,15 +141,15 @@ def face_sq_errors(offsets, loops, order, positions, colors, gradients, image, b
                     if m == BATCH:
                         # np.int64(m): type inference first sees m as the
                         # literal 0 and would compile a copy for it.
-                        acc += _batch_sq_error(poly, tau, nrm, elen, nodes, colors, gradients,
-                                               image, px, py, np.int64(m), scratch, wbuf, vals)
+                        acc += _batch_sq_error(face, colors, gradients, image, px, py,
+                                               np.int64(m), scratch, wbuf, vals)
                         m = 0
                     px[m] = c + 0.5
                     py[m] = spans[s, 0] + 0.5
                     m += 1
             if m:
-                acc += _batch_sq_error(poly, tau, nrm, elen, nodes, colors, gradients, image, px,
-                                       py, np.int64(m), scratch, wbuf, vals)
+                acc += _batch_sq_error(face, colors, gradients, image, px, py, np.int64(m),
+                                       scratch, wbuf, vals)
         out[j] = acc
 
 

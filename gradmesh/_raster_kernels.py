@@ -1,11 +1,15 @@
 """Numba kernels of the rasterizer: per-pixel interpolation inside faces.
 
-Faces are passed flat: ``corners[offsets[f]:offsets[f + 1]]`` are the corner
-positions of face f (counter-clockwise in the shoelace sense), ``nodes`` the
-matching node indices; ``tau, nrm, elen`` the per-corner edge frames of
-``edge_frames``.  Pixel ``(r, c)`` is evaluated at
+A mesh's faces reach the kernels as one :class:`FaceArrays` bundle, flat:
+``corners[offsets[f]:offsets[f + 1]]`` are the corner positions of face f
+(counter-clockwise in the shoelace sense), ``nodes`` the matching node
+indices; ``tau, nrm, elen`` the per-corner edge frames of ``edge_frames``,
+``wcor`` the Wachspress corner weights.  One face is a :class:`Face` of the
+same arrays' slices.  Pixel ``(r, c)`` is evaluated at
 ``((c + 0.5) / sx, (r + 0.5) / sy)``.
 """
+
+from typing import NamedTuple
 
 import numpy as np
 from numba import njit, prange
@@ -18,6 +22,45 @@ from .coords._polygon_kernels import (mean_value_point, wachspress_corners,
 from ._codes import INTERPOLANT_CODES
 
 CMV, MV, WACHSPRESS = (INTERPOLANT_CODES[k] for k in ("cmv", "mv", "wachspress"))
+
+
+class Face(NamedTuple):
+    """One face: corner positions ``poly (n, 2)``, edge frames ``tau, nrm (n, 2)``,
+    ``elen (n,)``, Wachspress corner weights ``wcor (n,)`` and node indices ``nodes (n,)``."""
+    poly: np.ndarray
+    tau: np.ndarray
+    nrm: np.ndarray
+    elen: np.ndarray
+    wcor: np.ndarray
+    nodes: np.ndarray
+
+
+class FaceArrays(NamedTuple):
+    """Every face of a mesh, flat (see the module docstring), with the node data
+    ``colors (N, k)``, ``gradients (N, k, 2)`` and the interpolant's code ``kind``.
+    Built by :func:`gradmesh.raster.face_arrays`."""
+    kind: int
+    corners: np.ndarray
+    offsets: np.ndarray
+    nodes: np.ndarray
+    tau: np.ndarray
+    nrm: np.ndarray
+    elen: np.ndarray
+    wcor: np.ndarray
+    colors: np.ndarray
+    gradients: np.ndarray
+
+
+@njit(cache=True, error_model="numpy")
+def face_geometry(kind, poly, nodes):
+    """The :class:`Face` of corners ``poly`` (a new array) and node indices ``nodes``.
+
+    Wachspress corner weights are computed only for ``kind == WACHSPRESS``
+    (the other interpolants never read them).
+    """
+    tau, nrm, elen = edge_frames(poly)
+    wcor = wachspress_corners(poly) if kind == WACHSPRESS else elen
+    return Face(poly, tau, nrm, elen, wcor, nodes)
 
 
 @njit(cache=True, error_model="numpy")
@@ -46,12 +89,12 @@ def make_scratch(maxn):
 
 
 @njit(cache=True, error_model="numpy")
-def value_only_point(kind, poly, wcor, nodes, colors, x, y, scratch, out):
-    """Colour ``out (k,)`` at (x, y) in one face by mean value or Wachspress coordinates.
+def value_only_point(kind, face, colors, x, y, scratch, out):
+    """Colour ``out (k,)`` at (x, y) in ``face`` by mean value or Wachspress coordinates.
 
-    ``poly, wcor, nodes`` are the face's slices of the flat arrays; node
-    gradients play no part.
+    Node gradients play no part.
     """
+    poly, wcor, nodes = face.poly, face.wcor, face.nodes
     ux, uy, w, s1, s2, s3 = scratch
     n = poly.shape[0]
     k = out.shape[0]
@@ -73,9 +116,8 @@ CHUNK = 256
 
 
 @njit(cache=True, error_model="numpy")
-def face_values(kind, poly, tau, nrm, elen, wcor, nodes, colors, gradients, xs, ys, scratch,
-                wbuf, out):
-    """Interpolated colours ``out[p] (k,)`` at ``(xs[p], ys[p])``, all in one face.
+def face_values(kind, face, colors, gradients, xs, ys, scratch, wbuf, out):
+    """Interpolated colours ``out[p] (k,)`` at ``(xs[p], ys[p])``, all in ``face``.
 
     CMV goes through the batched kernel (``wbuf`` is ``(>= m, n, 3)``
     scratch); MV and Wachspress point by point (``scratch`` from
@@ -85,10 +127,11 @@ def face_values(kind, poly, tau, nrm, elen, wcor, nodes, colors, gradients, xs, 
     k = out.shape[1]
     if kind != CMV:
         for p in range(m):
-            value_only_point(kind, poly, wcor, nodes, colors, xs[p], ys[p], scratch, out[p])
+            value_only_point(kind, face, colors, xs[p], ys[p], scratch, out[p])
         return
-    n = poly.shape[0]
-    cmv_node_weights_block(poly, tau, nrm, elen, xs, ys, wbuf)
+    n = face.poly.shape[0]
+    nodes = face.nodes
+    cmv_node_weights_block(face.poly, face.tau, face.nrm, face.elen, xs, ys, wbuf)
     for p in range(m):
         for ch in range(k):
             out[p, ch] = 0.0
@@ -100,21 +143,19 @@ def face_values(kind, poly, tau, nrm, elen, wcor, nodes, colors, gradients, xs, 
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def _flush(kind, poly, tau, nrm, elen, wcor, nodes, colors, gradients, px, py, pix, m, scratch,
-           wbuf, vals, out):
-    face_values(kind, poly, tau, nrm, elen, wcor, nodes, colors, gradients, px[:m], py[:m],
-                scratch, wbuf, vals)
+def _flush(fa, face, px, py, pix, m, scratch, wbuf, vals, out):
+    face_values(fa.kind, face, fa.colors, fa.gradients, px[:m], py[:m], scratch, wbuf, vals)
     for p in range(m):
         for ch in range(out.shape[1]):
             out[pix[p], ch] = vals[p, ch]
 
 
 @njit(cache=True, error_model="numpy", parallel=True)
-def render_kernel(corners, offsets, nodes, tau, nrm, elen, wcor, colors, gradients, sx, sy, kind,
-                  row0, row1, width, out):
-    """Interpolate the pixels of rows ``[row0, row1)`` into ``out ((row1 - row0) * width, k)``.
+def render_kernel(fa, sx, sy, row0, row1, width, out):
+    """Interpolate the pixels of rows ``[row0, row1)`` of :class:`FaceArrays` ``fa``
+    into ``out ((row1 - row0) * width, k)``.
 
-    ``colors (N, k)``, ``gradients (N, k, 2)``.  Each face's pixels come from
+    Each face's pixels come from
     the same scanline rule as the face map, so faces write disjoint pixels
     and run in parallel; faces outside the strip are skipped before any
     allocation, the others' arrays are sliced once per face, and their
@@ -122,16 +163,16 @@ def render_kernel(corners, offsets, nodes, tau, nrm, elen, wcor, colors, gradien
     left as they are.  A strip's pixels are bit-identical to the same rows
     of a whole-image render.
     """
-    for f in prange(offsets.shape[0] - 1):
-        lo, hi = offsets[f], offsets[f + 1]
+    for f in prange(fa.offsets.shape[0] - 1):
+        lo, hi = fa.offsets[f], fa.offsets[f + 1]
         n = hi - lo
-        poly = corners[lo:hi]
+        poly = fa.corners[lo:hi]
         ys = poly[:, 1].copy()
         r0, r1 = face_rows(ys, sy, row0, row1)
         if r1 <= r0:
             continue
-        ftau, fnrm, felen = tau[lo:hi], nrm[lo:hi], elen[lo:hi]
-        fwcor, fnodes = wcor[lo:hi], nodes[lo:hi]
+        face = Face(poly, fa.tau[lo:hi], fa.nrm[lo:hi], fa.elen[lo:hi], fa.wcor[lo:hi],
+                    fa.nodes[lo:hi])
         spans = np.empty(((r1 - r0) * (n // 2 + 1), 3), np.int64)
         ns = polygon_spans_rows(poly[:, 0].copy(), ys, sx, sy, row0, row1, width, spans)
         scratch = make_scratch(n)
@@ -150,9 +191,7 @@ def render_kernel(corners, offsets, nodes, tau, nrm, elen, wcor, colors, gradien
                 pix[m] = (r - row0) * width + col
                 m += 1
                 if m == CHUNK:
-                    _flush(kind, poly, ftau, fnrm, felen, fwcor, fnodes, colors, gradients, px, py,
-                           pix, m, scratch, wbuf, vals, out)
+                    _flush(fa, face, px, py, pix, m, scratch, wbuf, vals, out)
                     m = 0
         if m > 0:
-            _flush(kind, poly, ftau, fnrm, felen, fwcor, fnodes, colors, gradients, px, py, pix, m,
-                   scratch, wbuf, vals, out)
+            _flush(fa, face, px, py, pix, m, scratch, wbuf, vals, out)

@@ -3,11 +3,9 @@
 import numpy as np
 from numba import njit, prange
 
-from ._raster_kernels import WACHSPRESS, face_values, make_scratch
+from ._raster_kernels import face_geometry, face_values, make_scratch
 from ._scan import polygon_pixels
 from ._threads import deal
-from .coords._cmv_kernels import edge_frames
-from .coords._polygon_kernels import wachspress_corners
 from ._codes import METRIC_CODES
 
 RMS, MAX, P95, AREA = (METRIC_CODES[m] for m in ("rms", "max", "p95", "area"))
@@ -61,8 +59,7 @@ def face_costs_bounded(offsets, loops, order, positions, colors, gradients, imag
         for i in range(n):
             poly[i, 0] = positions[nodes[i], 0]
             poly[i, 1] = positions[nodes[i], 1]
-        tau, nrm, elen = edge_frames(poly)
-        wcor = wachspress_corners(poly) if kind == WACHSPRESS else elen
+        face = face_geometry(kind, poly, nodes)
         pix = polygon_pixels(poly[:, 0].copy(), poly[:, 1].copy(), 1.0, 1.0, H, W)
         cnt = pix.shape[0]
         take = cnt if cap <= 0 or cnt <= cap else cap
@@ -95,8 +92,7 @@ def face_costs_bounded(offsets, loops, order, positions, colors, gradients, imag
                 px[m] = q - r * W + 0.5
                 py[m] = r + 0.5
                 m += 1
-            face_values(kind, poly, tau, nrm, elen, wcor, nodes, colors, gradients, px[:m], py[:m],
-                        scratch, wbuf, vals)
+            face_values(kind, face, colors, gradients, px[:m], py[:m], scratch, wbuf, vals)
             for s in range(m):
                 r = qs[s] // W
                 c = qs[s] - r * W

@@ -132,9 +132,9 @@ def _step_values():
     poly = np.array([[0.0, 0.0], [4.0, 0.0], [4.0, 3.0], [0.0, 3.0]])
     tau, nrm, elen = edge_frames(poly)
     k = 3
-    _compile(R.face_values, np.int64(0), poly, tau, nrm, elen, elen, np.arange(4),
-             np.zeros((4, k)), np.zeros((4, k, 2)), np.zeros(8), np.zeros(8), R.make_scratch(4),
-             np.zeros((8, 4, 3)), np.zeros((8, k)))
+    face = R.Face(poly, tau, nrm, elen, elen, np.arange(4))
+    _compile(R.face_values, np.int64(0), face, np.zeros((4, k)), np.zeros((4, k, 2)),
+             np.zeros(8), np.zeros(8), R.make_scratch(4), np.zeros((8, 4, 3)), np.zeros((8, k)))
 
 
 def _step_quadtree():

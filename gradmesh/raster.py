@@ -131,26 +131,42 @@ class _Plan:
 MAX_PIXELS = 400_000_000
 
 
+def face_arrays(mesh: GradientMesh, positions: np.ndarray | None = None) -> K.FaceArrays:
+    """The flat face arrays every render kernel takes, built once per mesh.
+
+    Parameters
+    ----------
+    mesh : GradientMesh
+    positions : (N, 2) float64, optional
+        Node positions to use instead of ``mesh.positions`` (a shifted or
+        scaled copy); the topology, colours and gradients are the mesh's.
+
+    Returns
+    -------
+    FaceArrays
+        See :mod:`gradmesh._raster_kernels`.
+    """
+    flat, offsets = mesh.flat_faces()
+    pos = mesh.positions if positions is None else positions
+    corners = np.ascontiguousarray(pos[flat], dtype=np.float64)
+    tau, nrm, elen, wcor = K.face_frames(corners, offsets)
+    return K.FaceArrays(INTERPOLANT_CODES[mesh.interpolant], corners, offsets, flat, tau, nrm,
+                        elen, wcor, np.ascontiguousarray(mesh.colors),
+                        np.ascontiguousarray(mesh.gradients))
+
+
 class _Kernel:
     """The mesh's flat arrays, prepared once, rendering any rows at a given size."""
 
     def __init__(self, mesh: GradientMesh):
-        flat, offsets = mesh.flat_faces()
-        self.corners = np.ascontiguousarray(mesh.positions[flat])
-        self.flat, self.offsets = flat, offsets
-        self.frames = K.face_frames(self.corners, offsets)
-        self.colors = np.ascontiguousarray(mesh.colors)
-        self.gradients = np.ascontiguousarray(mesh.gradients)
-        self.kind = INTERPOLANT_CODES[mesh.interpolant]
+        self.faces = face_arrays(mesh)
         self.mesh = mesh
 
     def rows(self, height: int, width: int, row0: int, row1: int) -> np.ndarray:
         """Rows ``[row0, row1)`` of the point-sampled ``height x width`` render, ``(rows, w, k)``."""
         m = self.mesh
         out = np.zeros(((row1 - row0) * width, m.n_channels))
-        K.render_kernel(self.corners, self.offsets, self.flat, *self.frames, self.colors,
-                        self.gradients, width / m.width, height / m.height, self.kind, row0, row1,
-                        width, out)
+        K.render_kernel(self.faces, width / m.width, height / m.height, row0, row1, width, out)
         return out.reshape(row1 - row0, width, m.n_channels)
 
 

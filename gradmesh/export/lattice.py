@@ -21,7 +21,7 @@ import numpy as np
 
 from .. import _raster_kernels as RK
 from ..mesh import GradientMesh
-from ..names import INTERPOLANT_CODES
+from ..raster import face_arrays
 from . import _kernels as K
 
 __all__ = ["FINE", "Lattice", "plan", "sample_grid", "tile_axis"]
@@ -46,13 +46,8 @@ def sample_grid(mesh: GradientMesh, fine: int = FINE) -> np.ndarray:
     centre = np.array([mesh.width, mesh.height]) / 2.0
     # The render kernel samples (c + 0.5) / fine: shift by half a step.
     pos = (mesh.positions - centre) * (1 + 1e-7) + centre + 0.5 / fine
-    flat, offsets = mesh.flat_faces()
-    corners = np.ascontiguousarray(pos[flat])
-    frames = RK.face_frames(corners, offsets)
     out = np.zeros((h * w, mesh.n_channels))
-    RK.render_kernel(corners, offsets, flat, *frames, np.ascontiguousarray(mesh.colors),
-                     np.ascontiguousarray(mesh.gradients), float(fine), float(fine),
-                     INTERPOLANT_CODES[mesh.interpolant], 0, h, w, out)
+    RK.render_kernel(face_arrays(mesh, pos), float(fine), float(fine), 0, h, w, out)
     return np.clip(out, 0.0, 1.0).reshape(h, w, mesh.n_channels)
 
 
