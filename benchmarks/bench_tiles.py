@@ -109,6 +109,38 @@ def describe(name: str, seam: np.ndarray, inside: np.ndarray) -> str:
             f"  max {inside.max():6.2f}")
 
 
+def one_tile(path: Path, plan, options, workers) -> None:
+    """Time an inner tile and its four seam fits here, on one thread; extrapolate."""
+    import numba
+
+    from gradmesh.pipeline import quadtree_tol
+    from gradmesh.tiles import fit_seam, run_tile
+
+    numba.set_num_threads(1)
+    tile = plan.tiles()[(plan.rows // 2) * plan.cols + plan.cols // 2]
+    split = dict(tol=quadtree_tol(options) / 255.0, finest=options.cell)
+    seams, seam_s = {}, []
+    for s in sorted(plan.tile_seams(tile), key=lambda s: not s[0]):
+        t = time.perf_counter()
+        crossing = [v for k, v in seams.items() if k[0]] if not s[0] else []
+        seams[s] = fit_seam(str(path), plan, *s, *crossing, **split)
+        seam_s.append((s[0], time.perf_counter() - t))
+    t = time.perf_counter()
+    r = run_tile(str(path), plan, tile, options, 1.0, seams)
+    tile_s = time.perf_counter() - t
+    v = [x for a, x in seam_s if a]
+    h = [x for a, x in seam_s if not a]
+    print(f"{tile}: {len(r['positions'])} nodes, {tile_s:.1f} s; seam fits: vertical "
+          f"{np.mean(v):.1f} s, horizontal {np.mean(h):.1f} s; process peak RSS "
+          f"{int(r['rss']) / 2 ** 30:.2f} GiB")
+    n_tiles, n_v, n_h = plan.rows * plan.cols, plan.cols - 1, plan.rows - 1
+    for w in workers:
+        total = (n_v * np.mean(v) + n_h * np.mean(h) + n_tiles * tile_s) / w
+        print(f"extrapolated on {w} idle single-threaded workers: {total / 60:.1f} min "
+              f"({n_tiles} tiles, {n_v + n_h} seams, every tile as long as this one)")
+    print(f"load average after: {os.getloadavg()}")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--size", type=int, default=4096)
@@ -117,6 +149,9 @@ def main() -> None:
     ap.add_argument("--sample", default="chelsea")
     ap.add_argument("--preset", default="balanced")
     ap.add_argument("--no-untiled", action="store_true")
+    ap.add_argument("--one-tile", action="store_true",
+                    help="only time one inner tile and its seam fits in this process (one "
+                         "thread) and extrapolate to the whole image on the workers")
     ap.add_argument("--regular-seams", action="store_true",
                     help="seam nodes at the regular spacing only (no split segments)")
     ap.add_argument("--dir", default="/tmp/gradmesh-bench-tiles")
@@ -141,6 +176,8 @@ def main() -> None:
     print(f"{args.size}x{args.size}, preset {args.preset}, {plan.rows}x{plan.cols} tiles of "
           f"{args.tile}, seam nodes every {plan.step:g} px")
 
+    if args.one_tile:
+        return one_tile(path, plan, options, [int(v) for v in args.workers.split(",")])
     untiled = None
     if not args.no_untiled:
         from gradmesh.metrics import psnr

@@ -6,9 +6,10 @@ simplify, refit, optimise), and the tile meshes are stitched into one mesh.
 
 Seams.  Before any tile runs, the nodes of every tile border inside the
 image are fixed: positions at a regular spacing along each border (the
-coarse cell of the start mesh, :attr:`TilePlan.step`), colours and
-gradients from a least-squares fit of a strip of the image around the whole
-border line (:func:`fit_seam`), read from the file.  Vertical lines are
+coarse cell of the start mesh, :attr:`TilePlan.step`) and halfway between
+where the image needs more, colours and gradients from a least-squares fit
+of a strip of the image around the whole border line (:func:`fit_seam`),
+read from the file.  Vertical lines are
 fitted first; a horizontal line keeps the crossing points of the vertical
 ones.  Each tile then starts from its usual start mesh reshaped so that its
 shared borders hold exactly those nodes, and keeps them through every step:
@@ -41,10 +42,16 @@ Functions
 ---------
 vectorize_tiled
     Vectorize one image file tile by tile on Dask.
+plan_tiles
+    The tiles and the seam spacing of an image for some options.
 fit_seam
     The pinned nodes of one border line.
+run_tile
+    Vectorize one tile around its pinned border.
 stitch
     Join tile meshes into one.
+remove_work_dir
+    Delete the saved tiles once the output is written.
 """
 
 from __future__ import annotations
@@ -66,7 +73,8 @@ from .mesh import GradientMesh
 from .pipeline import VectorizeOptions
 
 __all__ = ["DEFAULT_TILE", "MIN_TILE", "Tile", "TilePlan", "TileBorder", "Tiled", "fit_seam",
-           "stitch", "vectorize_tiled"]
+           "plan_tiles", "remove_work_dir", "run_tile", "stitch", "tile_budget",
+           "vectorize_tiled"]
 
 #: Tile side of ``gradmesh vectorize --tiles`` in the examples, in pixels.
 DEFAULT_TILE = 2048
