@@ -118,12 +118,15 @@ class TilePlan:
     step : float
         Spacing of the seam nodes: a border of length L holds
         ``round(L / step)`` (at least 1) equal segments.
+    finest : float
+        The finest cell of the start mesh, in pixels.
     """
 
     width: int
     height: int
     size: int
     step: float
+    finest: float = 4.0
 
     @property
     def rows(self) -> int:
@@ -135,8 +138,10 @@ class TilePlan:
 
     @property
     def strip(self) -> int:
-        """Half width (px) of the strip :func:`fit_seam` fits: one segment."""
-        return max(2, int(round(self.step)))
+        """Half width (px) of the strip :func:`fit_seam` fits: the finest cell, so the seam
+        nodes get the local data the finest faces beside them would (measured against
+        wider strips in docs/design.md)."""
+        return max(2, int(round(self.finest)))
 
     def tiles(self) -> list[Tile]:
         """Every tile, in raster order."""
@@ -205,7 +210,7 @@ def plan_tiles(width: int, height: int, size: int, options: VectorizeOptions) ->
     else:
         cell = options.cell if budget is None else cell_for_nodes(th, tw, options.cell, budget)
         rows, cols = grid_shape(th, tw, cell)
-    return TilePlan(width, height, size, min(tw / cols, th / rows))
+    return TilePlan(width, height, size, min(tw / cols, th / rows), options.cell)
 
 
 def tile_budget(options: VectorizeOptions, tile_pixels: int, image_pixels: int) -> int | None:

@@ -24,9 +24,8 @@ from gradmesh.formats import load_mesh
 from gradmesh.io import read_image, read_region, write_image
 from gradmesh.mesh import GradientMesh
 from gradmesh.optimize import optimize_positions
-from gradmesh.pipeline import VectorizeOptions
 from gradmesh.simplify import simplify
-from gradmesh.tiles import TileBorder, TilePlan, plan_tiles
+from gradmesh.tiles import TileBorder, TilePlan
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 SAMPLES = os.path.join(ROOT, "samples")
