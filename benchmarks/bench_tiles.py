@@ -136,8 +136,9 @@ def one_tile(path: Path, plan, options, workers) -> None:
     n_tiles, n_v, n_h = plan.rows * plan.cols, plan.cols - 1, plan.rows - 1
     for w in workers:
         total = (n_v * np.mean(v) + n_h * np.mean(h) + n_tiles * tile_s) / w
-        print(f"extrapolated on {w} idle single-threaded workers: {total / 60:.1f} min "
-              f"({n_tiles} tiles, {n_v + n_h} seams, every tile as long as this one)")
+        print(f"extrapolated to {w} single-threaded workers at this machine's speed: "
+              f"{total / 60:.1f} min ({n_tiles} tiles, {n_v + n_h} seams, every tile as long as "
+              f"this one)")
     print(f"load average after: {os.getloadavg()}")
 
 
