@@ -566,3 +566,38 @@ def test_every_payload_bit_flip_reaches_the_payload_parser(monkeypatch, exact):
         raw[i] ^= 1 << bit
     assert len(calls) == len(flips) == errors + meshes
     assert errors > 50 and meshes > 50  # flips in the values still decode
+
+
+@pytest.mark.parametrize("seed", range(20))
+def test_step_search_finds_the_coarsest_passing_step(seed):
+    """Against brute force, on monotone losses the model fits (4^x, the
+    quantisation noise) and does not (a staircase and a power of 1.3)."""
+    rng = np.random.default_rng(seed)
+    edge = rng.uniform(-11.0, 5.0)
+    budget = 0.1
+    shapes = [lambda x: budget * 4.0 ** (x - edge),
+              lambda x: budget * (1.5 + np.floor(x - edge)) if x > edge else budget * 0.5,
+              lambda x: budget * 1.3 ** (x - edge)]
+    for shape in shapes:
+        calls = []
+
+        def loss(x):
+            calls.append(x)
+            return shape(x)
+
+        x, value = gmz._coarsest(loss, -12.0, 6.0, 0.0, 0.02, budget)
+        assert value == shape(x) <= budget
+        assert x <= edge + 1e-12 and edge - x <= 0.02 + 1e-12
+        assert len(calls) <= 40
+    # Integers: exactly the brute-force answer.
+    k = int(rng.integers(-20, 0))
+    x, _ = gmz._coarsest(lambda x: budget * 4.0 ** (x - k - 0.5), -20.0, -1.0, -3.0, 1.0, budget)
+    assert x == k
+    assert gmz._coarsest(lambda x: 2 * budget, -20.0, -1.0, -3.0, 1.0, budget) == (None, None)
+    assert gmz._coarsest(lambda x: 0.0, -12.0, 6.0, 0.0, 0.02, budget)[0] == 6.0
+
+
+def test_step_search_needs_few_renders_on_the_noise_model():
+    calls = []
+    gmz._coarsest(lambda x: calls.append(x) or 0.1 * 4.0 ** (x - 1.37), -12.0, 6.0, 0.0, 0.02, 0.1)
+    assert len(calls) <= 5   # a bisection to the same tolerance takes 11

@@ -62,9 +62,11 @@ POSITION_SHARE = 0.3
 #: A node's gradient step is at most ``GRADIENT_RATIO * colour step / r``, r
 #: the largest bounding-box diagonal of its faces.
 GRADIENT_RATIO = 16.0
-# Colour steps tried, in 1/255 of the colour unit (log2 bounds, bisection).
+# Colour steps tried, in 1/255 of the colour unit (log2 bounds).
 _STEP_RANGE = (-12.0, 6.0)
-_STEP_ROUNDS = 10
+_STEP_START = 0.0             # the first colour step tried: one 255th of the range
+_STEP_TOL = 0.02              # log2 of the colour step: about 0.2 % of the bytes
+_POSITION_START = -3.0        # the first position step tried: 2^-3 px
 # Position steps tried: 2^-p px for p in this range.
 _POSITION_BITS = (1, 20)
 _MAX_CODE = 2 ** 40          # larger codes: store float64 instead
@@ -343,6 +345,65 @@ class _Judge:
         return math.inf if self.base == 0 else 10.0 * math.log10(mse / self.base)
 
 
+def _coarsest(loss, lo: float, hi: float, start: float, tol: float, budget: float):
+    """The largest ``x`` in ``[lo, hi]`` with ``loss(x) <= budget``, to ``tol``.
+
+    Returns ``(x, loss(x))``, or ``(None, None)`` if ``lo`` fails too.  With
+    ``tol = 1`` only integers are tried.  Each trial is aimed at where the
+    model ``log2 loss = 2 x + c`` (quantisation noise of a step ``2^x``) puts
+    the budget, fitted to the nearest passing and failing trials so far,
+    and kept strictly inside their bracket, so the bracket shrinks every
+    time: about four trials instead of a bisection's ten.  The result is the
+    largest passing trial whose next failing one lies within ``tol``.
+    """
+    integer = tol >= 1.0
+    tried = {}
+    passing = failing = None   # the bracket: largest passing, smallest failing x
+
+    def aim(x, value):
+        if value <= 0.0:   # no loss, or a gain: far coarser
+            return x + 4.0
+        if not math.isfinite(value):
+            return x - 4.0
+        return x + 0.5 * math.log2(budget / value)
+
+    x = start
+    while True:
+        tried[x] = value = loss(x)
+        if value <= budget:
+            passing = x if passing is None else max(passing, x)
+        else:
+            failing = x if failing is None else min(failing, x)
+        if passing is not None and (passing >= hi or (failing is not None
+                                                      and failing - passing <= tol)):
+            return passing, tried[passing]
+        if failing is not None and failing <= lo:
+            return None, None
+        if passing is not None and failing is not None:
+            vp, vf = tried[passing], tried[failing]
+            if 0.0 < vp and math.isfinite(vf) and vf > vp:  # secant in (x, log2 loss)
+                target = passing + ((failing - passing) * math.log2(budget / vp)
+                                    / math.log2(vf / vp))
+            else:
+                target = 0.5 * (passing + failing)
+            low, high = passing, failing
+        elif passing is not None:
+            target, low, high = aim(passing, tried[passing]), passing, None
+        else:
+            target, low, high = aim(failing, tried[failing]), None, failing
+        target -= 0.25 * tol   # just inside the budget: the next miss then closes the bracket
+        if integer:
+            target = math.floor(target + 0.5)
+        # Strictly inside the bracket and the range, by at least a quarter tol
+        # (one step for integers), so the search always ends.
+        step = 1.0 if integer else 0.25 * tol
+        if low is not None:
+            target = max(target, low + step)
+        if high is not None:
+            target = min(target, high - step)
+        x = min(max(target, lo), hi)
+
+
 def quantise(mesh: GradientMesh, image=None, file_loss: float = DEFAULT_FILE_LOSS) -> Quantised:
     """The steps of a quantised ``.gmz`` file and the mesh it decodes to.
 
@@ -369,53 +430,47 @@ def quantise(mesh: GradientMesh, image=None, file_loss: float = DEFAULT_FILE_LOS
     file_loss = real(file_loss, "file_loss", 0.0, unit="dB")
     judge = _Judge(mesh, image, file_loss)
 
-    losses = {}   # of the candidates tested, by id (the result's is not measured again)
-
-    def passes(candidate, share):
-        losses[id(candidate)] = judge.loss(candidate)
-        return losses[id(candidate)] <= judge.budget * share
-
     # Positions: the coarsest step whose loss fits their share.
-    best_pos, placed = None, mesh
+    placements = {}
+
+    def placed_at(x):  # x = -bits: larger is coarser
+        if x not in placements:
+            q = _quantise_positions(mesh, int(-x))
+            placements[x] = (q, None if q is None else _with(mesh, positions=q[0]))
+        return placements[x]
+
+    def position_loss(x):
+        m = placed_at(x)[1]
+        return math.inf if m is None else judge.loss(m)
+
     lo, hi = _POSITION_BITS
-    top = _quantise_positions(mesh, hi)
-    if top is not None and passes(m := _with(mesh, positions=top[0]), POSITION_SHARE):
-        best_pos, placed = (hi, top), m
-        while lo < hi:  # invariant: best_pos holds the passing bits hi
-            mid = (lo + hi) // 2
-            q = _quantise_positions(mesh, mid)
-            if q is not None and passes(m := _with(mesh, positions=q[0]), POSITION_SHARE):
-                best_pos, placed, hi = (mid, q), m, mid
-            else:
-                lo = mid + 1
+    x, pos_loss = _coarsest(position_loss, -hi, -lo, _POSITION_START, 1.0,
+                            judge.budget * POSITION_SHARE)
+    best_pos, placed = (None, mesh) if x is None else ((int(-x), placed_at(x)[0]), placed_at(x)[1])
 
     # Colours and gradients: the largest common step within the whole budget.
     expo = _gradient_exponents(mesh)
     unit = judge.unit if judge.image is None else max(1.0, float(np.ptp(mesh.colors))) / 255.0
+    values = {}
 
-    def candidate(log_step):
-        v = _quantise_values(mesh, unit * 2.0 ** log_step, expo)
-        if v is None:
-            return None, None
-        c, g, gstep = v
-        return v, _with(placed, colors=c * (unit * 2.0 ** log_step),
-                        gradients=g * gstep[:, None, None])
+    def valued_at(x):  # x = log2 of the step in units
+        if x not in values:
+            v = _quantise_values(mesh, unit * 2.0 ** x, expo)
+            values[x] = (v, None if v is None else _with(
+                placed, colors=v[0] * (unit * 2.0 ** x), gradients=v[1] * v[2][:, None, None]))
+        return values[x]
 
-    best_val, best_mesh = None, placed
-    lo, hi = _STEP_RANGE
-    v, m = candidate(lo)
-    if v is not None and passes(m, 1.0):
-        best_val, best_mesh, best_log = v, m, lo
-        for _ in range(_STEP_ROUNDS):
-            mid = 0.5 * (lo + hi)
-            v, m = candidate(mid)
-            if v is not None and passes(m, 1.0):
-                best_val, best_mesh, best_log, lo = v, m, mid, mid
-            else:
-                hi = mid
+    def value_loss(x):
+        m = valued_at(x)[1]
+        return math.inf if m is None else judge.loss(m)
+
+    best_log, loss = _coarsest(value_loss, *_STEP_RANGE, _STEP_START, _STEP_TOL, judge.budget)
+    best_val, best_mesh = (None, placed) if best_log is None else valued_at(best_log)
+    if best_log is None:
+        loss = pos_loss if best_pos else 0.0
     return Quantised(mesh=best_mesh, position_bits=best_pos[0] if best_pos else None,
                      color_step=unit * 2.0 ** best_log if best_val else None,
-                     loss=losses.get(id(best_mesh), 0.0),
+                     loss=loss,
                      _positions=best_pos[1][1] if best_pos else None,
                      _values=(best_val, expo) if best_val else None,
                      against_image=judge.image is not None)
