@@ -26,14 +26,17 @@ from collections.abc import Callable
 
 # (name, what it compiles, steps it waits for).  The order is the
 # schedule's priority: a free worker takes the first step whose
-# dependencies are done (so the chain cmv -> values -> simplify, the
-# longest, starts at once, and the fit and the optimiser fill the other
-# worker).
+# dependencies are done.  The worker done with ``cmv`` takes the fit, the
+# longest part, and the one done with the engine the short interpolation,
+# then the scoring: measured idle, cmv 13 s and the engine 14 s, then the
+# fit 24 s then the optimiser 13 s on one worker, the interpolation 3 s then
+# the scoring 29 s on the other.  With the interpolation first, the
+# optimiser waited for the fit with the other worker idle.
 STEPS = (
     ("cmv", "CMV coordinates", ()),
     ("engine", "simplifier engine", ()),
-    ("values", "face interpolation", ("cmv",)),
     ("quadtree", "quadtree start and fit", ("cmv",)),
+    ("values", "face interpolation", ("cmv",)),
     ("simplify", "face scoring", ("engine", "values")),
     ("optimize", "node optimiser", ("values", "quadtree")),
     ("grid", "regular-grid fit", ("quadtree",)),
