@@ -26,6 +26,7 @@ import numpy as np
 from numba import njit, prange
 
 from ._scan import polygon_pixels, polygon_spans, span_capacity
+from ._threads import in_threads
 from .coords._cmv_kernels import cmv_node_weights_block, edge_frames
 
 
@@ -125,14 +126,19 @@ def _rhs(w, pix, img, out):
                 out[u, ch] += wu * img[px, ch]
 
 
-@njit(cache=True, error_model="numpy", parallel=True)
 def face_normal_equations(corners, offsets, goff, order, img, height, width, gram, rhs):
     """Local Gram matrices and right-hand sides of every face, from its own pixels.
 
     Faces are visited in ``order`` (a permutation: see
-    :func:`gradmesh._threads.balanced_order`).
+    :func:`gradmesh._threads.balanced_order`), split between threads.
     """
-    for i in prange(order.shape[0]):
+    in_threads(_face_normal_equations, order, corners, offsets, goff, img, height, width, gram,
+               rhs)
+
+
+@njit(cache=True, error_model="numpy", nogil=True)
+def _face_normal_equations(order, corners, offsets, goff, img, height, width, gram, rhs):
+    for i in range(order.shape[0]):
         f = order[i]
         lo = offsets[f]
         hi = offsets[f + 1]
@@ -259,26 +265,31 @@ def _neighbours(nodes, offsets, face_of, ptr, corner, i):
     return buf[:u]
 
 
-@njit(cache=True, error_model="numpy", parallel=True)
 def block_pattern(nodes, offsets, face_of, ptr, corner):
     """Node-pair pattern ``(indptr, indices)``: CSR over nodes, row i the sorted
     nodes sharing a face with i."""
     n = ptr.shape[0] - 1
+    rows = np.arange(n)
     indptr = np.zeros(n + 1, np.int64)
-    # np.int64(i): the loop index is unsigned in the threaded body, and
-    # would compile a second _neighbours.
-    for i in prange(n):
-        indptr[i + 1] = _neighbours(nodes, offsets, face_of, ptr, corner, np.int64(i)).shape[0]
-    for i in range(n):
-        indptr[i + 1] += indptr[i]
+    in_threads(_pattern_counts, rows, nodes, offsets, face_of, ptr, corner, indptr)
+    np.cumsum(indptr, out=indptr)
     indices = np.empty(indptr[n], np.int64)
-    for i in prange(n):
-        indices[indptr[i]:indptr[i + 1]] = _neighbours(nodes, offsets, face_of, ptr, corner,
-                                                       np.int64(i))
+    in_threads(_pattern_rows, rows, nodes, offsets, face_of, ptr, corner, indptr, indices)
     return indptr, indices
 
 
-@njit(cache=True, error_model="numpy", parallel=True)
+@njit(cache=True, error_model="numpy", nogil=True)
+def _pattern_counts(rows, nodes, offsets, face_of, ptr, corner, indptr):
+    for i in rows:
+        indptr[i + 1] = _neighbours(nodes, offsets, face_of, ptr, corner, i).shape[0]
+
+
+@njit(cache=True, error_model="numpy", nogil=True)
+def _pattern_rows(rows, nodes, offsets, face_of, ptr, corner, indptr, indices):
+    for i in rows:
+        indices[indptr[i]:indptr[i + 1]] = _neighbours(nodes, offsets, face_of, ptr, corner, i)
+
+
 def assemble_blocks(nodes, offsets, face_of, ptr, corner, gram, gram_off, indptr, indices,
                     out):
     """Sum the local Gram matrices into the blocks ``out (nnzb, 3, 3)``.
@@ -286,7 +297,14 @@ def assemble_blocks(nodes, offsets, face_of, ptr, corner, gram, gram_off, indptr
     Face f's ``(3n, 3n)`` local matrix is ``gram[gram_off[f]:gram_off[f] + 9 n^2]``
     (faces may share one: a regular grid's templates).
     """
-    for i in prange(indptr.shape[0] - 1):
+    in_threads(_assemble_rows, np.arange(indptr.shape[0] - 1), nodes, offsets, face_of, ptr,
+               corner, gram, gram_off, indptr, indices, out)
+
+
+@njit(cache=True, error_model="numpy", nogil=True)
+def _assemble_rows(rows, nodes, offsets, face_of, ptr, corner, gram, gram_off, indptr, indices,
+                   out):
+    for i in rows:
         r0 = indptr[i]
         row = indices[r0:indptr[i + 1]]
         out[r0:indptr[i + 1]] = 0.0
@@ -304,11 +322,15 @@ def assemble_blocks(nodes, offsets, face_of, ptr, corner, gram, gram_off, indptr
                         out[t, p, r] += gram[top + p * q + 3 * b + r]
 
 
-@njit(cache=True, error_model="numpy", parallel=True)
 def scatter_rhs(ptr, corner, rhs, out):
     """Sum local right-hand sides ``rhs (3C, k)`` into ``out (3N, k)``, in face order."""
+    in_threads(_scatter_rows, np.arange(ptr.shape[0] - 1), ptr, corner, rhs, out)
+
+
+@njit(cache=True, error_model="numpy", nogil=True)
+def _scatter_rows(rows, ptr, corner, rhs, out):
     k = out.shape[1]
-    for i in prange(ptr.shape[0] - 1):
+    for i in rows:
         for a in range(3):
             for ch in range(k):
                 s = 0.0

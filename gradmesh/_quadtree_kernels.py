@@ -10,7 +10,9 @@ cell's size and place), one cubic per channel.
 """
 
 import numpy as np
-from numba import njit, prange
+from numba import njit
+
+from ._threads import in_threads
 
 N_TERMS = 10  # 1, u, v, u^2, uv, v^2, u^3, u^2 v, u v^2, v^3
 
@@ -75,15 +77,19 @@ def _solve_spd(gram, rhs):
     return x
 
 
-@njit(cache=True, error_model="numpy", parallel=True)
 def cubic_residuals(img, rows, cols, out):
     """``out[i, j]``: root mean square residual of the least-squares cubic of
     cell ``(i, j)`` over its pixels and channels, with the fitted terms'
     degrees of freedom taken out (``sqrt(SSR / (k (N - rank)))``, the rank
     of the cubic basis on the cell's pixels: 10 from 4 x 4 pixels up); 0 for
     a cell of at most ``rank`` pixels.  ``img (H, W, k)``, ``out (rows, cols)``."""
+    in_threads(_cubic_cells, np.arange(rows * cols), img, rows, cols, out)
+
+
+@njit(cache=True, error_model="numpy", nogil=True)
+def _cubic_cells(cells, img, rows, cols, out):
     height, width, k = img.shape
-    for cell in prange(rows * cols):
+    for cell in cells:
         i = cell // cols
         j = cell % cols
         y0 = height * i / rows

@@ -11,11 +11,13 @@ same arrays' slices.  Pixel ``(r, c)`` is evaluated at
 
 from typing import NamedTuple
 
+import numba
 import numpy as np
-from numba import njit, prange
+from numba import njit
 
 from .coords._cmv_kernels import cmv_node_weights_block, edge_frames
 from ._scan import face_rows, polygon_spans_rows
+from ._threads import in_threads
 from .coords._polygon_kernels import (mean_value_point, wachspress_corners,
                                       wachspress_point)
 
@@ -150,20 +152,28 @@ def _flush(fa, face, px, py, pix, m, scratch, wbuf, vals, out):
             out[pix[p], ch] = vals[p, ch]
 
 
-@njit(cache=True, error_model="numpy", parallel=True)
 def render_kernel(fa, sx, sy, row0, row1, width, out):
     """Interpolate the pixels of rows ``[row0, row1)`` of :class:`FaceArrays` ``fa``
     into ``out ((row1 - row0) * width, k)``.
 
     Each face's pixels come from
     the same scanline rule as the face map, so faces write disjoint pixels
-    and run in parallel; faces outside the strip are skipped before any
+    and run in parallel (each thread every T-th face, so that a strip's
+    faces are shared out too); faces outside the strip are skipped before any
     allocation, the others' arrays are sliced once per face, and their
     pixels go to the batched kernel CHUNK at a time.  Pixels of no face are
     left as they are.  A strip's pixels are bit-identical to the same rows
     of a whole-image render.
     """
-    for f in prange(fa.offsets.shape[0] - 1):
+    nf = fa.offsets.shape[0] - 1
+    threads = max(1, min(numba.get_num_threads(), nf))
+    in_threads(_render_faces, np.argsort(np.arange(nf) % threads, kind="stable"), fa, sx, sy,
+               row0, row1, width, out)
+
+
+@njit(cache=True, error_model="numpy", nogil=True)
+def _render_faces(faces, fa, sx, sy, row0, row1, width, out):
+    for f in faces:
         lo, hi = fa.offsets[f], fa.offsets[f + 1]
         n = hi - lo
         poly = fa.corners[lo:hi]
