@@ -68,7 +68,7 @@ def default_mesh(pixels, channels, preset=PRESET):
     mesh = simplify(mesh, pixels, options.threshold, metric=options.metric)[0].mesh
     if not options.optimize:
         return mesh
-    rounds, sweeps = schedule(*pixels.shape[:2], options.optimize)
+    rounds, sweeps = schedule(*pixels.shape[:2], options.optimize, mesh=mesh)
     return optimize_positions(mesh, pixels, rounds=rounds, sweeps=sweeps)
 
 

@@ -93,7 +93,7 @@ def preset_row(preset, name, img, nb, pb, t_base):
     for s, t_fit, used in snapshots(ts):
         t1 = time.perf_counter()
         if rounds:
-            r, sw = schedule(img.shape[0], img.shape[1], rounds) if SCHEDULE else (
+            r, sw = schedule(img.shape[0], img.shape[1], rounds, mesh=s.mesh) if SCHEDULE else (
                 rounds, DEFAULT_SWEEPS)
             m = optimize_positions(s.mesh, img, **{"rounds": r, "sweeps": sw, **OPTIMIZE})
         else:

@@ -113,10 +113,13 @@ def face_sq_errors(offsets, loops, order, positions, colors, gradients, image, b
     ``loops[offsets[j]:offsets[j + 1]]`` is face j (positive area); ``out[j]``
     sums ``(255 (value - image))^2`` over the channels and the pixel centres
     of face j (the scanline rule of the renderer) at rows ``box[j, 2] <= r <
-    box[j, 3]`` and columns ``box[j, 0] <= c < box[j, 1]``.  Pixels are summed
-    in raster order, so the result
-    does not depend on ``order`` (a permutation of the faces that only splits
-    the work between threads, see :func:`gradmesh._threads.balanced_order`).
+    box[j, 3]`` and columns ``box[j, 0] <= c < box[j, 1]``; with a fifth
+    column ``box[j, 4] = s > 1`` only those of every s-th row and column from
+    ``(box[j, 2], box[j, 0])`` (a lattice of the box, so the faces of one
+    star sample the same pixels).  Pixels are summed in raster order, so the
+    result does not depend on ``order`` (a permutation of the faces that only
+    splits the work between threads, see
+    :func:`gradmesh._threads.balanced_order`).
     """
     H, W, k = image.shape
     for t in prange(order.shape[0]):
@@ -125,6 +128,7 @@ def face_sq_errors(offsets, loops, order, positions, colors, gradients, image, b
         n = hi - lo
         poly = _polygon(loops, lo, hi, positions)
         ys = poly[:, 1].copy()
+        stride = box[j, 4] if box.shape[1] > 4 else 1
         r0, r1 = face_rows(ys, 1.0, max(box[j, 2], 0), min(box[j, 3], H))
         acc = 0.0
         if r1 > r0:
@@ -139,7 +143,12 @@ def face_sq_errors(offsets, loops, order, positions, colors, gradients, image, b
             vals = np.empty((BATCH, k))
             m = 0
             for s in range(ns):
-                for c in range(max(spans[s, 1], box[j, 0]), min(spans[s, 2], box[j, 1])):
+                if (spans[s, 0] - box[j, 2]) % stride:
+                    continue
+                c0 = max(spans[s, 1], box[j, 0])
+                # The first lattice column at or after c0.
+                for c in range(c0 + (box[j, 0] - c0) % stride, min(spans[s, 2], box[j, 1]),
+                               stride):
                     if m == BATCH:
                         # np.int64(m): type inference first sees m as the
                         # literal 0 and would compile a copy for it.

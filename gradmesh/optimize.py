@@ -12,18 +12,17 @@ incident faces, and those still tile the same region (the star of the
 node), so the change of the total squared error is the change over those
 faces.  Each node tries four moves of its own step length (along the axes
 in even sweeps, along the diagonals in odd ones; border nodes slide along
-their border, the four corners stay).  The trials are first compared
-cheaply, over the pixel centres of the star within a window around the
-node (the same pixels for every trial and for the node where it is); the
-best one, if it is better there than staying, is scored exactly over the
-whole star.  The trials also give, along each of the node's two trial
-axes, a parabola through the two trials and the node where it is; the
-minimum of their sum (within the step) is scored exactly over the whole star
-too, unless the star covers more than ``_MODEL_AREA`` times the window.  The lower of the two is taken if that lowers the star's error,
-otherwise the step halves.  Nodes are coloured so that no two nodes of a
-colour share a face: one colour's trial faces are scored in one kernel
-call, and since their stars are disjoint the outcome does not depend on the
-order or the thread count.
+their border, the four corners stay).  The trials also give, along each of
+the node's two trial axes, a parabola through the two trials and the node
+where it is; the minimum of their sum (within the step) is the model move.
+The trials, the model move and the node where it is are first compared
+cheaply, over the star's pixel centres on a lattice of spacing ``_SAMPLE``
+within a window around the node (the same pixels for all of them); the
+lowest, if lower there than staying, is scored exactly over the whole star
+and taken if that lowers the star's error, otherwise the step halves.
+Nodes are coloured so that no two nodes of a colour share a face: one
+colour's trial faces are scored in one kernel call, and since their stars
+are disjoint the outcome does not depend on the order or the thread count.
 
 Constraints: a trial face must stay simple with positive area, its moved
 edges at least ``gap`` pixels from every other edge of the face.  Then the
@@ -100,6 +99,9 @@ _MIN_WORK = float(2 ** 21)
 # loses quality: 0.25 and 2 px cost 0.1-0.3 dB on the samples).
 _WINDOW = 1.0
 _MARGIN = 3.0
+# ... on every _SAMPLE-th row and column of the window (a quarter of its
+# pixels; see docs/performance.md for the measurements).
+_SAMPLE = 2
 # A round whose moves lower the squared error by less than this fraction
 # (before the refit) is the last, and skips the refit and its render; a
 # sweep gaining less than its share of it (_MIN_GAIN / sweeps) ends the
@@ -113,6 +115,9 @@ _MIN_GAIN = 0.005
 # +0.46 to +1.52 dB at its threshold, +0.5 to +0.8 dB at the old balanced
 # preset's node count (benchmarks/bench_presets.py), for 0.3 to 2.7 s more.
 SMALL_IMAGE = 2 ** 17
+# ``schedule`` refits after every sweep where a trial sweep's scoring work is
+# at least this many renders' (see docs/performance.md).
+_REFIT_RATIO = 1.0
 
 
 def _min_work(pixels: int) -> float:
@@ -120,22 +125,29 @@ def _min_work(pixels: int) -> float:
     return _MIN_WORK * min(2.0, max(1.0, 2.0 * SMALL_IMAGE / max(pixels, 1)))
 
 
-def schedule(height: int, width: int, rounds: int) -> tuple[int, int]:
+def schedule(height: int, width: int, rounds: int, *, mesh: GradientMesh) -> tuple[int, int]:
     """``(rounds, sweeps)`` for :func:`optimize_positions` asked for ``rounds``
-    rounds on a ``height x width`` image: as given with the default sweeps,
-    or, for an image of at most :data:`SMALL_IMAGE` pixels, ``rounds *
-    SMALL_ROUNDS`` rounds of one sweep (each refitted)."""
-    if height * width <= SMALL_IMAGE:
+    rounds on ``mesh`` over a ``height x width`` image.
+
+    ``rounds * SMALL_ROUNDS`` rounds of one sweep (each refitted) where a
+    trial sweep costs at least ``_REFIT_RATIO`` refits, otherwise ``rounds``
+    rounds of :data:`DEFAULT_SWEEPS` sweeps.  Costs in scoring work (pixels
+    times corners, see :func:`optimize_positions`): a refit's is a render's;
+    a trial sweep's is that of the nodes a round selects (their stars' work
+    within the budget and its floor, ``_min_work``), so a mesh of few nodes
+    on a large image, or of small faces on a small one, decides, not the
+    pixel count alone.
+    """
+    corners = np.diff(mesh.flat_faces()[1])
+    render_work = float((np.abs(mesh.face_areas()) * corners).sum())
+    # Every node of a face pays for the whole face: corners^2 per pixel.
+    stars = float((np.abs(mesh.face_areas()) * corners * corners).sum())
+    sweep_work = min(stars, max(DEFAULT_BUDGET * render_work, _min_work(height * width)))
+    if sweep_work >= _REFIT_RATIO * render_work:
         return rounds * SMALL_ROUNDS, 1
     return rounds, DEFAULT_SWEEPS
 
 
-# A windowed node gets the model move only if its star covers at most this many
-# times its window's pixels (the move is scored over the whole star): on a 1 MP
-# photograph with 1809 nodes the optimiser took 1.19 of the compass search's
-# time with the move at every node, 0.80 with this bound (runs at load 9-11),
-# both +0.43 dB against +0.42.
-_MODEL_AREA = 2.0
 # Nodes whose step has shrunk below this (pixels) stop moving.
 MIN_STEP = 1.0 / 32
 # Least distance (pixels) a moved edge keeps from the other edges of its face.
@@ -322,117 +334,122 @@ class _Optimizer:
         keep = (nonzero > 0) & ~on_trial & better
         return nodes[keep], pos[nodes[keep]] + move[keep]
 
-    def exact_scores(self, tn, tpos, pos, colors, gradients):
-        """Exact star errors of moving nodes ``tn`` to ``tpos`` (``inf`` where inadmissible).
+    def star_scores(self, tn, tpos, pos, colors, gradients, box=None, fixed=None):
+        """Star errors of moving nodes ``tn`` to ``tpos`` (``inf`` where inadmissible).
 
-        Returns each trial face's squared error, face index and trial, and each
-        trial's star error.
+        Over the whole star, or over the pixels of ``box`` (one
+        ``face_sq_errors`` row per trial, with its lattice spacing).  Trials
+        marked in ``fixed`` (nodes where they are) skip the admissibility
+        check.  Returns each trial face's squared error, face index and
+        trial, and each trial's star error.
         """
         faces, corner, trial_of, first, toff, loops = self.trial_loops(tn)
-        epos = np.concatenate([pos, tpos])
         err = np.full(len(faces), np.inf)
         if not len(tn):
             return err, faces, trial_of, np.zeros(0)
+        epos = np.concatenate([pos, tpos])
         ok = np.empty(len(faces), np.bool_)
         K.trial_faces(toff, loops, corner, epos, self.gap, ok)
         trial_ok = np.logical_and.reduceat(ok, first)
+        if fixed is not None:
+            trial_ok |= fixed
         rows = np.flatnonzero(trial_ok[trial_of])
+        if box is None:
+            fbox = np.tile([0, self.width, 0, self.height, 1], (len(rows), 1))
+        else:
+            fbox = box[trial_of[rows]]
+        # A face's work: its corners times its pixels in the box, sampled.
+        cover = (fbox[:, 1] - fbox[:, 0]) * (fbox[:, 3] - fbox[:, 2])
+        work = (self.lengths[faces[rows]] * np.minimum(self.area[faces[rows]], cover)
+                / fbox[:, 4] ** 2)
         err[rows] = _face_errors(*_subset(toff, loops, rows), epos,
                                  np.concatenate([colors, colors[tn]]),
-                                 np.concatenate([gradients, gradients[tn]]), self.image,
-                                 self.face_work[faces[rows]],
-                                 np.tile([0, self.width, 0, self.height], (len(rows), 1)))
+                                 np.concatenate([gradients, gradients[tn]]), self.image, work,
+                                 fbox)
         return err, faces, trial_of, np.add.reduceat(err, first)
+
+    def star_bounds(self, nodes, pos):
+        """First and one-past-last pixel column and row ``(n, 4)`` of the stars of ``nodes``."""
+        deg = self.node_ptr[nodes + 1] - self.node_ptr[nodes]
+        first = np.concatenate([[0], np.cumsum(deg)[:-1]])
+        q = np.repeat(self.node_ptr[nodes] - first, deg) + np.arange(deg.sum())
+        off, loops = _subset(self.offsets, self.flat, self.node_face[q])
+        star = pos[loops]
+        cut = off[first]
+        low = np.floor(np.minimum.reduceat(star, cut) - 0.5)
+        high = np.ceil(np.maximum.reduceat(star, cut) - 0.5) + 1
+        return np.column_stack([low[:, 0], high[:, 0], low[:, 1], high[:, 1]])
 
     def sweep(self, pos, colors, gradients, face_err, sweep: int) -> int:
         """One pass over all colour classes; moves ``pos`` in place, returns the moves taken.
 
-        A node's trials are scored over the pixels of its star in a window
-        around it (the same pixels for every trial and for the node where
-        it is, so they compare consistently); the best trial, if better
+        A node's trials, its model move and the node where it is are scored
+        over the same pixels: a lattice of spacing ``_SAMPLE`` over the
+        star's pixels in a window around the node, so they compare
+        consistently.  The lowest of the trials and the model move, if lower
         there than staying, is scored exactly over the whole star and taken
-        if that lowers the star's error.  A star inside its window is scored
-        exactly at once: no score of the node where it is (its face errors
-        are known) and no second pass.
+        if that lowers the star's error.  With ``_SAMPLE`` 1, a star inside
+        its window is scored exactly at once (the node where it is is known
+        then, and the lowest needs no second score).
         """
         moves = 0
-        full = np.array([0, self.width, 0, self.height])
+        full = np.array([0, self.width, 0, self.height, 1])
         for nodes in self.classes:
             nodes = nodes[self.active[nodes] & (self.step[nodes] >= MIN_STEP)]
             if not nodes.size:
                 continue
-            tn, td = self.directions(nodes, sweep)
+            tn, td = self.directions(nodes, sweep)  # sorted by node, as ``nodes``
             nt = len(tn)
-            # The nodes where they are come last, as trials of no move.
-            tn = np.concatenate([tn, nodes])
-            tpos = np.concatenate([pos[tn[:nt]] + self.step[tn[:nt], None] * td, pos[nodes]])
-            faces, corner, trial_of, first, toff, loops = self.trial_loops(tn)
-            epos = np.concatenate([pos, tpos])
-            ecolors = np.concatenate([colors, colors[tn]])
-            egradients = np.concatenate([gradients, gradients[tn]])
-            ok = np.empty(len(faces), np.bool_)
-            K.trial_faces(toff, loops, corner, epos, self.gap, ok)
-            trial_ok = np.logical_and.reduceat(ok, first)
-            trial_ok[nt:] = True
-            # Each node's window, or the whole image where it holds the star's pixels.
+            node_of = np.searchsorted(nodes, tn)  # trial -> its node's index in nodes
             centre = np.rint(pos[nodes] - 0.5).astype(np.int64)
             half = np.ceil(self.reach[nodes]).astype(np.int64)
-            box = np.concatenate([centre - half[:, None], centre + half[:, None] + 1],
-                                 axis=1)[:, [0, 2, 1, 3]]
-            star = epos[loops[toff[first[nt]]:]]
-            cut = toff[first[nt:]] - toff[first[nt]]
-            low = np.floor(np.minimum.reduceat(star, cut) - 0.5)
-            high = np.ceil(np.maximum.reduceat(star, cut) - 0.5) + 1
-            whole = ((box[:, [0, 2]] <= low) & (box[:, [1, 3]] >= high)).all(axis=1)
-            box[whole] = full
-            node_of = np.searchsorted(nodes, tn)  # trial -> its node's index in nodes
-            base = np.add.reduceat(face_err[faces], first)
-            # Score the admissible trials, and the nodes in place where not known.
-            scored = trial_ok.copy()
-            scored[nt:] = ~whole
-            rows = np.flatnonzero(scored[trial_of])
-            half_of = half[node_of[trial_of[rows]]]
-            work = self.lengths[faces[rows]] * np.minimum(self.area[faces[rows]],
-                                                          (2.0 * half_of + 1.0) ** 2)
-            err = np.full(len(faces), np.inf)
-            err[rows] = _face_errors(*_subset(toff, loops, rows), epos, ecolors, egradients,
-                                     self.image, work, box[node_of[trial_of[rows]]])
-            score = np.add.reduceat(err, first)
-            score[nt:][whole] = base[nt:][whole]
-            # Best trial per node (trials of a node are contiguous; ties go to the first).
-            rank = np.lexsort((np.arange(nt), score[:nt], tn[:nt]))
+            box = np.column_stack([centre[:, 0] - half, centre[:, 0] + half + 1,
+                                   centre[:, 1] - half, centre[:, 1] + half + 1,
+                                   np.full(len(nodes), _SAMPLE)])
+            bounds = self.star_bounds(nodes, pos)
+            exact = ((box[:, [0, 2]] <= bounds[:, [0, 2]])
+                     & (box[:, [1, 3]] >= bounds[:, [1, 3]])).all(axis=1) & (_SAMPLE == 1)
+            box[exact] = full
+            base = np.add.reduceat(face_err[self.node_face], self.node_ptr[:-1])[nodes]
+            # The trials, then the nodes where they are (trials of no move) unless known.
+            rest = np.flatnonzero(~exact)
+            tpos = np.concatenate([pos[tn] + self.step[tn, None] * td, pos[nodes[rest]]])
+            err, faces, trial_of, score = self.star_scores(
+                np.concatenate([tn, nodes[rest]]), tpos, pos, colors, gradients,
+                box[np.concatenate([node_of, rest])], np.arange(nt + len(rest)) >= nt)
+            stay = base.copy()
+            stay[rest] = score[nt:]
+            score = score[:nt]
+            # Best trial per node (ties go to the first), one per node in node order.
+            rank = np.lexsort((np.arange(nt), score, tn))
             best = rank[np.r_[True, tn[rank[1:]] != tn[rank[:-1]]]]
-            best = best[score[best] < score[nt + node_of[best]]]
-            # Exact score of the chosen trials of windowed nodes.
-            rows = np.flatnonzero(np.isin(trial_of, best[~whole[node_of[best]]]))
-            err[rows] = _face_errors(*_subset(toff, loops, rows), epos, ecolors, egradients,
-                                     self.image, self.face_work[faces[rows]],
-                                     np.tile(full, (len(rows), 1)))
-            exact = np.add.reduceat(err, first)
-            value = np.full(len(nodes), np.inf)   # best exact star error found per node
-            value[node_of[best]] = exact[best]
-            # The minimum of the quadratic model through the trials, scored exactly.
-            cand, cpos = self.model_moves(nodes, pos, td[:nt], score[:nt], score[nt:])
-            own = np.searchsorted(nodes, cand)
-            star_area = np.add.reduceat(self.area[self.node_face], self.node_ptr[:-1])[cand]
-            cheap = whole[own] | (star_area <= _MODEL_AREA * (2.0 * half[own] + 1.0) ** 2)
-            cand, cpos = cand[cheap], cpos[cheap]
-            cerr, cfaces, ctrial, cexact = self.exact_scores(cand, cpos, pos, colors, gradients)
+            pick = tpos[best]
+            value = score[best]
+            # The minimum of the quadratic model through the trials, on the same pixels.
+            cand, cpos = self.model_moves(nodes, pos, td, score, stay)
             at = np.searchsorted(nodes, cand)
-            by_model = cexact < value[at]
-            value[at[by_model]] = cexact[by_model]
-            take = value < base[nt:] * (1.0 - _REL_TOL)
-            moved = best[take[node_of[best]]]
-            moved = moved[~np.isin(tn[moved], cand[by_model])]
-            pos[tn[moved]] = tpos[moved]
-            accepted = np.zeros(len(tn), bool)
-            accepted[moved] = True
-            rows = accepted[trial_of]
+            cerr, cfaces, ctrial, cscore = self.star_scores(cand, cpos, pos, colors, gradients,
+                                                            box[at])
+            by_model = cscore < value[at]
+            pick[at[by_model]] = cpos[by_model]
+            value[at[by_model]] = cscore[by_model]
+            modelled = np.zeros(len(nodes), bool)
+            modelled[at[by_model]] = True
+            # The exact score of each windowed node's pick that promises a gain.
+            chosen = np.flatnonzero((value < stay) & ~exact)
+            xerr, xfaces, xtrial, xscore = self.star_scores(nodes[chosen], pick[chosen], pos,
+                                                            colors, gradients)
+            value[chosen] = xscore
+            take = value < base * (1.0 - _REL_TOL)
+            pos[nodes[take]] = pick[take]
+            # The accepted stars' face errors, from whichever score was exact.
+            src = take & exact
+            rows = np.isin(trial_of, best[src & ~modelled])
             face_err[faces[rows]] = err[rows]
-            modelled = by_model & take[at]
-            pos[cand[modelled]] = cpos[modelled]
-            rows = modelled[ctrial]
+            rows = (src & modelled)[at][ctrial]
             face_err[cfaces[rows]] = cerr[rows]
+            rows = take[chosen][xtrial]
+            face_err[xfaces[rows]] = xerr[rows]
             self.step[nodes[~take]] *= 0.5
             moves += int(take.sum())
         return moves

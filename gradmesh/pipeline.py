@@ -375,7 +375,7 @@ def sweep(mesh, image, thresholds, *, refit: bool = True, optimize: int = 0,
             extra = {"psnr_unoptimized": round(psnr(img, image.pixels, peak=scale), 4),
                      "ssim_unoptimized": _ssim_or_na(img, image.pixels, scale)}
             unoptimized.append((s.mesh.n_scalars, extra["psnr_unoptimized"]))
-            rounds, sweeps = schedule(*image.pixels.shape[:2], optimize)
+            rounds, sweeps = schedule(*image.pixels.shape[:2], optimize, mesh=s.mesh)
             s.mesh = optimize_positions(s.mesh, image.pixels, rounds=rounds, sweeps=sweeps,
                                         progress=progress)
             s.seconds += time.perf_counter() - t0
@@ -550,7 +550,7 @@ def vectorize_image(path, options: VectorizeOptions, *,
         from .optimize import optimize_positions, schedule
 
         t = time.perf_counter()
-        rounds, sweeps = schedule(h, w, options.optimize)
+        rounds, sweeps = schedule(h, w, options.optimize, mesh=mesh)
         mesh = optimize_positions(mesh, image.pixels, rounds=rounds, sweeps=sweeps,
                                   callback=done.append, progress=progress)
         change = (f"RMS error {done[0].before:.3f} -> {done[-1].error:.3f}" if done

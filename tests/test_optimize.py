@@ -321,6 +321,16 @@ def test_face_sq_errors_match_a_numpy_reference():
                           & (rr < b[3])].sum() for f, b in enumerate(box)])
     assert (expect[4:] == 0).any() and (expect[4:] > 0).any()
     np.testing.assert_allclose(out, expect, rtol=1e-10, atol=1e-9)
+    # A fifth column s: every s-th row and column of the box, from its first.
+    step = rng.integers(1, 4, mesh.n_faces)
+    step[:3] = [1, 2, 3]
+    K.face_sq_errors(offsets, flat, rng.permutation(mesh.n_faces), mesh.positions, mesh.colors,
+                     mesh.gradients, image, np.column_stack([box, step]), out)
+    expect = np.array([sq[(label == f) & (cc >= b[0]) & (cc < b[1]) & (rr >= b[2]) & (rr < b[3])
+                          & ((cc - b[0]) % s == 0) & ((rr - b[2]) % s == 0)].sum()
+                       for f, (b, s) in enumerate(zip(box, step))])
+    assert (expect[step > 1] > 0).any()
+    np.testing.assert_allclose(out, expect, rtol=1e-10, atol=1e-9)
 
 
 def test_colouring_separates_nodes_of_a_face():
@@ -340,14 +350,28 @@ def test_colouring_separates_nodes_of_a_face():
         assert len(set(c.tolist())) == len(c)
 
 
-def test_schedule_refits_after_every_sweep_on_small_images_only():
-    from gradmesh.optimize import DEFAULT_SWEEPS, SMALL_IMAGE, SMALL_ROUNDS, schedule
+def test_schedule_follows_the_mesh_not_the_pixel_count():
+    from gradmesh.optimize import DEFAULT_SWEEPS, SMALL_ROUNDS, schedule
 
-    assert (SMALL_ROUNDS, DEFAULT_SWEEPS) == (4, 3)
-    assert schedule(256, 256, 2) == (2 * SMALL_ROUNDS, 1)
-    assert schedule(1, SMALL_IMAGE, 3) == (3 * SMALL_ROUNDS, 1)
-    assert schedule(1, SMALL_IMAGE + 1, 3) == (3, DEFAULT_SWEEPS)
-    assert schedule(1024, 1024, 2) == (2, DEFAULT_SWEEPS)
+    def grid(side, cells):
+        return GradientMesh.regular(side, side, cells, cells, ["Y"])
+
+    fine, coarse = (2 * SMALL_ROUNDS, 1), (2, DEFAULT_SWEEPS)
+    assert SMALL_ROUNDS > 1 and DEFAULT_SWEEPS > 1
+    # A refit costs a render; a trial sweep its selected stars' work.
+    assert schedule(256, 256, 2, mesh=grid(256, 32)) == fine
+    assert schedule(1024, 1024, 2, mesh=grid(1024, 128)) == coarse
+    # One image size, two meshes: faces of many corners make the stars dearer
+    # than the render (each of a face's n nodes pays for it), so the sweep
+    # outweighs the refit.
+    side = 700
+    quads = grid(side, 70)
+    assert schedule(side, side, 2, mesh=quads) == coarse
+    tri = GradientMesh(np.array([[0, 0], [side, 0], [side, side], [0, side],
+                                 [side / 2, side / 2]], float),
+                       [[0, 1, 4], [1, 2, 4], [2, 3, 4], [3, 0, 4]], width=side, height=side,
+                       channels=["Y"])
+    assert schedule(side, side, 2, mesh=tri) == fine
 
 
 def test_small_images_get_a_doubled_work_floor_that_falls_back_to_the_default():
@@ -403,9 +427,9 @@ def test_model_step_slopes_match_central_differences_of_an_independent_render():
     axes = np.eye(2)
     td = np.repeat(axes, 2, axis=0) * [[1], [-1], [1], [-1]]  # +x, -x, +y, -y
     trials = np.concatenate([p + h * td, [p]])
-    star = opt.exact_scores(np.array([node] * 5), trials, mesh.positions,
-                            np.ascontiguousarray(mesh.colors),
-                            np.ascontiguousarray(mesh.gradients))[3]
+    star = opt.star_scores(np.array([node] * 5), trials, mesh.positions,
+                           np.ascontiguousarray(mesh.colors),
+                           np.ascontiguousarray(mesh.gradients))[3]
     # The parabola's slope at the node (a central difference of step h of the
     # kernel's star error) against the derivative of the quadrature render.
     slope = (star[[0, 2]] - star[[1, 3]]) / (2 * h)
