@@ -102,6 +102,7 @@ _MARGIN = 3.0
 # ... on every _SAMPLE-th row and column of the window (a quarter of its
 # pixels; see docs/performance.md for the measurements).
 _SAMPLE = 2
+_SAMPLE_SIDE = 40
 # A round whose moves lower the squared error by less than this fraction
 # (before the refit) is the last, and skips the refit and its render; a
 # sweep gaining less than its share of it (_MIN_GAIN / sweeps) ends the
@@ -116,8 +117,13 @@ _MIN_GAIN = 0.005
 # preset's node count (benchmarks/bench_presets.py), for 0.3 to 2.7 s more.
 SMALL_IMAGE = 2 ** 17
 # ``schedule`` refits after every sweep where a trial sweep's scoring work is
-# at least this many renders' (see docs/performance.md).
+# at least this many renders': SMALL_ROUNDS rounds per requested round from
+# _REFIT_RATIO (the 256^2 samples: 7-8 renders), MID_ROUNDS from
+# _REFIT_RATIO_MID (a 0.3 MP photograph at the default preset: 0.95, a 1 MP
+# one 0.41: +0.10 dB over 3 sweeps a round in less time, docs/performance.md).
 _REFIT_RATIO = 1.0
+_REFIT_RATIO_MID = 0.3
+MID_ROUNDS = 2
 
 
 def _min_work(pixels: int) -> float:
@@ -129,22 +135,27 @@ def schedule(height: int, width: int, rounds: int, *, mesh: GradientMesh) -> tup
     """``(rounds, sweeps)`` for :func:`optimize_positions` asked for ``rounds``
     rounds on ``mesh`` over a ``height x width`` image.
 
-    ``rounds * SMALL_ROUNDS`` rounds of one sweep (each refitted) where a
-    trial sweep costs at least ``_REFIT_RATIO`` refits, otherwise ``rounds``
-    rounds of :data:`DEFAULT_SWEEPS` sweeps.  Costs in scoring work (pixels
-    times corners, see :func:`optimize_positions`): a refit's is a render's;
-    a trial sweep's is that of the nodes a round selects (their stars' work
-    within the budget and its floor, ``_min_work``), so a mesh of few nodes
-    on a large image, or of small faces on a small one, decides, not the
-    pixel count alone.
+    The cost of a refit against that of a trial sweep decides, both in
+    scoring work (pixels times corners, see :func:`optimize_positions`): a
+    refit's is about a render's, a trial sweep's that of the nodes a round
+    selects (their stars' work within the budget and its floor,
+    ``_min_work``).  Where a sweep costs at least ``_REFIT_RATIO`` renders,
+    ``rounds * SMALL_ROUNDS`` rounds of one sweep (each refitted); at least
+    ``_REFIT_RATIO_MID``, ``rounds * MID_ROUNDS`` of one sweep; otherwise
+    ``rounds`` rounds of :data:`DEFAULT_SWEEPS` sweeps.  So the mesh's node
+    count, corners and face sizes decide, not the pixel count alone.
     """
     corners = np.diff(mesh.flat_faces()[1])
-    render_work = float((np.abs(mesh.face_areas()) * corners).sum())
-    # Every node of a face pays for the whole face: corners^2 per pixel.
-    stars = float((np.abs(mesh.face_areas()) * corners * corners).sum())
-    sweep_work = min(stars, max(DEFAULT_BUDGET * render_work, _min_work(height * width)))
-    if sweep_work >= _REFIT_RATIO * render_work:
+    area = np.abs(mesh.face_areas())
+    render_work = float((area * corners).sum())
+    # Each of a face's nodes pays for the whole face: corners^2 per pixel.
+    stars = float((area * corners * corners).sum())
+    ratio = min(stars, max(DEFAULT_BUDGET * render_work,
+                           _min_work(height * width))) / max(render_work, 1.0)
+    if ratio >= _REFIT_RATIO:
         return rounds * SMALL_ROUNDS, 1
+    if ratio >= _REFIT_RATIO_MID:
+        return rounds * MID_ROUNDS, 1
     return rounds, DEFAULT_SWEEPS
 
 
@@ -405,10 +416,10 @@ class _Optimizer:
             half = np.ceil(self.reach[nodes]).astype(np.int64)
             box = np.column_stack([centre[:, 0] - half, centre[:, 0] + half + 1,
                                    centre[:, 1] - half, centre[:, 1] + half + 1,
-                                   np.full(len(nodes), _SAMPLE)])
+                                   np.where(2 * half + 1 >= _SAMPLE_SIDE, _SAMPLE, 1)])
             bounds = self.star_bounds(nodes, pos)
             exact = ((box[:, [0, 2]] <= bounds[:, [0, 2]])
-                     & (box[:, [1, 3]] >= bounds[:, [1, 3]])).all(axis=1) & (_SAMPLE == 1)
+                     & (box[:, [1, 3]] >= bounds[:, [1, 3]])).all(axis=1) & (box[:, 4] == 1)
             box[exact] = full
             base = np.add.reduceat(face_err[self.node_face], self.node_ptr[:-1])[nodes]
             # The trials, then the nodes where they are (trials of no move) unless known.
@@ -423,33 +434,41 @@ class _Optimizer:
             # Best trial per node (ties go to the first), one per node in node order.
             rank = np.lexsort((np.arange(nt), score, tn))
             best = rank[np.r_[True, tn[rank[1:]] != tn[rank[:-1]]]]
-            pick = tpos[best]
-            value = score[best]
             # The minimum of the quadratic model through the trials, on the same pixels.
             cand, cpos = self.model_moves(nodes, pos, td, score, stay)
             at = np.searchsorted(nodes, cand)
             cerr, cfaces, ctrial, cscore = self.star_scores(cand, cpos, pos, colors, gradients,
                                                             box[at])
-            by_model = cscore < value[at]
-            pick[at[by_model]] = cpos[by_model]
-            value[at[by_model]] = cscore[by_model]
-            modelled = np.zeros(len(nodes), bool)
-            modelled[at[by_model]] = True
-            # The exact score of each windowed node's pick that promises a gain.
-            chosen = np.flatnonzero((value < stay) & ~exact)
-            xerr, xfaces, xtrial, xscore = self.star_scores(nodes[chosen], pick[chosen], pos,
-                                                            colors, gradients)
-            value[chosen] = xscore
-            take = value < base * (1.0 - _REL_TOL)
-            pos[nodes[take]] = pick[take]
-            # The accepted stars' face errors, from whichever score was exact.
-            src = take & exact
-            rows = np.isin(trial_of, best[src & ~modelled])
+            # A windowed node's best trial and model move, where lower than
+            # staying on its window's pixels, are scored exactly.
+            wt = np.flatnonzero(~exact & (score[best] < stay))
+            wm = np.flatnonzero(~exact[at] & (cscore < stay[at]))
+            xpos = np.concatenate([tpos[best[wt]], cpos[wm]])
+            who = np.concatenate([wt, at[wm]])
+            xerr, xfaces, xtrial, xscore = self.star_scores(nodes[who], xpos, pos, colors,
+                                                            gradients)
+            # Every node's exact candidates: (0) the best trial and (1) the model
+            # move of an exact node, (2) the windowed nodes' exact scores.
+            et, em = np.flatnonzero(exact), np.flatnonzero(exact[at])
+            cn = np.concatenate([et, at[em], who])
+            cv = np.concatenate([score[best[et]], cscore[em], xscore])
+            cp = np.concatenate([tpos[best[et]], cpos[em], xpos])
+            kind = np.repeat([0, 1, 2], [len(et), len(em), len(who)])
+            idx = np.concatenate([best[et], em, np.arange(len(who))])
+            # The lowest per node (ties to the first), taken if it lowers the star's error.
+            order = np.lexsort((np.arange(len(cn)), cv, cn))
+            low = order[np.r_[True, cn[order[1:]] != cn[order[:-1]]]] if len(cn) else order
+            low = low[cv[low] < base[cn[low]] * (1.0 - _REL_TOL)]
+            pos[nodes[cn[low]]] = cp[low]
+            rows = np.isin(trial_of, idx[low[kind[low] == 0]])
             face_err[faces[rows]] = err[rows]
-            rows = (src & modelled)[at][ctrial]
-            face_err[cfaces[rows]] = cerr[rows]
-            rows = take[chosen][xtrial]
-            face_err[xfaces[rows]] = xerr[rows]
+            for k, (kerr, kfaces, ktrial, n) in enumerate(
+                    [(cerr, cfaces, ctrial, len(cand)), (xerr, xfaces, xtrial, len(who))], 1):
+                mark = np.zeros(n, bool)
+                mark[idx[low[kind[low] == k]]] = True
+                face_err[kfaces[mark[ktrial]]] = kerr[mark[ktrial]]
+            take = np.zeros(len(nodes), bool)
+            take[cn[low]] = True
             self.step[nodes[~take]] *= 0.5
             moves += int(take.sum())
         return moves

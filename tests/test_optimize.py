@@ -351,27 +351,25 @@ def test_colouring_separates_nodes_of_a_face():
 
 
 def test_schedule_follows_the_mesh_not_the_pixel_count():
-    from gradmesh.optimize import DEFAULT_SWEEPS, SMALL_ROUNDS, schedule
+    from gradmesh.optimize import DEFAULT_SWEEPS, MID_ROUNDS, SMALL_ROUNDS, schedule
 
-    def grid(side, cells):
-        return GradientMesh.regular(side, side, cells, cells, ["Y"])
+    def grid(width, height, cell):
+        return GradientMesh.regular(width, height, height // cell, width // cell, ["Y"])
 
-    fine, coarse = (2 * SMALL_ROUNDS, 1), (2, DEFAULT_SWEEPS)
-    assert SMALL_ROUNDS > 1 and DEFAULT_SWEEPS > 1
-    # A refit costs a render; a trial sweep its selected stars' work.
-    assert schedule(256, 256, 2, mesh=grid(256, 32)) == fine
-    assert schedule(1024, 1024, 2, mesh=grid(1024, 128)) == coarse
-    # One image size, two meshes: faces of many corners make the stars dearer
-    # than the render (each of a face's n nodes pays for it), so the sweep
-    # outweighs the refit.
-    side = 700
-    quads = grid(side, 70)
-    assert schedule(side, side, 2, mesh=quads) == coarse
-    tri = GradientMesh(np.array([[0, 0], [side, 0], [side, side], [0, side],
-                                 [side / 2, side / 2]], float),
-                       [[0, 1, 4], [1, 2, 4], [2, 3, 4], [3, 0, 4]], width=side, height=side,
-                       channels=["Y"])
-    assert schedule(side, side, 2, mesh=tri) == fine
+    assert SMALL_ROUNDS > MID_ROUNDS > 1 and DEFAULT_SWEEPS > 1
+    # Quads: a trial sweep selects 2^21 pixel-corners of stars (4.2e6 up to
+    # 2^17 pixels), or a quarter of a render; a refit costs about a render,
+    # 4 pixel-corners per pixel.
+    assert schedule(256, 256, 2, mesh=grid(256, 256, 8)) == (2 * SMALL_ROUNDS, 1)  # 4 renders
+    assert schedule(1024, 1024, 2, mesh=grid(1024, 1024, 8)) == (2 * MID_ROUNDS, 1)  # 0.5
+    assert schedule(3000, 4000, 2, mesh=grid(4000, 3000, 16)) == (2, DEFAULT_SWEEPS)  # 0.25
+    # One image size, two meshes: triangles make a render 3/4 the work of
+    # quads (sweep 0.36 renders against 0.27).
+    quads = grid(1400, 1400, 10)
+    assert schedule(1400, 1400, 2, mesh=quads) == (2, DEFAULT_SWEEPS)
+    tris = GradientMesh(quads.positions, [t for f in quads.faces for t in (f[:3], f[[0, 2, 3]])],
+                        width=1400, height=1400, channels=["Y"])
+    assert schedule(1400, 1400, 2, mesh=tris) == (2 * MID_ROUNDS, 1)
 
 
 def test_small_images_get_a_doubled_work_floor_that_falls_back_to_the_default():
