@@ -16,10 +16,12 @@ their border, the four corners stay).  The trials also give, along each of
 the node's two trial axes, a parabola through the two trials and the node
 where it is; the minimum of their sum (within the step) is the model move.
 The trials, the model move and the node where it is are first compared
-cheaply, over the star's pixel centres on a lattice of spacing ``_SAMPLE``
-within a window around the node (the same pixels for all of them); the
-lowest, if lower there than staying, is scored exactly over the whole star
-and taken if that lowers the star's error, otherwise the step halves.
+cheaply, over the star's pixel centres within a window around the node (the
+same pixels for all of them; in a large window only those of a lattice of
+spacing ``_SAMPLE``).  Where the window holds the whole star these scores
+are exact; otherwise the best trial and the model move, each if lower there
+than staying, are scored exactly over the whole star.  The lowest exact
+score is taken if it lowers the star's error, otherwise the step halves.
 Nodes are coloured so that no two nodes of a colour share a face: one
 colour's trial faces are scored in one kernel call, and since their stars
 are disjoint the outcome does not depend on the order or the thread count.
@@ -65,7 +67,7 @@ from .fit import DEFAULT_REG, DEFAULT_SMOOTH_SIGMA, _cmv_mesh_image, fit_mesh
 from .mesh import GradientMesh
 
 __all__ = ["optimize_positions", "schedule", "SMALL_IMAGE", "Round", "DEFAULT_ROUNDS",
-           "DEFAULT_SWEEPS", "SMALL_ROUNDS", "DEFAULT_STEP", "DEFAULT_BUDGET"]
+           "DEFAULT_SWEEPS", "SMALL_ROUNDS", "MID_ROUNDS", "DEFAULT_STEP", "DEFAULT_BUDGET"]
 
 DEFAULT_ROUNDS = 4
 # With the model move a sweep gains more than the compass's best trial alone:
@@ -73,7 +75,8 @@ DEFAULT_ROUNDS = 4
 # +3.54 dB at cell 8 and 4 rounds, on a 548^2 photograph;
 # benchmarks/bench_optimize.py --photos).
 DEFAULT_SWEEPS = 3
-# Rounds of one sweep per requested round on small images (see ``schedule``).
+# Rounds of one sweep per requested round where a refit is cheap next to a
+# sweep (see ``schedule``).
 SMALL_ROUNDS = 4
 # First step of a node, as a fraction of the square root of its smallest
 # incident face's area (a quarter cell on a regular mesh).
@@ -99,8 +102,10 @@ _MIN_WORK = float(2 ** 21)
 # loses quality: 0.25 and 2 px cost 0.1-0.3 dB on the samples).
 _WINDOW = 1.0
 _MARGIN = 3.0
-# ... on every _SAMPLE-th row and column of the window (a quarter of its
-# pixels; see docs/performance.md for the measurements).
+# ... on every _SAMPLE-th row and column of the window where it is at least
+# _SAMPLE_SIDE pixels wide: large faces, many pixels a trial.  At every
+# node it lost 0.12 dB on a 0.3 MP photograph and 1.9 dB on the 256^2
+# samples (stars of a few dozen pixels); from 40 px none on the samples.
 _SAMPLE = 2
 _SAMPLE_SIDE = 40
 # A round whose moves lower the squared error by less than this fraction
@@ -109,18 +114,17 @@ _SAMPLE_SIDE = 40
 # round's sweeps.  On a smooth 4000x3000 photograph two rounds had bought
 # 0.007 RMS for 98 s.
 _MIN_GAIN = 0.005
-# Images of at most SMALL_IMAGE pixels (362 x 362) get a finer schedule from
-# ``schedule``: a refit after every sweep.  There a refit costs little next
-# to a sweep (the sweep's work has the floor above, a refit scales with the
-# pixels).  With the doubled floor, on the samples at the balanced preset:
-# +0.46 to +1.52 dB at its threshold, +0.5 to +0.8 dB at the old balanced
-# preset's node count (benchmarks/bench_presets.py), for 0.3 to 2.7 s more.
+# Images of at most SMALL_IMAGE pixels (362 x 362) get the doubled floor.
+# With it and a refit after every sweep, on the samples at the balanced
+# preset: +0.46 to +1.52 dB at its threshold, +0.5 to +0.8 dB at the old
+# balanced preset's node count (benchmarks/bench_presets.py), for 0.3 to
+# 2.7 s more.
 SMALL_IMAGE = 2 ** 17
 # ``schedule`` refits after every sweep where a trial sweep's scoring work is
 # at least this many renders': SMALL_ROUNDS rounds per requested round from
 # _REFIT_RATIO (the 256^2 samples: 7-8 renders), MID_ROUNDS from
 # _REFIT_RATIO_MID (a 0.3 MP photograph at the default preset: 0.95, a 1 MP
-# one 0.41: +0.10 dB over 3 sweeps a round in less time, docs/performance.md).
+# one 0.41; docs/performance.md).
 _REFIT_RATIO = 1.0
 _REFIT_RATIO_MID = 0.3
 MID_ROUNDS = 2
@@ -395,13 +399,13 @@ class _Optimizer:
         """One pass over all colour classes; moves ``pos`` in place, returns the moves taken.
 
         A node's trials, its model move and the node where it is are scored
-        over the same pixels: a lattice of spacing ``_SAMPLE`` over the
-        star's pixels in a window around the node, so they compare
-        consistently.  The lowest of the trials and the model move, if lower
-        there than staying, is scored exactly over the whole star and taken
-        if that lowers the star's error.  With ``_SAMPLE`` 1, a star inside
-        its window is scored exactly at once (the node where it is is known
-        then, and the lowest needs no second score).
+        over the same pixels: the star's pixels in a window around the node
+        (on a lattice of spacing ``_SAMPLE`` if the window is at least
+        ``_SAMPLE_SIDE`` wide), so they compare consistently.  A star inside
+        its unsampled window is scored exactly at once (the node where it is
+        is known then).  Otherwise the best trial and the model move, each
+        if lower than staying there, are scored exactly over the whole
+        star.  The lowest exact score is taken if it lowers the star's error.
         """
         moves = 0
         full = np.array([0, self.width, 0, self.height, 1])
