@@ -86,9 +86,9 @@ class VectorizeOptions:
         quantising may lose (0..10; see :func:`gradmesh.formats.gmz.quantise`).
     optimize : int
         Rounds of node position optimisation after simplifying (0 = none;
-        see :func:`gradmesh.optimize.optimize_positions`); on images of at
-        most 2^17 pixels, four times as many rounds of one sweep each (see
-        :func:`gradmesh.optimize.schedule`).
+        see :func:`gradmesh.optimize.optimize_positions`); where a refit is
+        cheap next to a sweep, two or four times as many rounds of one sweep
+        each (:func:`gradmesh.optimize.schedule` decides from the mesh).
     max_start_nodes : int or None
         With ``grid`` unset: at most this many start nodes.  A regular start
         grows ``cell`` (see :func:`gradmesh.fit.cell_for_nodes`), a quadtree
