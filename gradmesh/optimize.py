@@ -105,9 +105,11 @@ _MARGIN = 3.0
 # ... on every _SAMPLE-th row and column of the window where it is at least
 # _SAMPLE_SIDE pixels wide: large faces, many pixels a trial.  At every
 # node it lost 0.12 dB on a 0.3 MP photograph and 1.9 dB on the 256^2
-# samples (stars of a few dozen pixels); from 40 px none on the samples.
+# samples (stars of a few dozen pixels); from 40 px 0.0002 dB on astronaut
+# 256^2, from 60 px none, and a quarter less scoring work on a 1 MP
+# photograph at the default preset (+0.522 against +0.520 dB).
 _SAMPLE = 2
-_SAMPLE_SIDE = 40
+_SAMPLE_SIDE = 60
 # A round whose moves lower the squared error by less than this fraction
 # (before the refit) is the last, and skips the refit and its render; a
 # sweep gaining less than its share of it (_MIN_GAIN / sweeps) ends the
@@ -163,6 +165,11 @@ def schedule(height: int, width: int, rounds: int, *, mesh: GradientMesh) -> tup
     return rounds, DEFAULT_SWEEPS
 
 
+# An unsampled windowed node's model move is scored (exactly) only if its star
+# covers at most this many times its window's pixels: on a 1 MP photograph
+# with 1809 nodes the optimiser took 1.19 of the compass search's time with
+# the move at every node, 0.80 with this bound, both +0.43 dB against +0.42.
+_MODEL_AREA = 2.0
 # Nodes whose step has shrunk below this (pixels) stop moving.
 MIN_STEP = 1.0 / 32
 # Least distance (pixels) a moved edge keeps from the other edges of its face.
@@ -438,25 +445,33 @@ class _Optimizer:
             # Best trial per node (ties go to the first), one per node in node order.
             rank = np.lexsort((np.arange(nt), score, tn))
             best = rank[np.r_[True, tn[rank[1:]] != tn[rank[:-1]]]]
-            # The minimum of the quadratic model through the trials, on the same pixels.
+            # The minimum of the quadratic model through the trials: on the same
+            # pixels where exact or sampled, else straight to the exact score
+            # (where the star is at most _MODEL_AREA windows).
             cand, cpos = self.model_moves(nodes, pos, td, score, stay)
             at = np.searchsorted(nodes, cand)
-            cerr, cfaces, ctrial, cscore = self.star_scores(cand, cpos, pos, colors, gradients,
-                                                            box[at])
+            direct = ~exact[at] & (box[at, 4] == 1)
+            star_area = np.add.reduceat(self.area[self.node_face], self.node_ptr[:-1])[cand]
+            keep = ~direct | (star_area <= _MODEL_AREA * (2.0 * half[at] + 1.0) ** 2)
+            cand, cpos, at, direct = cand[keep], cpos[keep], at[keep], direct[keep]
+            cw = ~direct
+            cerr, cfaces, ctrial, cscore = self.star_scores(cand[cw], cpos[cw], pos, colors,
+                                                            gradients, box[at[cw]])
+            cat, cpw = at[cw], cpos[cw]
             # A windowed node's best trial and model move, where lower than
             # staying on its window's pixels, are scored exactly.
             wt = np.flatnonzero(~exact & (score[best] < stay))
-            wm = np.flatnonzero(~exact[at] & (cscore < stay[at]))
-            xpos = np.concatenate([tpos[best[wt]], cpos[wm]])
-            who = np.concatenate([wt, at[wm]])
+            wm = np.flatnonzero(~exact[cat] & (cscore < stay[cat]))
+            xpos = np.concatenate([tpos[best[wt]], cpw[wm], cpos[direct]])
+            who = np.concatenate([wt, cat[wm], at[direct]])
             xerr, xfaces, xtrial, xscore = self.star_scores(nodes[who], xpos, pos, colors,
                                                             gradients)
             # Every node's exact candidates: (0) the best trial and (1) the model
             # move of an exact node, (2) the windowed nodes' exact scores.
-            et, em = np.flatnonzero(exact), np.flatnonzero(exact[at])
-            cn = np.concatenate([et, at[em], who])
+            et, em = np.flatnonzero(exact), np.flatnonzero(exact[cat])
+            cn = np.concatenate([et, cat[em], who])
             cv = np.concatenate([score[best[et]], cscore[em], xscore])
-            cp = np.concatenate([tpos[best[et]], cpos[em], xpos])
+            cp = np.concatenate([tpos[best[et]], cpw[em], xpos])
             kind = np.repeat([0, 1, 2], [len(et), len(em), len(who)])
             idx = np.concatenate([best[et], em, np.arange(len(who))])
             # The lowest per node (ties to the first), taken if it lowers the star's error.
@@ -467,7 +482,7 @@ class _Optimizer:
             rows = np.isin(trial_of, idx[low[kind[low] == 0]])
             face_err[faces[rows]] = err[rows]
             for k, (kerr, kfaces, ktrial, n) in enumerate(
-                    [(cerr, cfaces, ctrial, len(cand)), (xerr, xfaces, xtrial, len(who))], 1):
+                    [(cerr, cfaces, ctrial, len(cat)), (xerr, xfaces, xtrial, len(who))], 1):
                 mark = np.zeros(n, bool)
                 mark[idx[low[kind[low] == k]]] = True
                 face_err[kfaces[mark[ktrial]]] = kerr[mark[ktrial]]
