@@ -148,8 +148,9 @@ def schedule(height: int, width: int, rounds: int, *, mesh: GradientMesh) -> tup
     ``_min_work``).  Where a sweep costs at least ``_REFIT_RATIO`` renders,
     ``rounds * SMALL_ROUNDS`` rounds of one sweep (each refitted); at least
     ``_REFIT_RATIO_MID``, ``rounds * MID_ROUNDS`` of one sweep; otherwise
-    ``rounds`` rounds of :data:`DEFAULT_SWEEPS` sweeps.  So the mesh's node
-    count, corners and face sizes decide, not the pixel count alone.
+    ``rounds`` rounds of :data:`DEFAULT_SWEEPS` sweeps.  So besides the pixel
+    count the faces' corners decide (a render's work per pixel) and, on a
+    mesh of few nodes, their stars' total work.
     """
     corners = np.diff(mesh.flat_faces()[1])
     area = np.abs(mesh.face_areas())
