@@ -12,18 +12,19 @@ incident faces, and those still tile the same region (the star of the
 node), so the change of the total squared error is the change over those
 faces.  Each node tries four moves of its own step length (along the axes
 in even sweeps, along the diagonals in odd ones; border nodes slide along
-their border, the four corners stay).  The trials are first compared
-cheaply, over the pixel centres of the star within a window around the
-node (the same pixels for every trial and for the node where it is); the
-best one, if it is better there than staying, is scored exactly over the
-whole star.  The trials also give, along each of the node's two trial
-axes, a parabola through the two trials and the node where it is; the
-minimum of their sum (within the step) is scored exactly over the whole star
-too, unless the star covers more than ``_MODEL_AREA`` times the window.  The lower of the two is taken if that lowers the star's error,
-otherwise the step halves.  Nodes are coloured so that no two nodes of a
-colour share a face: one colour's trial faces are scored in one kernel
-call, and since their stars are disjoint the outcome does not depend on the
-order or the thread count.
+their border, the four corners stay).  The trials also give, along each of
+the node's two trial axes, a parabola through the two trials and the node
+where it is; the minimum of their sum (within the step) is the model move.
+The trials, the model move and the node where it is are first compared
+cheaply, over the star's pixel centres within a window around the node (the
+same pixels for all of them; in a large window only those of a lattice of
+spacing ``_SAMPLE``).  Where the window holds the whole star these scores
+are exact; otherwise the best trial and the model move, each if lower there
+than staying, are scored exactly over the whole star.  The lowest exact
+score is taken if it lowers the star's error, otherwise the step halves.
+Nodes are coloured so that no two nodes of a colour share a face: one
+colour's trial faces are scored in one kernel call, and since their stars
+are disjoint the outcome does not depend on the order or the thread count.
 
 Constraints: a trial face must stay simple with positive area, its moved
 edges at least ``gap`` pixels from every other edge of the face.  Then the
@@ -66,7 +67,7 @@ from .fit import DEFAULT_REG, DEFAULT_SMOOTH_SIGMA, _cmv_mesh_image, fit_mesh
 from .mesh import GradientMesh
 
 __all__ = ["optimize_positions", "schedule", "SMALL_IMAGE", "Round", "DEFAULT_ROUNDS",
-           "DEFAULT_SWEEPS", "SMALL_ROUNDS", "DEFAULT_STEP", "DEFAULT_BUDGET"]
+           "DEFAULT_SWEEPS", "SMALL_ROUNDS", "MID_ROUNDS", "DEFAULT_STEP", "DEFAULT_BUDGET"]
 
 DEFAULT_ROUNDS = 4
 # With the model move a sweep gains more than the compass's best trial alone:
@@ -74,7 +75,8 @@ DEFAULT_ROUNDS = 4
 # +3.54 dB at cell 8 and 4 rounds, on a 548^2 photograph;
 # benchmarks/bench_optimize.py --photos).
 DEFAULT_SWEEPS = 3
-# Rounds of one sweep per requested round on small images (see ``schedule``).
+# Rounds of one sweep per requested round where a refit is cheap next to a
+# sweep (see ``schedule``).
 SMALL_ROUNDS = 4
 # First step of a node, as a fraction of the square root of its smallest
 # incident face's area (a quarter cell on a regular mesh).
@@ -100,19 +102,34 @@ _MIN_WORK = float(2 ** 21)
 # loses quality: 0.25 and 2 px cost 0.1-0.3 dB on the samples).
 _WINDOW = 1.0
 _MARGIN = 3.0
+# ... on every _SAMPLE-th row and column of the window where it is at least
+# _SAMPLE_SIDE pixels wide: large faces, many pixels a trial.  At every
+# node it lost 0.12 dB on a 0.3 MP photograph and 1.9 dB on the 256^2
+# samples (stars of a few dozen pixels); from 40 px 0.0002 dB on astronaut
+# 256^2, from 60 px none, and a quarter less scoring work on a 1 MP
+# photograph at the default preset (+0.522 against +0.520 dB).
+_SAMPLE = 2
+_SAMPLE_SIDE = 60
 # A round whose moves lower the squared error by less than this fraction
 # (before the refit) is the last, and skips the refit and its render; a
 # sweep gaining less than its share of it (_MIN_GAIN / sweeps) ends the
 # round's sweeps.  On a smooth 4000x3000 photograph two rounds had bought
 # 0.007 RMS for 98 s.
 _MIN_GAIN = 0.005
-# Images of at most SMALL_IMAGE pixels (362 x 362) get a finer schedule from
-# ``schedule``: a refit after every sweep.  There a refit costs little next
-# to a sweep (the sweep's work has the floor above, a refit scales with the
-# pixels).  With the doubled floor, on the samples at the balanced preset:
-# +0.46 to +1.52 dB at its threshold, +0.5 to +0.8 dB at the old balanced
-# preset's node count (benchmarks/bench_presets.py), for 0.3 to 2.7 s more.
+# Images of at most SMALL_IMAGE pixels (362 x 362) get the doubled floor.
+# With it and a refit after every sweep, on the samples at the balanced
+# preset: +0.46 to +1.52 dB at its threshold, +0.5 to +0.8 dB at the old
+# balanced preset's node count (benchmarks/bench_presets.py), for 0.3 to
+# 2.7 s more.
 SMALL_IMAGE = 2 ** 17
+# ``schedule`` refits after every sweep where a trial sweep's scoring work is
+# at least this many renders': SMALL_ROUNDS rounds per requested round from
+# _REFIT_RATIO (the 256^2 samples: 7-8 renders), MID_ROUNDS from
+# _REFIT_RATIO_MID (a 0.3 MP photograph at the default preset: 0.95, a 1 MP
+# one 0.41; docs/performance.md).
+_REFIT_RATIO = 1.0
+_REFIT_RATIO_MID = 0.3
+MID_ROUNDS = 2
 
 
 def _min_work(pixels: int) -> float:
@@ -120,21 +137,39 @@ def _min_work(pixels: int) -> float:
     return _MIN_WORK * min(2.0, max(1.0, 2.0 * SMALL_IMAGE / max(pixels, 1)))
 
 
-def schedule(height: int, width: int, rounds: int) -> tuple[int, int]:
+def schedule(height: int, width: int, rounds: int, *, mesh: GradientMesh) -> tuple[int, int]:
     """``(rounds, sweeps)`` for :func:`optimize_positions` asked for ``rounds``
-    rounds on a ``height x width`` image: as given with the default sweeps,
-    or, for an image of at most :data:`SMALL_IMAGE` pixels, ``rounds *
-    SMALL_ROUNDS`` rounds of one sweep (each refitted)."""
-    if height * width <= SMALL_IMAGE:
+    rounds on ``mesh`` over a ``height x width`` image.
+
+    The cost of a refit against that of a trial sweep decides, both in
+    scoring work (pixels times corners, see :func:`optimize_positions`): a
+    refit's is about a render's, a trial sweep's that of the nodes a round
+    selects (their stars' work within the budget and its floor,
+    ``_min_work``).  Where a sweep costs at least ``_REFIT_RATIO`` renders,
+    ``rounds * SMALL_ROUNDS`` rounds of one sweep (each refitted); at least
+    ``_REFIT_RATIO_MID``, ``rounds * MID_ROUNDS`` of one sweep; otherwise
+    ``rounds`` rounds of :data:`DEFAULT_SWEEPS` sweeps.  So besides the pixel
+    count the faces' corners decide (a render's work per pixel) and, on a
+    mesh of few nodes, their stars' total work.
+    """
+    corners = np.diff(mesh.flat_faces()[1])
+    area = np.abs(mesh.face_areas())
+    render_work = float((area * corners).sum())
+    # Each of a face's nodes pays for the whole face: corners^2 per pixel.
+    stars = float((area * corners * corners).sum())
+    ratio = min(stars, max(DEFAULT_BUDGET * render_work,
+                           _min_work(height * width))) / max(render_work, 1.0)
+    if ratio >= _REFIT_RATIO:
         return rounds * SMALL_ROUNDS, 1
+    if ratio >= _REFIT_RATIO_MID:
+        return rounds * MID_ROUNDS, 1
     return rounds, DEFAULT_SWEEPS
 
 
-# A windowed node gets the model move only if its star covers at most this many
-# times its window's pixels (the move is scored over the whole star): on a 1 MP
-# photograph with 1809 nodes the optimiser took 1.19 of the compass search's
-# time with the move at every node, 0.80 with this bound (runs at load 9-11),
-# both +0.43 dB against +0.42.
+# An unsampled windowed node's model move is scored (exactly) only if its star
+# covers at most this many times its window's pixels: on a 1 MP photograph
+# with 1809 nodes the optimiser took 1.19 of the compass search's time with
+# the move at every node, 0.80 with this bound, both +0.43 dB against +0.42.
 _MODEL_AREA = 2.0
 # Nodes whose step has shrunk below this (pixels) stop moving.
 MIN_STEP = 1.0 / 32
@@ -322,117 +357,138 @@ class _Optimizer:
         keep = (nonzero > 0) & ~on_trial & better
         return nodes[keep], pos[nodes[keep]] + move[keep]
 
-    def exact_scores(self, tn, tpos, pos, colors, gradients):
-        """Exact star errors of moving nodes ``tn`` to ``tpos`` (``inf`` where inadmissible).
+    def star_scores(self, tn, tpos, pos, colors, gradients, box=None, fixed=None):
+        """Star errors of moving nodes ``tn`` to ``tpos`` (``inf`` where inadmissible).
 
-        Returns each trial face's squared error, face index and trial, and each
-        trial's star error.
+        Over the whole star, or over the pixels of ``box`` (one
+        ``face_sq_errors`` row per trial, with its lattice spacing).  Trials
+        marked in ``fixed`` (nodes where they are) skip the admissibility
+        check.  Returns each trial face's squared error, face index and
+        trial, and each trial's star error.
         """
         faces, corner, trial_of, first, toff, loops = self.trial_loops(tn)
-        epos = np.concatenate([pos, tpos])
         err = np.full(len(faces), np.inf)
         if not len(tn):
             return err, faces, trial_of, np.zeros(0)
+        epos = np.concatenate([pos, tpos])
         ok = np.empty(len(faces), np.bool_)
         K.trial_faces(toff, loops, corner, epos, self.gap, ok)
         trial_ok = np.logical_and.reduceat(ok, first)
+        if fixed is not None:
+            trial_ok |= fixed
         rows = np.flatnonzero(trial_ok[trial_of])
+        if box is None:
+            fbox = np.tile([0, self.width, 0, self.height, 1], (len(rows), 1))
+        else:
+            fbox = box[trial_of[rows]]
+        # A face's work: its corners times its pixels in the box, sampled.
+        cover = (fbox[:, 1] - fbox[:, 0]) * (fbox[:, 3] - fbox[:, 2])
+        work = (self.lengths[faces[rows]] * np.minimum(self.area[faces[rows]], cover)
+                / fbox[:, 4] ** 2)
         err[rows] = _face_errors(*_subset(toff, loops, rows), epos,
                                  np.concatenate([colors, colors[tn]]),
-                                 np.concatenate([gradients, gradients[tn]]), self.image,
-                                 self.face_work[faces[rows]],
-                                 np.tile([0, self.width, 0, self.height], (len(rows), 1)))
+                                 np.concatenate([gradients, gradients[tn]]), self.image, work,
+                                 fbox)
         return err, faces, trial_of, np.add.reduceat(err, first)
+
+    def star_bounds(self, nodes, pos):
+        """First and one-past-last pixel column and row ``(n, 4)`` of the stars of ``nodes``."""
+        deg = self.node_ptr[nodes + 1] - self.node_ptr[nodes]
+        first = np.concatenate([[0], np.cumsum(deg)[:-1]])
+        q = np.repeat(self.node_ptr[nodes] - first, deg) + np.arange(deg.sum())
+        off, loops = _subset(self.offsets, self.flat, self.node_face[q])
+        star = pos[loops]
+        cut = off[first]
+        low = np.floor(np.minimum.reduceat(star, cut) - 0.5)
+        high = np.ceil(np.maximum.reduceat(star, cut) - 0.5) + 1
+        return np.column_stack([low[:, 0], high[:, 0], low[:, 1], high[:, 1]])
 
     def sweep(self, pos, colors, gradients, face_err, sweep: int) -> int:
         """One pass over all colour classes; moves ``pos`` in place, returns the moves taken.
 
-        A node's trials are scored over the pixels of its star in a window
-        around it (the same pixels for every trial and for the node where
-        it is, so they compare consistently); the best trial, if better
-        there than staying, is scored exactly over the whole star and taken
-        if that lowers the star's error.  A star inside its window is scored
-        exactly at once: no score of the node where it is (its face errors
-        are known) and no second pass.
+        A node's trials, its model move and the node where it is are scored
+        over the same pixels: the star's pixels in a window around the node
+        (on a lattice of spacing ``_SAMPLE`` if the window is at least
+        ``_SAMPLE_SIDE`` wide), so they compare consistently.  A star inside
+        its unsampled window is scored exactly at once (the node where it is
+        is known then).  Otherwise the best trial and the model move, each
+        if lower than staying there, are scored exactly over the whole
+        star.  The lowest exact score is taken if it lowers the star's error.
         """
         moves = 0
-        full = np.array([0, self.width, 0, self.height])
+        full = np.array([0, self.width, 0, self.height, 1])
         for nodes in self.classes:
             nodes = nodes[self.active[nodes] & (self.step[nodes] >= MIN_STEP)]
             if not nodes.size:
                 continue
-            tn, td = self.directions(nodes, sweep)
+            tn, td = self.directions(nodes, sweep)  # sorted by node, as ``nodes``
             nt = len(tn)
-            # The nodes where they are come last, as trials of no move.
-            tn = np.concatenate([tn, nodes])
-            tpos = np.concatenate([pos[tn[:nt]] + self.step[tn[:nt], None] * td, pos[nodes]])
-            faces, corner, trial_of, first, toff, loops = self.trial_loops(tn)
-            epos = np.concatenate([pos, tpos])
-            ecolors = np.concatenate([colors, colors[tn]])
-            egradients = np.concatenate([gradients, gradients[tn]])
-            ok = np.empty(len(faces), np.bool_)
-            K.trial_faces(toff, loops, corner, epos, self.gap, ok)
-            trial_ok = np.logical_and.reduceat(ok, first)
-            trial_ok[nt:] = True
-            # Each node's window, or the whole image where it holds the star's pixels.
+            node_of = np.searchsorted(nodes, tn)  # trial -> its node's index in nodes
             centre = np.rint(pos[nodes] - 0.5).astype(np.int64)
             half = np.ceil(self.reach[nodes]).astype(np.int64)
-            box = np.concatenate([centre - half[:, None], centre + half[:, None] + 1],
-                                 axis=1)[:, [0, 2, 1, 3]]
-            star = epos[loops[toff[first[nt]]:]]
-            cut = toff[first[nt:]] - toff[first[nt]]
-            low = np.floor(np.minimum.reduceat(star, cut) - 0.5)
-            high = np.ceil(np.maximum.reduceat(star, cut) - 0.5) + 1
-            whole = ((box[:, [0, 2]] <= low) & (box[:, [1, 3]] >= high)).all(axis=1)
-            box[whole] = full
-            node_of = np.searchsorted(nodes, tn)  # trial -> its node's index in nodes
-            base = np.add.reduceat(face_err[faces], first)
-            # Score the admissible trials, and the nodes in place where not known.
-            scored = trial_ok.copy()
-            scored[nt:] = ~whole
-            rows = np.flatnonzero(scored[trial_of])
-            half_of = half[node_of[trial_of[rows]]]
-            work = self.lengths[faces[rows]] * np.minimum(self.area[faces[rows]],
-                                                          (2.0 * half_of + 1.0) ** 2)
-            err = np.full(len(faces), np.inf)
-            err[rows] = _face_errors(*_subset(toff, loops, rows), epos, ecolors, egradients,
-                                     self.image, work, box[node_of[trial_of[rows]]])
-            score = np.add.reduceat(err, first)
-            score[nt:][whole] = base[nt:][whole]
-            # Best trial per node (trials of a node are contiguous; ties go to the first).
-            rank = np.lexsort((np.arange(nt), score[:nt], tn[:nt]))
+            box = np.column_stack([centre[:, 0] - half, centre[:, 0] + half + 1,
+                                   centre[:, 1] - half, centre[:, 1] + half + 1,
+                                   np.where(2 * half + 1 >= _SAMPLE_SIDE, _SAMPLE, 1)])
+            bounds = self.star_bounds(nodes, pos)
+            exact = ((box[:, [0, 2]] <= bounds[:, [0, 2]])
+                     & (box[:, [1, 3]] >= bounds[:, [1, 3]])).all(axis=1) & (box[:, 4] == 1)
+            box[exact] = full
+            base = np.add.reduceat(face_err[self.node_face], self.node_ptr[:-1])[nodes]
+            # The trials, then the nodes where they are (trials of no move) unless known.
+            rest = np.flatnonzero(~exact)
+            tpos = np.concatenate([pos[tn] + self.step[tn, None] * td, pos[nodes[rest]]])
+            err, faces, trial_of, score = self.star_scores(
+                np.concatenate([tn, nodes[rest]]), tpos, pos, colors, gradients,
+                box[np.concatenate([node_of, rest])], np.arange(nt + len(rest)) >= nt)
+            stay = base.copy()
+            stay[rest] = score[nt:]
+            score = score[:nt]
+            # Best trial per node (ties go to the first), one per node in node order.
+            rank = np.lexsort((np.arange(nt), score, tn))
             best = rank[np.r_[True, tn[rank[1:]] != tn[rank[:-1]]]]
-            best = best[score[best] < score[nt + node_of[best]]]
-            # Exact score of the chosen trials of windowed nodes.
-            rows = np.flatnonzero(np.isin(trial_of, best[~whole[node_of[best]]]))
-            err[rows] = _face_errors(*_subset(toff, loops, rows), epos, ecolors, egradients,
-                                     self.image, self.face_work[faces[rows]],
-                                     np.tile(full, (len(rows), 1)))
-            exact = np.add.reduceat(err, first)
-            value = np.full(len(nodes), np.inf)   # best exact star error found per node
-            value[node_of[best]] = exact[best]
-            # The minimum of the quadratic model through the trials, scored exactly.
-            cand, cpos = self.model_moves(nodes, pos, td[:nt], score[:nt], score[nt:])
-            own = np.searchsorted(nodes, cand)
-            star_area = np.add.reduceat(self.area[self.node_face], self.node_ptr[:-1])[cand]
-            cheap = whole[own] | (star_area <= _MODEL_AREA * (2.0 * half[own] + 1.0) ** 2)
-            cand, cpos = cand[cheap], cpos[cheap]
-            cerr, cfaces, ctrial, cexact = self.exact_scores(cand, cpos, pos, colors, gradients)
+            # The minimum of the quadratic model through the trials: on the same
+            # pixels where exact or sampled, else straight to the exact score
+            # (where the star is at most _MODEL_AREA windows).
+            cand, cpos = self.model_moves(nodes, pos, td, score, stay)
             at = np.searchsorted(nodes, cand)
-            by_model = cexact < value[at]
-            value[at[by_model]] = cexact[by_model]
-            take = value < base[nt:] * (1.0 - _REL_TOL)
-            moved = best[take[node_of[best]]]
-            moved = moved[~np.isin(tn[moved], cand[by_model])]
-            pos[tn[moved]] = tpos[moved]
-            accepted = np.zeros(len(tn), bool)
-            accepted[moved] = True
-            rows = accepted[trial_of]
+            direct = ~exact[at] & (box[at, 4] == 1)
+            star_area = np.add.reduceat(self.area[self.node_face], self.node_ptr[:-1])[cand]
+            keep = ~direct | (star_area <= _MODEL_AREA * (2.0 * half[at] + 1.0) ** 2)
+            cand, cpos, at, direct = cand[keep], cpos[keep], at[keep], direct[keep]
+            cw = ~direct
+            cerr, cfaces, ctrial, cscore = self.star_scores(cand[cw], cpos[cw], pos, colors,
+                                                            gradients, box[at[cw]])
+            cat, cpw = at[cw], cpos[cw]
+            # A windowed node's best trial and model move, where lower than
+            # staying on its window's pixels, are scored exactly.
+            wt = np.flatnonzero(~exact & (score[best] < stay))
+            wm = np.flatnonzero(~exact[cat] & (cscore < stay[cat]))
+            xpos = np.concatenate([tpos[best[wt]], cpw[wm], cpos[direct]])
+            who = np.concatenate([wt, cat[wm], at[direct]])
+            xerr, xfaces, xtrial, xscore = self.star_scores(nodes[who], xpos, pos, colors,
+                                                            gradients)
+            # Every node's exact candidates: (0) the best trial and (1) the model
+            # move of an exact node, (2) the windowed nodes' exact scores.
+            et, em = np.flatnonzero(exact), np.flatnonzero(exact[cat])
+            cn = np.concatenate([et, cat[em], who])
+            cv = np.concatenate([score[best[et]], cscore[em], xscore])
+            cp = np.concatenate([tpos[best[et]], cpw[em], xpos])
+            kind = np.repeat([0, 1, 2], [len(et), len(em), len(who)])
+            idx = np.concatenate([best[et], em, np.arange(len(who))])
+            # The lowest per node (ties to the first), taken if it lowers the star's error.
+            order = np.lexsort((np.arange(len(cn)), cv, cn))
+            low = order[np.r_[True, cn[order[1:]] != cn[order[:-1]]]] if len(cn) else order
+            low = low[cv[low] < base[cn[low]] * (1.0 - _REL_TOL)]
+            pos[nodes[cn[low]]] = cp[low]
+            rows = np.isin(trial_of, idx[low[kind[low] == 0]])
             face_err[faces[rows]] = err[rows]
-            modelled = by_model & take[at]
-            pos[cand[modelled]] = cpos[modelled]
-            rows = modelled[ctrial]
-            face_err[cfaces[rows]] = cerr[rows]
+            for k, (kerr, kfaces, ktrial, n) in enumerate(
+                    [(cerr, cfaces, ctrial, len(cat)), (xerr, xfaces, xtrial, len(who))], 1):
+                mark = np.zeros(n, bool)
+                mark[idx[low[kind[low] == k]]] = True
+                face_err[kfaces[mark[ktrial]]] = kerr[mark[ktrial]]
+            take = np.zeros(len(nodes), bool)
+            take[cn[low]] = True
             self.step[nodes[~take]] *= 0.5
             moves += int(take.sum())
         return moves

@@ -86,9 +86,9 @@ class VectorizeOptions:
         quantising may lose (0..10; see :func:`gradmesh.formats.gmz.quantise`).
     optimize : int
         Rounds of node position optimisation after simplifying (0 = none;
-        see :func:`gradmesh.optimize.optimize_positions`); on images of at
-        most 2^17 pixels, four times as many rounds of one sweep each (see
-        :func:`gradmesh.optimize.schedule`).
+        see :func:`gradmesh.optimize.optimize_positions`); where a refit is
+        cheap next to a sweep, two or four times as many rounds of one sweep
+        each (:func:`gradmesh.optimize.schedule` decides from the mesh).
     max_start_nodes : int or None
         With ``grid`` unset: at most this many start nodes.  A regular start
         grows ``cell`` (see :func:`gradmesh.fit.cell_for_nodes`), a quadtree
@@ -375,7 +375,7 @@ def sweep(mesh, image, thresholds, *, refit: bool = True, optimize: int = 0,
             extra = {"psnr_unoptimized": round(psnr(img, image.pixels, peak=scale), 4),
                      "ssim_unoptimized": _ssim_or_na(img, image.pixels, scale)}
             unoptimized.append((s.mesh.n_scalars, extra["psnr_unoptimized"]))
-            rounds, sweeps = schedule(*image.pixels.shape[:2], optimize)
+            rounds, sweeps = schedule(*image.pixels.shape[:2], optimize, mesh=s.mesh)
             s.mesh = optimize_positions(s.mesh, image.pixels, rounds=rounds, sweeps=sweeps,
                                         progress=progress)
             s.seconds += time.perf_counter() - t0
@@ -550,7 +550,7 @@ def vectorize_image(path, options: VectorizeOptions, *,
         from .optimize import optimize_positions, schedule
 
         t = time.perf_counter()
-        rounds, sweeps = schedule(h, w, options.optimize)
+        rounds, sweeps = schedule(h, w, options.optimize, mesh=mesh)
         mesh = optimize_positions(mesh, image.pixels, rounds=rounds, sweeps=sweeps,
                                   callback=done.append, progress=progress)
         change = (f"RMS error {done[0].before:.3f} -> {done[-1].error:.3f}" if done
