@@ -18,10 +18,18 @@ figures follow the preset when it changes), then:
   Inkscape PSNR);
 - with ``--large`` the export time of a 1024x1024 default-preset mesh (a
   bundled sample upscaled with seeded noise), PDF and SVG, CPU and wall
-  seconds.
+  seconds;
+- with ``--before REV`` every PDF, SVG and 1024x1024 row twice, for the
+  writers of git revision ``REV`` (``_revision.py``) and of this tree, in
+  the same run (times: best of ``--repeats``, the two alternating).
+
+"x gmz" is against the ``.gmz`` that ``vectorize`` writes (version 2, with
+the image, ``--file-loss 0.1``).  Each viewer's "bound" is our render
+sampled where the viewer samples (its convention, in device pixels), against
+the source at 1x and against our render at 4x: what a perfect file scores.
 
 Run: ``python benchmarks/bench_export.py [--viewers mupdf,poppler,pdfjs,inkscape]
-[--sweep] [--large] [--meshes DIR]``.
+[--sweep] [--large] [--meshes DIR] [--before REV] [--repeats N]``.
 """
 
 from __future__ import annotations
@@ -90,6 +98,23 @@ def timed(f):
     return out, time.process_time() - c, time.perf_counter() - w
 
 
+def best_of(variants, run, repeats):
+    """``{label: (output, best CPU s, best wall s)}`` of ``run(variant)``, the variants alternating."""
+    out = {}
+    for _ in range(repeats):
+        for label, variant in variants.items():
+            res, cpu, wall = timed(lambda: run(variant))
+            if label in out:
+                cpu, wall = min(cpu, out[label][1]), min(wall, out[label][2])
+            out[label] = (res, cpu, wall)
+    return out
+
+
+def gmz_bytes(mesh, image):
+    """Bytes of the ``.gmz`` that ``vectorize`` writes (with its image)."""
+    return len(gmz.encode(mesh, image=image))
+
+
 def gmz_table(meshes, images):
     print(f"gmz at preset {PRESET!r} (cell {PRESETS[PRESET]['cell']:g}, threshold "
           f"{PRESETS[PRESET]['threshold']:g}); bytes per node")
@@ -118,57 +143,62 @@ def gmz_table(meshes, images):
     print(f"mean over the photographs: {np.mean(per_node):.2f} bytes/node (target <= 24)")
 
 
-def pdf_table(meshes, images, tmp, names):
+def pdf_table(meshes, images, tmp, names, writers, repeats):
     print("PDF at the default tolerance "
-          f"({TOLERANCES['.pdf']:g}): PSNR dB at 1x vs our render / vs the source image, "
-          "and at 4x vs our 4x render; 'exact' is the file rasterized at pixel centres, "
-          "'bound' our render sampled where the viewer samples vs the source")
-    head = (f"{'sample':>10s} {'own':>6s} {'bytes':>8s} {'x gmz':>5s} {'B/face':>6s} "
+          f"({TOLERANCES['.pdf']:g}): PSNR dB at 1x vs our render / vs the source image / "
+          "the viewer's bound vs the source, and at 4x vs our 4x render / the bound vs our 4x "
+          "render; 'exact' is the file rasterized at pixel centres (1x ours / src, 4x ours)")
+    head = (f"{'sample':>10s} {'rev':>6s} {'own':>6s} {'bytes':>8s} {'x gmz':>5s} {'B/face':>6s} "
             f"{'time s':>6s} {'exact':>17s}")
     for v in names:
-        head += f" | {v + ' 1x ours/src/bound':>24s} {'4x':>6s} {'s':>5s}"
+        head += f" | {v + ' 1x ours/src/bound':>24s} {'4x/bound':>13s} {'s':>5s}"
     print(head)
     for name in SAMPLES:
         m, src = meshes[name], images[name]
         k = m.n_channels
-        path = os.path.join(tmp, f"{name}.pdf")
-        st, _, sec = timed(lambda: write_pdf(m, path))
-        g = len(gmz.encode(m))
+        g = gmz_bytes(m, src)
         r1, r4 = ours(m, 1), ours(m, 4)
-        pieces, _ = pdf_pieces(path)
-        e1 = shade(pieces, m.height, m.width, 1)
-        e4 = shade(pieces, m.height, m.width, 4)
-        line = (f"{name:>10s} {db(r1, src):6.2f} {st['bytes']:8d} {st['bytes'] / g:5.1f} "
-                f"{st['bytes'] / m.n_faces:6.0f} {sec:6.2f} "
-                f"{db(e1, r1):5.1f}/{db(e1, src):5.2f}/{db(e4, r4):4.1f}")
-        for v in names:
-            t0 = time.perf_counter()
-            a1, a4 = viewers.VIEWERS[v](path, 1, k), viewers.VIEWERS[v](path, 4, k)
-            t = time.perf_counter() - t0
-            bound = db(ours(m, 1, CONVENTION[v]), src)
-            line += (f" | {db(a1, r1):7.2f}/{db(a1, src):6.2f}/{bound:6.2f}     "
-                     f"{db(a4, r4):6.2f} {t:5.1f}")
-        print(line, flush=True)
+        bounds = {v: (db(ours(m, 1, CONVENTION[v]), src), db(ours(m, 4, CONVENTION[v]), r4))
+                  for v in names}
+        runs = best_of(writers, lambda w: w[0](m, os.path.join(tmp, f"{name}.pdf")), repeats)
+        for label, (_, _, sec) in runs.items():
+            path = os.path.join(tmp, f"{name}.pdf")
+            st = writers[label][0](m, path)
+            pieces, _ = pdf_pieces(path)
+            e1 = shade(pieces, m.height, m.width, 1)
+            e4 = shade(pieces, m.height, m.width, 4)
+            line = (f"{name:>10s} {label:>6s} {db(r1, src):6.2f} {st['bytes']:8d} "
+                    f"{st['bytes'] / g:5.1f} {st['bytes'] / m.n_faces:6.0f} {sec:6.2f} "
+                    f"{db(e1, r1):5.1f}/{db(e1, src):5.2f}/{db(e4, r4):4.1f}")
+            for v in names:
+                t0 = time.perf_counter()
+                a1, a4 = viewers.VIEWERS[v](path, 1, k), viewers.VIEWERS[v](path, 4, k)
+                t = time.perf_counter() - t0
+                line += (f" | {db(a1, r1):7.2f}/{db(a1, src):6.2f}/{bounds[v][0]:6.2f}     "
+                         f"{db(a4, r4):6.2f}/{bounds[v][1]:6.2f} {t:5.1f}")
+            print(line, flush=True)
 
 
-def svg_table(meshes, images, tmp, inkscape):
+def svg_table(meshes, images, tmp, inkscape, writers, repeats):
     print(f"SVG at the default tolerance ({TOLERANCES['.svg']:g}); Inkscape 1x PSNR dB vs our "
           "render / vs the source image")
-    print(f"{'sample':>10s} {'bytes':>9s} {'x gmz':>6s} {'B/face':>7s} {'patches':>8s} "
-          f"{'time s':>6s} {'Inkscape 1x':>13s} {'Inkscape s':>10s}")
+    print(f"{'sample':>10s} {'rev':>6s} {'bytes':>9s} {'x gmz':>6s} {'B/face':>7s} "
+          f"{'patches':>8s} {'time s':>6s} {'Inkscape 1x':>13s} {'Inkscape s':>10s}")
     for name in SAMPLES:
         m, src = meshes[name], images[name]
-        path = os.path.join(tmp, f"{name}.svg")
-        st, _, sec = timed(lambda: write_svg(m, path))
-        g = len(gmz.encode(m))
-        line = (f"{name:>10s} {st['bytes']:9d} {st['bytes'] / g:6.1f} "
-                f"{st['bytes'] / m.n_faces:7.0f} {st['patches']:8d} {sec:6.2f}")
-        if inkscape:
-            t0 = time.perf_counter()
-            got = viewers.inkscape(path, m.width, m.n_channels)
-            line += (f" {db(got, ours(m, 1)):6.2f}/{db(got, src):6.2f} "
-                     f"{time.perf_counter() - t0:10.1f}")
-        print(line, flush=True)
+        g = gmz_bytes(m, src)
+        runs = best_of(writers, lambda w: w[1](m, os.path.join(tmp, f"{name}.svg")), repeats)
+        for label, (_, _, sec) in runs.items():
+            path = os.path.join(tmp, f"{name}.svg")
+            st = writers[label][1](m, path)
+            line = (f"{name:>10s} {label:>6s} {st['bytes']:9d} {st['bytes'] / g:6.1f} "
+                    f"{st['bytes'] / m.n_faces:7.0f} {st['patches']:8d} {sec:6.2f}")
+            if inkscape:
+                t0 = time.perf_counter()
+                got = viewers.inkscape(path, m.width, m.n_channels)
+                line += (f" {db(got, ours(m, 1)):6.2f}/{db(got, src):6.2f} "
+                         f"{time.perf_counter() - t0:10.1f}")
+            print(line, flush=True)
 
 
 def sweep(meshes, images, tmp, inkscape):
@@ -179,7 +209,7 @@ def sweep(meshes, images, tmp, inkscape):
           f"{'Inkscape':>8s}")
     for name in SAMPLES:
         m = meshes[name]
-        g = len(gmz.encode(m))
+        g = gmz_bytes(m, images[name])
         r1, r4 = ours(m, 1), ours(m, 4)
         for tol in (1.0, 2.0, 4.0, 8.0, 16.0, 32.0):
             path = os.path.join(tmp, f"{name}.pdf")
@@ -220,18 +250,20 @@ def cached(folder, name, make):
     return mesh
 
 
-def large(tmp, folder):
+def large(tmp, folder, writers, repeats):
     px = large_image()
     m, _, sec = timed(lambda: cached(folder, "large", lambda: default_mesh(px, ("R", "G", "B"))))
-    g = len(gmz.encode(m))
+    g = gmz_bytes(m, px)
     print(f"1024x1024 {PRESET}: {m.n_nodes} nodes, {m.n_faces} faces (fit, simplify and "
-          f"optimisation {sec:.1f} s), gmz {g} B; export target <= 5 s")
-    for ext, writer in ((".pdf", write_pdf), (".svg", write_svg)):
+          f"optimisation {sec:.1f} s), gmz {g} B; export target <= 5 s; best of {repeats}")
+    for i, ext in enumerate((".pdf", ".svg")):
         path = os.path.join(tmp, "large" + ext)
-        st, cpu, wall = timed(lambda: writer(m, path))
-        print(f"  {ext[1:].upper()} at tolerance {TOLERANCES[ext]:g}: {st['bytes'] / 1e6:.2f} MB "
-              f"({st['bytes'] / g:.1f}x gmz, {st['bytes'] / m.n_faces:.0f} B/face), "
-              f"{st['tiles']} tiles, {cpu:.2f} CPU-s, {wall:.2f} wall-s", flush=True)
+        runs = best_of(writers, lambda w: w[i](m, path), repeats)
+        for label, (st, cpu, wall) in runs.items():
+            print(f"  {label:>6s} {ext[1:].upper()} at tolerance {TOLERANCES[ext]:g}: "
+                  f"{st['bytes'] / 1e6:.2f} MB ({st['bytes'] / g:.1f}x gmz, "
+                  f"{st['bytes'] / m.n_faces:.0f} B/face), {st['tiles']} tiles, "
+                  f"{cpu:.2f} CPU-s, {wall:.2f} wall-s", flush=True)
 
 
 def main():
@@ -243,6 +275,9 @@ def main():
     ap.add_argument("--meshes", metavar="DIR",
                     help="load NAME.gmz (exact) from DIR instead of fitting, and save them there "
                          "when missing (large.gmz: the 1024x1024 mesh)")
+    ap.add_argument("--before", metavar="REV",
+                    help="also run the writers of this git revision, same run")
+    ap.add_argument("--repeats", type=int, default=1, help="timed runs per writer (best of)")
     a = ap.parse_args()
     names = [v for v in a.viewers.split(",") if v]
     for v in names:
@@ -258,17 +293,27 @@ def main():
         meshes[name] = cached(a.meshes, name, lambda: default_mesh(img.pixels, img.channels))
     print(f"fit + simplify of the samples (or loading them): {time.perf_counter() - t0:.1f} s")
     gmz_table(meshes, images)
+    writers = {"now": (write_pdf, write_svg)}
+    if a.before:
+        from _revision import modules_before
+
+        old = modules_before(a.before, "export", ["_kernels", "lattice", "pdf", "svg"])
+        writers = {"before": (old["pdf"].write_pdf, old["svg"].write_svg), **writers}
+    print(f"load average {os.getloadavg()[0]:.1f}")
     with tempfile.TemporaryDirectory() as tmp:
-        t0 = time.perf_counter()
-        write_pdf(meshes["smooth"], os.path.join(tmp, "warm.pdf"))
-        print(f"export kernels, first call (numba compile or cache load): "
-              f"{time.perf_counter() - t0:.2f} s")
-        pdf_table(meshes, images, tmp, [v for v in names if v != "inkscape"])
-        svg_table(meshes, images, tmp, "inkscape" in names)
+        for label, (pdf, svg) in writers.items():
+            t0 = time.perf_counter()
+            pdf(meshes["smooth"], os.path.join(tmp, "warm.pdf"))
+            svg(meshes["smooth"], os.path.join(tmp, "warm.svg"))
+            print(f"export kernels ({label}), first call (numba compile or cache load): "
+                  f"{time.perf_counter() - t0:.2f} s")
+        pdf_table(meshes, images, tmp, [v for v in names if v != "inkscape"], writers, a.repeats)
+        svg_table(meshes, images, tmp, "inkscape" in names, writers, a.repeats)
         if a.sweep:
             sweep(meshes, images, tmp, "inkscape" in names)
         if a.large:
-            large(tmp, a.meshes)
+            large(tmp, a.meshes, writers, a.repeats)
+    print(f"load average {os.getloadavg()[0]:.1f}")
 
 
 if __name__ == "__main__":

@@ -79,8 +79,11 @@ def pdf_pieces(path):
             xs, ys = d[0] + x * (d[1] - d[0]) / top, d[2] + y * (d[3] - d[2]) / top
             # A lattice: x varies along rows only, y down columns only.
             assert np.all(xs == xs[:1]) and np.all(ys == ys[:, :1])
+            # Colour codes through their /Decode ranges.
+            lo, hi = np.array(d[4::2]), np.array(d[5::2])
+            colors = lo + rec[..., 2 * bc:] * (hi - lo) / 255.0
             bbox = tuple(float(v) for v in sh.BBox)
-            out.append((ys[:, 0], xs[0], rec[..., 2 * bc:] / 255.0, bbox))
+            out.append((ys[:, 0], xs[0], colors, bbox))
     return out, objs
 
 

@@ -11,9 +11,10 @@ from gradmesh.names import PRESETS
 from gradmesh.coords import cmv_interpolate
 from gradmesh.export import export, plan, write_pdf, write_svg
 from gradmesh.export import _kernels as K
-from gradmesh.export.lattice import sample_grid
+from gradmesh.export.lattice import STEPS, _size_errors, sample_grid
 from gradmesh.export.svg import NOTE
 from gradmesh.io import read_image
+from gradmesh.mesh import GradientMesh
 from gradmesh.pipeline import VectorizeOptions, start_mesh
 from gradmesh.raster import render
 from gradmesh.simplify import simplify
@@ -83,10 +84,11 @@ def test_grid_samples_are_the_interpolant_at_grid_points():
 
 
 @pytest.mark.parametrize("mode", [K.TRIANGLES, K.BILINEAR])
-@pytest.mark.parametrize("tol", [1.0, 6.0])
-def test_tiles_cover_the_grid_once_and_meet_the_tolerance(mode, tol):
+@pytest.mark.parametrize("tol, levels", [(1.0, 255), (6.0, 255), (6.0, 85)])
+def test_tiles_cover_the_grid_once_and_meet_the_tolerance(mode, tol, levels):
     m = moved_mesh()
-    lat = plan(m, tol, mode, vertex_cost=2.0, tile_cost=100.0)
+    lat = plan(m, tol, mode, vertex_cost=2.0, tile_cost=100.0, margin=1, levels=levels)
+    assert lat.levels == levels and lat.colors.max() <= levels
     ref = sample_grid(m, 2)
     nr, nc = ref.shape[0] - 1, ref.shape[1] - 1
     cover = np.zeros((nr, nc), int)
@@ -102,7 +104,7 @@ def test_tiles_cover_the_grid_once_and_meet_the_tolerance(mode, tol):
             for j in gx:
                 b = min(np.searchsorted(cols, j, side="right") - 1, len(cols) - 2)
                 u = (j - cols[b]) / (cols[b + 1] - cols[b])
-                q = lat.colors[np.ix_(rows[a:a + 2], cols[b:b + 2])] / 255.0
+                q = lat.colors[np.ix_(rows[a:a + 2], cols[b:b + 2])] / levels
                 if mode == K.BILINEAR:
                     val = (1 - v) * ((1 - u) * q[0, 0] + u * q[0, 1]) + v * (
                         (1 - u) * q[1, 0] + u * q[1, 1])
@@ -115,6 +117,27 @@ def test_tiles_cover_the_grid_once_and_meet_the_tolerance(mode, tol):
     assert worst <= tol + 1e-9
     assert worst > tol / 4        # the tolerance is used, not wasted
     assert abs(worst - lat.error) < 1e-9
+
+
+@pytest.mark.parametrize("mode", [K.TRIANGLES, K.BILINEAR])
+def test_tile_errors_from_quadrants_are_the_direct_ones(mode):
+    # The planner takes a tile's errors at steps up to half its side from its
+    # quadrants, and stops scanning past the tolerance: both must give the
+    # errors of every step computed over the whole tile where they meet it.
+    m = moved_mesh()
+    ref = sample_grid(m, 2)
+    q = np.round(ref * 255).astype(np.uint8)
+    tol, err = 3 / 255, None
+    for size in (16, 32, 64):
+        nty, ntx = -(-(ref.shape[0] - 1) // size), -(-(ref.shape[1] - 1) // size)
+        err = _size_errors(ref, q, 255.0, size, mode, tol, err, nty, ntx)
+        direct = np.full(err.shape, np.inf)
+        K.tile_errors(ref, q, 255.0, size, STEPS, mode, np.inf, direct)
+        meets = direct <= tol
+        assert meets.any() and not meets.all()
+        assert np.array_equal(err <= tol, meets)
+        assert np.abs(err[meets] - direct[meets]).max() < 1e-12
+        assert np.abs(err[:, :, 0] - direct[:, :, 0]).max() < 1e-12     # step 1: exact
 
 
 def test_bad_tolerance_and_channels(tmp_path):
@@ -134,7 +157,9 @@ def test_bad_tolerance_and_channels(tmp_path):
     assert os.listdir(tmp_path) == []
 
 
-def test_pdf_shadings_parse_with_pikepdf_and_reproduce_the_mesh(tmp_path, monkeypatch):
+@pytest.mark.parametrize("tol, levels", [(1.0, 255), (4.0, 64)])
+def test_pdf_shadings_parse_with_pikepdf_and_reproduce_the_mesh(tmp_path, monkeypatch, tol,
+                                                                levels):
     import importlib
 
     import pikepdf
@@ -143,7 +168,7 @@ def test_pdf_shadings_parse_with_pikepdf_and_reproduce_the_mesh(tmp_path, monkey
     monkeypatch.setattr(importlib.import_module("gradmesh.export.pdf"), "_TILE_BYTES", -1e9)
     m = moved_mesh()
     path = tmp_path / "m.pdf"
-    stats = write_pdf(m, path, tolerance=1.0, dpi=144)
+    stats = write_pdf(m, path, tolerance=tol, dpi=144)
     assert stats["tiles"] >= 12
     with pikepdf.open(path) as pdf:
         assert [float(v) for v in pdf.pages[0].MediaBox] == [0, 0, m.width / 2, m.height / 2]
@@ -151,11 +176,13 @@ def test_pdf_shadings_parse_with_pikepdf_and_reproduce_the_mesh(tmp_path, monkey
     assert len(shadings) == stats["tiles"]
     for sh in shadings:
         assert sh["/ShadingType"] == 5 and sh["/ColorSpace"] == pikepdf.Name.DeviceRGB
-        assert (sh["/BitsPerCoordinate"], sh["/BitsPerComponent"]) == (16, 8)
+        # Small tiles: one byte per coordinate.
+        assert (sh["/BitsPerCoordinate"], sh["/BitsPerComponent"]) == (8, 8)
         assert "/Function" not in sh and "/BitsPerFlag" not in sh
         d = [float(v) for v in sh["/Decode"]]
-        # 16-bit codes in half-pixel steps from the tile's corner.
-        assert d[1] - d[0] == d[3] - d[2] == 65535 / 2 and d[4:] == [0, 1, 0, 1, 0, 1]
+        # Codes in half-pixel steps from the tile's corner; colour codes
+        # 0 .. levels mapped onto [0, 1].
+        assert d[1] - d[0] == d[3] - d[2] == 255 / 2 and d[4:] == [0, 255 / levels] * 3
         assert d[0] * 2 == int(d[0] * 2) and d[2] * 2 == int(d[2] * 2)
         assert sh["/DecodeParms"].Predictor >= 10
         assert all(2 * float(v) == int(2 * float(v)) for v in sh["/BBox"])
@@ -168,22 +195,52 @@ def test_pdf_shadings_parse_with_pikepdf_and_reproduce_the_mesh(tmp_path, monkey
     for ys, xs, _, (x0, y0, x1, y1) in pieces:
         assert xs[0] == max(x0 - 0.5, 0) and xs[-1] == min(x1 + 0.5, m.width)
         assert ys[0] == max(y0 - 0.5, 0) and ys[-1] == min(y1 + 0.5, m.height)
-    # Every vertex is a grid point with the interpolant's 8-bit colour.
+    # Every vertex is a grid point with the interpolant's colour code.
     pts = np.concatenate([np.stack(np.meshgrid(xs, ys), -1).reshape(-1, 2)
                           for ys, xs, *_ in pieces])
     cols = np.concatenate([q.reshape(-1, 3) for _, _, q, _ in pieces])
     assert np.all(pts * 2 == np.round(pts * 2))
-    assert np.abs(cols - reference_colors(m, pts)).max() <= 0.5 / 255 + 1e-6
+    assert np.allclose(cols * levels, np.round(cols * levels))
+    assert np.abs(cols - reference_colors(m, pts)).max() <= 0.5 / levels + 1e-6
     # Clipped and painted in order by an independent rasterizer at pixel
     # centres, the file's lattices cover the page and reproduce the render.
     for scale in (1, 4):
         got = shade(pieces, m.height, m.width, scale)
+        want = np.clip(render(m, scale=scale), 0, 1)
         assert not np.isnan(got).any()
-        assert psnr(got, np.clip(render(m, scale=scale), 0, 1)) >= 50
+        assert psnr(got, want) >= (50 if tol == 1 else 44)
+        if scale == 1:     # pixel centres are grid points: within the tolerance
+            assert np.abs(got - want).max() * 255 <= tol + 1e-3
 
 
-def test_svg_patch_corners_are_the_interpolant(tmp_path):
+def test_pdf_large_tiles_take_two_bytes_per_coordinate(tmp_path):
+    # A linear ramp, which CMV reproduces: tiles up to 128 px, and a lattice
+    # with its margin spanning more than 255 half-pixel steps.
+    m = GradientMesh.regular(200, 150, 2, 2, ("Y",))
+    slope = np.array([0.3 / 200, 0.3 / 150])
+    m.colors = (0.2 + m.positions @ slope)[:, None]
+    m.gradients = np.broadcast_to(slope, (m.n_nodes, 1, 2)).copy()
+    path = tmp_path / "m.pdf"
+    write_pdf(m, path, tolerance=2.0)
+    pieces, shadings = pdf_pieces(path)
+    bits = [int(sh["/BitsPerCoordinate"]) for sh in shadings]
+    spans = [max(ys[-1] - ys[0], xs[-1] - xs[0]) * 2 for ys, xs, _, _ in pieces]
+    assert set(bits) == {8, 16}
+    assert all((b == 8) == (s < 256) for b, s in zip(bits, spans))
+    got = shade(pieces, m.height, m.width, 1)
+    assert np.abs(got - np.clip(render(m), 0, 1)).max() * 255 <= 2.0 + 1e-6
+
+
+def gray_mesh():
+    """``moved_mesh`` with one channel, its colours past 0 and 1 in places (clipped on display)."""
     m = moved_mesh()
+    return GradientMesh(m.positions, m.faces, width=m.width, height=m.height, channels=("Y",),
+                        colors=2.0 * m.colors[:, :1] - 0.5, gradients=m.gradients[:, :1])
+
+
+@pytest.mark.parametrize("gray", [False, True], ids=["rgb", "gray"])
+def test_svg_patch_corners_are_the_interpolant(tmp_path, gray):
+    m = gray_mesh() if gray else moved_mesh()
     tol = 3.0
     stats = write_svg(m, tmp_path / "m.svg", tolerance=tol)
     text = (tmp_path / "m.svg").read_text()
@@ -192,7 +249,11 @@ def test_svg_patch_corners_are_the_interpolant(tmp_path):
     assert len(grads) == stats["tiles"] and sum(len(c) for c, _, _ in grads) == stats["patches"]
     corners = np.concatenate([c.reshape(-1, 2) for c, _, _ in grads])
     colors = np.concatenate([q.reshape(-1, 3) for _, q, _ in grads])
-    assert np.abs(colors - reference_colors(m, corners)).max() <= 0.5 / 255 + 1e-6
+    # A gray mesh's stops are gray: the one channel three times.
+    want = np.repeat(reference_colors(m, corners), 3 // m.n_channels, axis=1)
+    assert np.abs(colors - want).max() <= 0.5 / 255 + 1e-6
+    if gray:
+        assert want.min() == 0 and want.max() == 1      # clipped, as a display does
     # The patches tile the image: their areas add up to it.
     d1, d2 = corners.reshape(-1, 4, 2)[:, 2] - corners.reshape(-1, 4, 2)[:, 0], \
         corners.reshape(-1, 4, 2)[:, 3] - corners.reshape(-1, 4, 2)[:, 1]

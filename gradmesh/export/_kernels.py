@@ -1,7 +1,8 @@
 """Numba kernels of the vector export: interpolation error of lattice tiles.
 
-Samples are a grid ``q (R, C, k)`` of 8-bit colours at the lattice points
-``(c / fine, r / fine)`` of the image, beside the unquantised ``ref``.  A tile
+Samples are a grid ``q (R, C, k)`` of colour codes (colour ``q / levels``) at
+the lattice points ``(c / fine, r / fine)`` of the image, beside the
+unquantised ``ref``.  A tile
 covers rows ``r0 .. r1`` and columns ``c0 .. c1`` (inclusive); at step ``s``
 its lattice keeps rows ``r0, r0 + s, ...`` and ``r1`` (likewise columns),
 and every grid point inside is compared with the shading that a viewer
@@ -24,12 +25,15 @@ def _cell(i, lo, hi, step):
 
 
 @njit(cache=True, error_model="numpy", parallel=True)
-def tile_errors(ref, q, size, steps, mode, out):
+def tile_errors(ref, q, levels, size, steps, mode, limit, out):
     """Largest error of each tile of side ``size`` at each step: ``out (nty, ntx, len(steps))``.
 
     Errors are in [0, 1] colour units: the shading of the kept points'
-    8-bit colours (``q / 255``) against ``ref`` at every grid point of the
+    coded colours (``q / levels``) against ``ref`` at every grid point of the
     tile.  A step longer than the tile is skipped (``out`` left as is).
+    Once a tile's error passes ``limit`` its rows are no longer scanned:
+    the value stored is then only a lower bound above ``limit`` (enough to
+    reject the step; ``limit = inf`` scans every point).
     """
     nr, nc, k = ref.shape
     nty, ntx = out.shape[0], out.shape[1]
@@ -47,8 +51,8 @@ def tile_errors(ref, q, size, steps, mode, out):
                 for j in range(c0, c1 + 1):
                     c, d, u = _cell(j, c0, c1, s)
                     for ch in range(k):
-                        q00, q01 = q[a, c, ch] / 255.0, q[a, d, ch] / 255.0
-                        q10, q11 = q[b, c, ch] / 255.0, q[b, d, ch] / 255.0
+                        q00, q01 = q[a, c, ch] / levels, q[a, d, ch] / levels
+                        q10, q11 = q[b, c, ch] / levels, q[b, d, ch] / levels
                         if mode == BILINEAR:
                             val = ((1 - v) * ((1 - u) * q00 + u * q01)
                                    + v * ((1 - u) * q10 + u * q11))
@@ -57,4 +61,6 @@ def tile_errors(ref, q, size, steps, mode, out):
                         else:
                             val = q11 + (1 - u) * (q10 - q11) + (1 - v) * (q01 - q11)
                         worst = max(worst, abs(val - ref[i, j, ch]))
+                if worst > limit:
+                    break
             out[ty, tx, li] = worst

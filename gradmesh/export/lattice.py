@@ -62,14 +62,17 @@ def tile_axis(lo: int, hi: int, step: int) -> np.ndarray:
 
 
 class Lattice(NamedTuple):
-    """Tiles covering an image, each a regular lattice of 8-bit colours.
+    """Tiles covering an image, each a regular lattice of colour codes.
 
     Attributes
     ----------
     fine : int
         Grid points per mesh pixel.
     colors : (R, C, k) uint8
-        The mesh's interpolant at grid point ``(c / fine, r / fine)``.
+        The mesh's interpolant at grid point ``(c / fine, r / fine)``, as
+        codes of ``levels`` steps: colour ``code / levels``.
+    levels : int
+        255 for 8-bit colours.
     tiles : (T, 5) int64
         ``r0, r1, c0, c1, step`` per tile: grid rows ``r0 .. r1`` and columns
         ``c0 .. c1`` (inclusive; neighbours share their edge), keeping every
@@ -84,6 +87,7 @@ class Lattice(NamedTuple):
 
     fine: int
     colors: np.ndarray
+    levels: int
     tiles: np.ndarray
     error: float
 
@@ -95,8 +99,43 @@ def _check_tolerance(tolerance) -> float:
     return tol
 
 
+def _quads(a: np.ndarray, nty: int, ntx: int) -> np.ndarray:
+    """``a (cty, ctx, ...)`` of tiles half the size, zero-padded and grouped by parent:
+    ``(nty, 2, ntx, 2, ...)``."""
+    pad = np.zeros((2 * nty, 2 * ntx) + a.shape[2:])
+    pad[:a.shape[0], :a.shape[1]] = a
+    return pad.reshape((nty, 2, ntx, 2) + a.shape[2:])
+
+
+def _size_errors(ref, q, levels, size, mode, tol, child, nty, ntx) -> np.ndarray:
+    """Each tile's largest error at each of ``STEPS``, ``(nty, ntx, len(STEPS))``, inf above ``size``.
+
+    At steps up to half the tile, a tile keeps exactly the points its four
+    quadrants keep (their sides are multiples of the step), so its error is
+    the largest of theirs (``child``, the errors of the tiles half the
+    size); only the step of the whole side is new.  Errors above ``tol``
+    are lower bounds (see ``_kernels.tile_errors``), except at step 1,
+    which is exact: it is the fallback when nothing meets the tolerance.
+    """
+    err = np.full((nty, ntx, len(STEPS)), np.inf)
+    if child is None:
+        new = np.flatnonzero(STEPS <= size)
+        exact = np.empty((nty, ntx, 1))
+        K.tile_errors(ref, q, levels, size, STEPS[:1], mode, np.inf, exact)
+        err[..., :1] = exact
+        new = new[1:]
+    else:
+        err[:] = _quads(child, nty, ntx).max(axis=(1, 3))
+        new = np.flatnonzero(STEPS == size)
+    if len(new):
+        out = np.empty((nty, ntx, len(new)))
+        K.tile_errors(ref, q, levels, size, STEPS[new], mode, tol, out)
+        err[..., new] = out
+    return err
+
+
 def plan(mesh: GradientMesh, tolerance: float, mode: int, vertex_cost: float,
-         tile_cost: float, fine: int = FINE) -> Lattice:
+         tile_cost: float, fine: int = FINE, margin: int = 0, levels: int = 255) -> Lattice:
     """Tile the image with lattices within ``tolerance`` at the fewest estimated bytes.
 
     Parameters
@@ -105,52 +144,60 @@ def plan(mesh: GradientMesh, tolerance: float, mode: int, vertex_cost: float,
     tolerance : float
         Largest allowed difference between the shading and the mesh's
         interpolant (both clipped to [0, 1]) at any grid point, 8-bit units,
-        > 0.  Below the 8-bit colours' own rounding (0.5) every tile keeps
-        every grid point.
+        > 0.  Below the colour codes' own rounding (``127.5 / levels``)
+        every tile keeps every grid point.
     mode : int
         ``_kernels.TRIANGLES`` (PDF) or ``_kernels.BILINEAR`` (SVG).
     vertex_cost, tile_cost : float
         Estimated bytes per kept point and per tile, which set where a tile
         is split.
     fine : int, optional
+    margin : int, optional
+        Grid points the writer adds beyond each tile side inside the image
+        (counted as kept points).
+    levels : int, optional
+        Colour codes run ``0 .. levels`` (<= 255): colour ``code / levels``.
+        Fewer levels make smaller files and leave less of the tolerance to
+        the shading.
 
     Returns
     -------
     Lattice
     """
     tol = _check_tolerance(tolerance) / 255.0
+    if not (isinstance(levels, (int, np.integer)) and 1 <= levels <= 255):
+        raise ValueError(f"levels must be an integer from 1 to 255, got {levels!r}")
     ref = sample_grid(mesh, fine)
-    q = np.round(ref * 255.0).astype(np.uint8)
+    q = np.round(ref * levels).astype(np.uint8)
     nr, nc = ref.shape[0] - 1, ref.shape[1] - 1       # grid steps per side
     best, split, choice, errs = {}, {}, {}, {}
     size = MIN_TILE
-    sizes = []
+    sizes, err = [], None
     while True:
         sizes.append(size)
         nty, ntx = -(-nr // size), -(-nc // size)
-        err = np.full((nty, ntx, len(STEPS)), np.inf)
-        K.tile_errors(ref, q, size, STEPS, mode, err)
+        err = _size_errors(ref, q, float(levels), size, mode, tol, err, nty, ntx)
         # Sides of each tile (border tiles are cut by the image) and the
-        # points kept at each step.
-        ey = np.minimum(size, nr - size * np.arange(nty))
-        ex = np.minimum(size, nc - size * np.arange(ntx))
+        # points kept at each step, with the writer's margin inside the image.
+        starts_y, starts_x = size * np.arange(nty), size * np.arange(ntx)
+        ey = np.minimum(size, nr - starts_y)
+        ex = np.minimum(size, nc - starts_x)
+        my = margin * ((starts_y > 0).astype(int) + (starts_y + size < nr))
+        mx = margin * ((starts_x > 0).astype(int) + (starts_x + size < nc))
         cost = np.full(err.shape, np.inf)
         for li, s in enumerate(STEPS):
             if s > size:
                 break
-            n = np.outer(-(-ey // s) + 1, -(-ex // s) + 1)
+            n = np.outer(-(-ey // s) + 1 + my, -(-ex // s) + 1 + mx)
             cost[..., li] = np.where(err[..., li] <= tol, vertex_cost * n + tile_cost, np.inf)
         # Nothing meets the tolerance (below the rounding): keep every point.
         none = ~np.isfinite(cost).any(axis=2)
         choice[size] = np.where(none, 0, np.argmin(cost, axis=2))
-        leaf = np.where(none, vertex_cost * np.outer(ey + 1, ex + 1) + tile_cost,
+        leaf = np.where(none, vertex_cost * np.outer(ey + 1 + my, ex + 1 + mx) + tile_cost,
                         cost.min(axis=2))
         errs[size] = np.take_along_axis(err, choice[size][..., None], 2)[..., 0]
         if len(sizes) > 1:
-            child = best[size // 2]
-            pad = np.zeros((2 * nty, 2 * ntx))
-            pad[:child.shape[0], :child.shape[1]] = child
-            children = pad.reshape(nty, 2, ntx, 2).sum(axis=(1, 3))
+            children = _quads(best[size // 2], nty, ntx).sum(axis=(1, 3))
             split[size] = children < leaf
             best[size] = np.minimum(children, leaf)
         else:
@@ -174,4 +221,5 @@ def plan(mesh: GradientMesh, tolerance: float, mode: int, vertex_cost: float,
         tiles.append((r0, min(r0 + size, nr), c0, min(c0 + size, nc),
                       STEPS[choice[size][ty, tx]]))
         worst = max(worst, errs[size][ty, tx])
-    return Lattice(fine, q, np.array(tiles, np.int64).reshape(-1, 5), float(worst * 255.0))
+    return Lattice(fine, q, levels, np.array(tiles, np.int64).reshape(-1, 5),
+                   float(worst * 255.0))

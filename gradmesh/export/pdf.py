@@ -4,11 +4,14 @@
 regular lattice of the mesh's colours fine enough that its linear shading
 stays within the tolerance.  Each tile is one shading of type 5 painted with
 ``sh``: vertices are shared by the lattice's triangles (one vertex per two
-triangles), coordinates are 8-bit codes mapped by the tile's ``/Decode`` onto
-its grid exactly (the grid's points are multiples of 1/``FINE`` pixel, so
-neighbouring tiles meet without gaps), colours are 8-bit (below the
-tolerance's resolution; no ``/Function``), and each shading's ``/BBox`` is
-its tile.  The page is the image, 1 px = 1 pt at 72 dpi.
+triangles); coordinates are grid indices from the lattice's first point (8
+bits, or 16 for a lattice spanning more than 255 grid steps) that the tile's
+``/Decode`` maps onto the grid exactly (the grid's points are multiples of
+1/``FINE`` pixel, so neighbouring tiles meet without gaps); colours are 8-bit
+codes of ``color_levels(tolerance)`` steps (fewer than 255 where the tolerance
+leaves room: smaller streams), mapped onto [0, 1] by ``/Decode``; no
+``/Function``; each shading's ``/BBox`` is its tile.  The page is the image,
+1 px = 1 pt at 72 dpi.
 """
 
 from __future__ import annotations
@@ -23,16 +26,19 @@ from ..mesh import GradientMesh
 from . import _kernels as K
 from .lattice import Lattice, plan, tile_axis
 
-__all__ = ["DEFAULT_TOLERANCE", "COLOR_SPACES", "BITS_PER_COORDINATE", "BITS_PER_COMPONENT",
-           "MARGIN", "color_mesh", "paeth_rows", "pdf_lattice", "shading_records", "write_pdf"]
+__all__ = ["DEFAULT_TOLERANCE", "COLOR_SPACES", "BITS_PER_COMPONENT", "LEVELS_SHARE", "MARGIN",
+           "color_levels", "color_mesh", "png_rows", "pdf_lattice", "shading_records", "write_pdf"]
 
 COLOR_SPACES = {1: "/DeviceGray", 3: "/DeviceRGB"}
 # 8-bit units, chosen from what viewers show (docs/export.md): the 1x views
 # do not change from 1 to 8, MuPDF's 4x view of the smooth sample loses
 # 2.9 dB from 2 to 4, and the photographs' files are the same size from 1 to 4.
 DEFAULT_TOLERANCE = 2.0
-BITS_PER_COORDINATE = 16
 BITS_PER_COMPONENT = 8
+# Colour code counts (``color_levels``): 255 / n is exact in decimal.
+_LEVELS = (51, 64, 85, 128)
+# Share of the tolerance the colour codes' rounding may take.
+LEVELS_SHARE = 0.5
 # Bytes a kept point's component and a tile add to the file, for the tile
 # planner (measured on the bundled samples: Paeth-filtered points deflate to
 # 0.15-0.35 bytes a component; a shading's dictionary, object header,
@@ -67,37 +73,60 @@ def color_mesh(mesh: GradientMesh) -> GradientMesh:
 
 def pdf_lattice(mesh: GradientMesh, tolerance: float = DEFAULT_TOLERANCE) -> Lattice:
     """The tiles :func:`write_pdf` writes (linear triangles, PDF type 5)."""
-    return plan(color_mesh(mesh), tolerance, K.TRIANGLES,
-                _COMPONENT_BYTES * (4 + mesh.n_channels), _TILE_BYTES)
+    mesh = color_mesh(mesh)
+    return plan(mesh, tolerance, K.TRIANGLES, _COMPONENT_BYTES * (2 + mesh.n_channels),
+                _TILE_BYTES, margin=MARGIN, levels=color_levels(tolerance))
 
 
-def paeth_rows(rec: np.ndarray) -> bytes:
-    """PNG Paeth filter (type 4) of ``rec (rows, columns, bytes per item)`` uint8, tagged rows.
+def color_levels(tolerance: float) -> int:
+    """Colour codes ``0 .. levels`` for a tolerance: 8 bits, or fewer where it allows.
 
-    The lattice's neighbours differ by a constant step in position and
-    little in colour, so the filtered bytes are mostly repeats that deflate
-    3-4 times smaller (``/DecodeParms`` with ``/Predictor`` >= 10 undoes it).
+    The codes' rounding may take up to ``LEVELS_SHARE`` of the tolerance; the
+    counts are those whose ``/Decode`` bound ``255 / levels`` is exact in
+    decimal, so a viewer's top code is exactly 1.
     """
-    a = rec.astype(np.int16)
+    for n in _LEVELS:
+        if 127.5 / n <= LEVELS_SHARE * tolerance:
+            return n
+    return 255
+
+
+def png_rows(rec: np.ndarray) -> bytes:
+    """PNG-filtered rows of ``rec (rows, columns, bytes per item)`` uint8, each tagged.
+
+    Each row takes the PNG filter (none, sub, up, average or Paeth) whose
+    residuals, as signed bytes, have the least absolute sum (the PNG
+    encoders' rule).  The lattice's neighbours differ by a constant step in
+    position and little in colour, so the filtered bytes are mostly repeats
+    that deflate 3-4 times smaller (``/DecodeParms`` with ``/Predictor`` >= 10
+    undoes it row by row).
+    """
+    bpp = rec.shape[2]
+    a = rec.reshape(len(rec), -1).astype(np.int16)
     left, up, upleft = np.zeros_like(a), np.zeros_like(a), np.zeros_like(a)
-    left[:, 1:], up[1:], upleft[1:, 1:] = a[:, :-1], a[:-1], a[:-1, :-1]
+    left[:, bpp:], up[1:], upleft[1:, bpp:] = a[:, :-bpp], a[:-1], a[:-1, :-bpp]
     p = left + up - upleft
     pa, pb, pc = np.abs(p - left), np.abs(p - up), np.abs(p - upleft)
-    pred = np.where((pa <= pb) & (pa <= pc), left, np.where(pb <= pc, up, upleft))
-    rows = ((a - pred) & 0xFF).astype(np.uint8).reshape(len(a), -1)
-    return np.hstack([np.full((len(a), 1), 4, np.uint8), rows]).tobytes()
+    paeth = np.where((pa <= pb) & (pa <= pc), left, np.where(pb <= pc, up, upleft))
+    res = ((a - np.stack([np.zeros_like(a), left, up, (left + up) >> 1, paeth])) & 0xFF)
+    res = res.astype(np.uint8)
+    kind = np.abs(res.view(np.int8).astype(np.int32)).sum(axis=2).argmin(axis=0)
+    rows = res[kind, np.arange(len(a))]
+    return np.hstack([kind[:, None].astype(np.uint8), rows]).tobytes()
 
 
-def shading_records(lat: Lattice, tile: np.ndarray) -> tuple[np.ndarray, list[float]]:
-    """One tile's vertices ``(rows, columns, 4 + k)`` uint8 and its ``/Decode`` coordinates.
+def shading_records(lat: Lattice, tile: np.ndarray) -> tuple[np.ndarray, int, list[float]]:
+    """One tile's vertices ``(rows, columns, 2 b + k)`` uint8, their bits per coordinate and
+    the ``/Decode`` coordinates.
 
-    Per vertex, row by row: x and y (16 bits each, big-endian: the grid index
-    from the lattice's first, so ``/Decode`` maps them exactly), then each
-    colour component (8 bits).  Inside the image the lattice reaches
-    ``MARGIN`` grid points beyond the tile on every side; the shading's
-    ``/BBox`` (the tile) clips that margin away.  pdf.js draws each shading
-    into its own canvas and resamples it, which darkens the canvas's edge
-    pixels; with the margin those fall outside the clip.
+    Per vertex, row by row: x and y (``b`` bytes each, big-endian: the grid
+    index from the lattice's first, so ``/Decode`` maps them exactly; one
+    byte when the lattice spans at most 255 grid steps), then each colour
+    code (one byte).  Inside the image the lattice reaches ``MARGIN`` grid
+    points beyond the tile on every side; the shading's ``/BBox`` (the tile)
+    clips that margin away.  pdf.js draws each shading into its own canvas
+    and resamples it, which darkens the canvas's edge pixels; with the
+    margin those fall outside the clip.
     """
     r0, r1, c0, c1, step = (int(v) for v in tile)
     nr, nc = lat.colors.shape[0] - 1, lat.colors.shape[1] - 1
@@ -108,15 +137,15 @@ def shading_records(lat: Lattice, tile: np.ndarray) -> tuple[np.ndarray, list[fl
     cols = np.concatenate([np.arange(max(c0 - MARGIN, 0), c0), cols,
                            np.arange(c1 + 1, min(c1 + MARGIN, nc) + 1)])
     r0, c0 = int(rows[0]), int(cols[0])
+    nb = 1 if max(rows[-1] - r0, cols[-1] - c0) < 256 else 2
     k = lat.colors.shape[2]
-    rec = np.empty((len(rows), len(cols), 4 + k), np.uint8)
-    for axis, idx in ((0, cols - c0), (2, rows - r0)):
-        shape = (1, -1) if axis == 0 else (-1, 1)
-        rec[..., axis] = (idx >> 8).reshape(shape)
-        rec[..., axis + 1] = (idx & 0xFF).reshape(shape)
-    rec[..., 4:] = lat.colors[np.ix_(rows, cols)]
-    f, top = lat.fine, 2 ** BITS_PER_COORDINATE - 1
-    return rec, [c0 / f, (c0 + top) / f, r0 / f, (r0 + top) / f]
+    rec = np.empty((len(rows), len(cols), 2 * nb + k), np.uint8)
+    for axis, idx, shape in ((0, cols - c0, (1, -1)), (nb, rows - r0, (-1, 1))):
+        for b in range(nb):
+            rec[..., axis + b] = ((idx >> (8 * (nb - 1 - b))) & 0xFF).reshape(shape)
+    rec[..., 2 * nb:] = lat.colors[np.ix_(rows, cols)]
+    f, top = lat.fine, 2 ** (8 * nb) - 1
+    return rec, 8 * nb, [c0 / f, (c0 + top) / f, r0 / f, (r0 + top) / f]
 
 
 def write_pdf(mesh: GradientMesh, path: str | os.PathLike,
@@ -151,18 +180,21 @@ def write_pdf(mesh: GradientMesh, path: str | os.PathLike,
     k = lat.colors.shape[2]
     pdf = pikepdf.new()
     shadings, n_vert, n_tri = {}, 0, 0
+    # Codes 0 .. levels of 8 bits: /Decode maps 255 to 255 / levels.
+    top = 255 / lat.levels
+    top = int(top) if top == int(top) else top
     for i, tile in enumerate(lat.tiles):
-        rec, decode = shading_records(lat, tile)
+        rec, bits, decode = shading_records(lat, tile)
         n_rows, per_row = rec.shape[:2]
         n_vert += n_rows * per_row
         n_tri += 2 * (n_rows - 1) * (per_row - 1)
         shadings[f"/S{i}"] = pdf.make_stream(
-            zlib.compress(paeth_rows(rec), _FLATE_LEVEL), Filter=Name.FlateDecode,
-            DecodeParms=Dictionary(Predictor=14, Colors=4 + k, BitsPerComponent=8,
+            zlib.compress(png_rows(rec), _FLATE_LEVEL), Filter=Name.FlateDecode,
+            DecodeParms=Dictionary(Predictor=15, Colors=rec.shape[2], BitsPerComponent=8,
                                    Columns=per_row),
             ShadingType=5, ColorSpace=Name(COLOR_SPACES[k]),
-            BitsPerCoordinate=BITS_PER_COORDINATE, BitsPerComponent=BITS_PER_COMPONENT,
-            VerticesPerRow=per_row, Decode=Array(decode + [0, 1] * k),
+            BitsPerCoordinate=bits, BitsPerComponent=BITS_PER_COMPONENT,
+            VerticesPerRow=per_row, Decode=Array(decode + [0, top] * k),
             BBox=Array([int(tile[2]) / lat.fine, int(tile[0]) / lat.fine,
                         int(tile[3]) / lat.fine, int(tile[1]) / lat.fine]))
     s = 72.0 / float(dpi)
