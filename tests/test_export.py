@@ -287,12 +287,11 @@ def test_outputs_are_deterministic(tmp_path):
 
 @pytest.mark.parametrize("name", SAMPLES)
 def test_pdf_file_size_bound(sample_meshes, tmp_path, name):
-    m = sample_meshes[name][0]
+    m, px = sample_meshes[name]
     st = write_pdf(m, tmp_path / "m.pdf")
-    # The 20x of the gmz held against gmz version 1; version 2 is 1.3-2.3x
-    # smaller and the sharpest crops' PDFs exceed 20x of it (docs/export.md).
-    ratio = st["bytes"] / len(gmz.encode(m))
-    assert ratio <= 30, ratio
+    # Against the .gmz that vectorize writes (version 2, with the image).
+    ratio = st["bytes"] / len(gmz.encode(m, image=px))
+    assert ratio <= 20, ratio
 
 
 # Where each viewer takes a pixel's colour, device pixels from its centre

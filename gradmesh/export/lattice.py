@@ -83,6 +83,8 @@ class Lattice(NamedTuple):
     error : float
         Largest difference of the tiles' shading from the interpolant at the
         grid points, 8-bit units.
+    estimate : float
+        The file's bytes by the planner's cost model.
     """
 
     fine: int
@@ -90,6 +92,7 @@ class Lattice(NamedTuple):
     levels: int
     tiles: np.ndarray
     error: float
+    estimate: float
 
 
 def _check_tolerance(tolerance) -> float:
@@ -135,7 +138,8 @@ def _size_errors(ref, q, levels, size, mode, tol, child, nty, ntx) -> np.ndarray
 
 
 def plan(mesh: GradientMesh, tolerance: float, mode: int, vertex_cost: float,
-         tile_cost: float, fine: int = FINE, margin: int = 0, levels: int = 255) -> Lattice:
+         tile_cost: float, fine: int = FINE, margin: int = 0, levels: int = 255,
+         grid: np.ndarray | None = None) -> Lattice:
     """Tile the image with lattices within ``tolerance`` at the fewest estimated bytes.
 
     Parameters
@@ -159,6 +163,8 @@ def plan(mesh: GradientMesh, tolerance: float, mode: int, vertex_cost: float,
         Colour codes run ``0 .. levels`` (<= 255): colour ``code / levels``.
         Fewer levels make smaller files and leave less of the tolerance to
         the shading.
+    grid : ndarray, optional
+        ``sample_grid(mesh, fine)``, when already computed.
 
     Returns
     -------
@@ -167,7 +173,7 @@ def plan(mesh: GradientMesh, tolerance: float, mode: int, vertex_cost: float,
     tol = _check_tolerance(tolerance) / 255.0
     if not (isinstance(levels, (int, np.integer)) and 1 <= levels <= 255):
         raise ValueError(f"levels must be an integer from 1 to 255, got {levels!r}")
-    ref = sample_grid(mesh, fine)
+    ref = sample_grid(mesh, fine) if grid is None else grid
     q = np.round(ref * levels).astype(np.uint8)
     nr, nc = ref.shape[0] - 1, ref.shape[1] - 1       # grid steps per side
     best, split, choice, errs = {}, {}, {}, {}
@@ -222,4 +228,4 @@ def plan(mesh: GradientMesh, tolerance: float, mode: int, vertex_cost: float,
                       STEPS[choice[size][ty, tx]]))
         worst = max(worst, errs[size][ty, tx])
     return Lattice(fine, q, levels, np.array(tiles, np.int64).reshape(-1, 5),
-                   float(worst * 255.0))
+                   float(worst * 255.0), float(best[sizes[-1]].sum()))

@@ -24,10 +24,10 @@ import numpy as np
 from .._atomic import atomic_path
 from ..mesh import GradientMesh
 from . import _kernels as K
-from .lattice import Lattice, plan, tile_axis
+from .lattice import Lattice, plan, sample_grid, tile_axis
 
 __all__ = ["DEFAULT_TOLERANCE", "COLOR_SPACES", "BITS_PER_COMPONENT", "LEVELS_SHARE", "MARGIN",
-           "color_levels", "color_mesh", "png_rows", "pdf_lattice", "shading_records", "write_pdf"]
+           "color_levels", "color_mesh", "paeth_rows", "pdf_lattice", "shading_records", "write_pdf"]
 
 COLOR_SPACES = {1: "/DeviceGray", 3: "/DeviceRGB"}
 # 8-bit units, chosen from what viewers show (docs/export.md): the 1x views
@@ -39,11 +39,14 @@ BITS_PER_COMPONENT = 8
 _LEVELS = (51, 64, 85, 128)
 # Share of the tolerance the colour codes' rounding may take.
 LEVELS_SHARE = 0.5
-# Bytes a kept point's component and a tile add to the file, for the tile
-# planner (measured on the bundled samples: Paeth-filtered points deflate to
-# 0.15-0.35 bytes a component; a shading's dictionary, object header,
-# cross-reference entry and paint operator take about 190 bytes).
-_COMPONENT_BYTES, _TILE_BYTES = 0.3, 190.0
+# Bytes a kept point's coordinate byte and 8-bit colour code, and a tile,
+# add to the file, for the tile planner.  Measured on the bundled
+# photographs: Paeth-filtered, a vertex deflates to 1.45 bytes with 8-bit
+# colours and to 1.1 with 128 levels (about one bit less a code for each
+# halving), its coordinate bytes are nearly all zeros after the filter; a
+# shading's dictionary, object header, cross-reference entry and paint
+# operator take about 190 bytes.
+_COORDINATE_BYTES, _COMPONENT_BYTES, _TILE_BYTES = 0.05, 0.45, 190.0
 # zlib level 6 (the default): the streams are small.
 _FLATE_LEVEL = 6
 # Grid points of lattice beyond each tile, clipped by its /BBox (measured
@@ -72,18 +75,33 @@ def color_mesh(mesh: GradientMesh) -> GradientMesh:
 
 
 def pdf_lattice(mesh: GradientMesh, tolerance: float = DEFAULT_TOLERANCE) -> Lattice:
-    """The tiles :func:`write_pdf` writes (linear triangles, PDF type 5)."""
+    """The tiles :func:`write_pdf` writes (linear triangles, PDF type 5).
+
+    Planned with 8-bit colours and with ``color_levels(tolerance)`` codes;
+    the plan of fewer estimated bytes is kept (fewer levels shrink every
+    vertex but leave less of the tolerance to the shading, which on a smooth
+    mesh costs more vertices than it saves).
+    """
     mesh = color_mesh(mesh)
-    return plan(mesh, tolerance, K.TRIANGLES, _COMPONENT_BYTES * (2 + mesh.n_channels),
-                _TILE_BYTES, margin=MARGIN, levels=color_levels(tolerance))
+    grid = sample_grid(mesh)
+    plans = [plan(mesh, tolerance, K.TRIANGLES, _vertex_bytes(mesh.n_channels, levels),
+                  _TILE_BYTES, margin=MARGIN, levels=levels, grid=grid)
+             for levels in sorted({255, color_levels(tolerance)})]
+    return min(plans, key=lambda lat: lat.estimate)
+
+
+def _vertex_bytes(k: int, levels: int) -> float:
+    """Estimated bytes of a vertex: two coordinate bytes and ``k`` colour codes."""
+    return 2 * _COORDINATE_BYTES + k * (_COMPONENT_BYTES - np.log2(255 / levels) / 8)
 
 
 def color_levels(tolerance: float) -> int:
-    """Colour codes ``0 .. levels`` for a tolerance: 8 bits, or fewer where it allows.
+    """The fewest colour codes ``0 .. levels`` whose rounding fits a share of the tolerance.
 
-    The codes' rounding may take up to ``LEVELS_SHARE`` of the tolerance; the
-    counts are those whose ``/Decode`` bound ``255 / levels`` is exact in
-    decimal, so a viewer's top code is exactly 1.
+    The codes' rounding, ``127.5 / levels`` 8-bit units, may take up to
+    ``LEVELS_SHARE`` of the tolerance (255 when none does).  The counts are
+    those whose ``/Decode`` bound ``255 / levels`` is exact in decimal, so a
+    viewer's top code is exactly 1.
     """
     for n in _LEVELS:
         if 127.5 / n <= LEVELS_SHARE * tolerance:
@@ -91,28 +109,21 @@ def color_levels(tolerance: float) -> int:
     return 255
 
 
-def png_rows(rec: np.ndarray) -> bytes:
-    """PNG-filtered rows of ``rec (rows, columns, bytes per item)`` uint8, each tagged.
+def paeth_rows(rec: np.ndarray) -> bytes:
+    """PNG Paeth filter (type 4) of ``rec (rows, columns, bytes per item)`` uint8, tagged rows.
 
-    Each row takes the PNG filter (none, sub, up, average or Paeth) whose
-    residuals, as signed bytes, have the least absolute sum (the PNG
-    encoders' rule).  The lattice's neighbours differ by a constant step in
-    position and little in colour, so the filtered bytes are mostly repeats
-    that deflate 3-4 times smaller (``/DecodeParms`` with ``/Predictor`` >= 10
-    undoes it row by row).
+    The lattice's neighbours differ by a constant step in position and
+    little in colour, so the filtered bytes are mostly repeats that deflate
+    3-4 times smaller (``/DecodeParms`` with ``/Predictor`` >= 10 undoes it).
     """
-    bpp = rec.shape[2]
-    a = rec.reshape(len(rec), -1).astype(np.int16)
+    a = rec.astype(np.int16)
     left, up, upleft = np.zeros_like(a), np.zeros_like(a), np.zeros_like(a)
-    left[:, bpp:], up[1:], upleft[1:, bpp:] = a[:, :-bpp], a[:-1], a[:-1, :-bpp]
+    left[:, 1:], up[1:], upleft[1:, 1:] = a[:, :-1], a[:-1], a[:-1, :-1]
     p = left + up - upleft
     pa, pb, pc = np.abs(p - left), np.abs(p - up), np.abs(p - upleft)
-    paeth = np.where((pa <= pb) & (pa <= pc), left, np.where(pb <= pc, up, upleft))
-    res = ((a - np.stack([np.zeros_like(a), left, up, (left + up) >> 1, paeth])) & 0xFF)
-    res = res.astype(np.uint8)
-    kind = np.abs(res.view(np.int8).astype(np.int32)).sum(axis=2).argmin(axis=0)
-    rows = res[kind, np.arange(len(a))]
-    return np.hstack([kind[:, None].astype(np.uint8), rows]).tobytes()
+    pred = np.where((pa <= pb) & (pa <= pc), left, np.where(pb <= pc, up, upleft))
+    rows = ((a - pred) & 0xFF).astype(np.uint8).reshape(len(a), -1)
+    return np.hstack([np.full((len(a), 1), 4, np.uint8), rows]).tobytes()
 
 
 def shading_records(lat: Lattice, tile: np.ndarray) -> tuple[np.ndarray, int, list[float]]:
@@ -189,8 +200,8 @@ def write_pdf(mesh: GradientMesh, path: str | os.PathLike,
         n_vert += n_rows * per_row
         n_tri += 2 * (n_rows - 1) * (per_row - 1)
         shadings[f"/S{i}"] = pdf.make_stream(
-            zlib.compress(png_rows(rec), _FLATE_LEVEL), Filter=Name.FlateDecode,
-            DecodeParms=Dictionary(Predictor=15, Colors=rec.shape[2], BitsPerComponent=8,
+            zlib.compress(paeth_rows(rec), _FLATE_LEVEL), Filter=Name.FlateDecode,
+            DecodeParms=Dictionary(Predictor=14, Colors=rec.shape[2], BitsPerComponent=8,
                                    Columns=per_row),
             ShadingType=5, ColorSpace=Name(COLOR_SPACES[k]),
             BitsPerCoordinate=bits, BitsPerComponent=BITS_PER_COMPONENT,
