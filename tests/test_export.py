@@ -85,16 +85,26 @@ def test_grid_samples_are_the_interpolant_at_grid_points():
 
 @pytest.mark.parametrize("mode", [K.TRIANGLES, K.BILINEAR])
 @pytest.mark.parametrize("tol, levels", [(1.0, 255), (6.0, 255), (6.0, 85)])
-def test_tiles_cover_the_grid_once_and_meet_the_tolerance(mode, tol, levels):
+@pytest.mark.parametrize("prune", [False, True])
+def test_tiles_cover_the_grid_once_and_meet_the_tolerance(mode, tol, levels, prune):
     m = moved_mesh()
-    lat = plan(m, tol, mode, vertex_cost=2.0, tile_cost=100.0, margin=1, levels=levels)
+    lat = plan(m, tol, mode, vertex_cost=2.0, tile_cost=100.0, margin=1, levels=levels,
+               prune=prune)
     assert lat.levels == levels and lat.colors.max() <= levels
     ref = sample_grid(m, 2)
     nr, nc = ref.shape[0] - 1, ref.shape[1] - 1
     cover = np.zeros((nr, nc), int)
     worst = 0.0
-    for tile in lat.tiles:
-        rows, cols = tile_points(tile)
+    kept = 0
+    for t, tile in enumerate(lat.tiles):
+        rows, cols = lat.axes(t)
+        # A regular lattice, or one pruned: its rows and columns are the
+        # regular lattice's, the tile's sides included.
+        regular = tile_points(tile)
+        assert set(rows) <= set(regular[0]) and set(cols) <= set(regular[1])
+        assert (rows[0], rows[-1], cols[0], cols[-1]) == tuple(tile[:4])
+        assert np.all(np.diff(rows) > 0) and np.all(np.diff(cols) > 0)
+        kept += len(rows) * len(cols) - len(regular[0]) * len(regular[1])
         cover[rows[0]:rows[-1], cols[0]:cols[-1]] += 1
         # The tile's shading at every grid point inside it, by hand.
         gy, gx = np.arange(rows[0], rows[-1] + 1), np.arange(cols[0], cols[-1] + 1)
@@ -114,6 +124,7 @@ def test_tiles_cover_the_grid_once_and_meet_the_tolerance(mode, tol, levels):
                     val = q[1, 1] + (1 - u) * (q[1, 0] - q[1, 1]) + (1 - v) * (q[0, 1] - q[1, 1])
                 worst = max(worst, np.abs(val - ref[i, j]).max() * 255)
     assert np.array_equal(cover, np.ones_like(cover))
+    assert kept < 0 if prune else kept == 0        # pruning drops points
     assert worst <= tol + 1e-9
     assert worst > tol / 4        # the tolerance is used, not wasted
     assert abs(worst - lat.error) < 1e-9

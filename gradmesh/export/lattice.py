@@ -7,7 +7,10 @@ gradients).  :func:`plan` samples the mesh's interpolant once on a fine grid
 with a quadtree of square tiles.  Each tile is a regular lattice keeping every
 ``2^l``-th grid point; the tile takes the coarsest step whose shading stays
 within the tolerance at every grid point it covers, and a tile is split in
-four where that costs fewer bytes (a cost model given by the writer).
+four where that costs fewer bytes (a cost model given by the writer).  On
+request each chosen lattice then drops the rows, and then the columns, that
+it can do without (one sweep each, a line at a time, still within the
+tolerance).
 Neighbouring tiles share their edge's positions exactly, so nothing leaks
 between them.  The shading is as faithful as the grid: half-pixel steps at
 most, edges of faces included.
@@ -24,7 +27,7 @@ from ..mesh import GradientMesh
 from ..raster import face_arrays
 from . import _kernels as K
 
-__all__ = ["FINE", "Lattice", "plan", "sample_grid", "tile_axis"]
+__all__ = ["FINE", "Lattice", "plan", "sample_grid"]
 
 # Grid points per mesh pixel.  Two puts every pixel centre and corner on the
 # grid (a 1x view samples the lattice's own points) and gives 4x views
@@ -51,13 +54,8 @@ def sample_grid(mesh: GradientMesh, fine: int = FINE) -> np.ndarray:
     return np.clip(out, 0.0, 1.0).reshape(h, w, mesh.n_channels)
 
 
-def tile_axis(lo: int, hi: int, step: int) -> np.ndarray:
-    """Kept grid indices of a tile side ``lo .. hi``: every ``step``-th, and ``hi``."""
-    return np.append(np.arange(lo, hi, step), hi)
-
-
 class Lattice(NamedTuple):
-    """Tiles covering an image, each a regular lattice of colour codes.
+    """Tiles covering an image, each a lattice of colour codes.
 
     Attributes
     ----------
@@ -70,24 +68,36 @@ class Lattice(NamedTuple):
         255 for 8-bit colours.
     tiles : (T, 5) int64
         ``r0, r1, c0, c1, step`` per tile: grid rows ``r0 .. r1`` and columns
-        ``c0 .. c1`` (inclusive; neighbours share their edge), keeping every
-        ``step``-th point and the last (:func:`tile_axis`).  In an order
-        where each tile's right and lower neighbours come after it (top
-        tiles row by row, the quadtree's leaves in Z order inside them);
-        deterministic.
+        ``c0 .. c1`` (inclusive; neighbours share their edge), and the step
+        of the regular lattice its own was pruned from.  In an order where
+        each tile's right and lower neighbours come after it (top tiles row
+        by row, the quadtree's leaves in Z order inside them); deterministic.
+    rows, row_start : (n,) int64, (T + 1,) int64
+        Tile ``t`` keeps grid rows ``rows[row_start[t]:row_start[t + 1]]``
+        (increasing, ``r0`` and ``r1`` included); likewise ``cols, col_start``.
+    cols, col_start : (m,) int64, (T + 1,) int64
     error : float
         Largest difference of the tiles' shading from the interpolant at the
         grid points, 8-bit units.
     estimate : float
-        The file's bytes by the planner's cost model.
+        The file's bytes by the planner's cost model (before pruning).
     """
 
     fine: int
     colors: np.ndarray
     levels: int
     tiles: np.ndarray
+    rows: np.ndarray
+    row_start: np.ndarray
+    cols: np.ndarray
+    col_start: np.ndarray
     error: float
     estimate: float
+
+    def axes(self, t: int) -> tuple[np.ndarray, np.ndarray]:
+        """Grid rows and columns kept by tile ``t``."""
+        return (self.rows[self.row_start[t]:self.row_start[t + 1]],
+                self.cols[self.col_start[t]:self.col_start[t + 1]])
 
 
 def _check_tolerance(tolerance) -> float:
@@ -134,7 +144,7 @@ def _size_errors(ref, q, levels, size, mode, tol, child, nty, ntx) -> np.ndarray
 
 def plan(mesh: GradientMesh, tolerance: float, mode: int, vertex_cost: float,
          tile_cost: float, fine: int = FINE, margin: int = 0, levels: int = 255,
-         grid: np.ndarray | None = None) -> Lattice:
+         grid: np.ndarray | None = None, prune: bool = False) -> Lattice:
     """Tile the image with lattices within ``tolerance`` at the fewest estimated bytes.
 
     Parameters
@@ -160,6 +170,11 @@ def plan(mesh: GradientMesh, tolerance: float, mode: int, vertex_cost: float,
         the shading.
     grid : ndarray, optional
         ``sample_grid(mesh, fine)``, when already computed.
+    prune : bool, optional
+        Drop the rows, then the columns, of each chosen lattice that it can
+        do without within the tolerance (one sweep each, a line at a time).
+        Fewer points, but more of them near the tolerance: the shading's
+        PSNR falls where the regular lattices had room to spare.
 
     Returns
     -------
@@ -171,7 +186,7 @@ def plan(mesh: GradientMesh, tolerance: float, mode: int, vertex_cost: float,
     ref = sample_grid(mesh, fine) if grid is None else grid
     q = np.round(ref * levels).astype(np.uint8)
     nr, nc = ref.shape[0] - 1, ref.shape[1] - 1       # grid steps per side
-    best, split, choice, errs = {}, {}, {}, {}
+    best, split, choice = {}, {}, {}
     size = MIN_TILE
     sizes, err = [], None
     while True:
@@ -196,7 +211,6 @@ def plan(mesh: GradientMesh, tolerance: float, mode: int, vertex_cost: float,
         choice[size] = np.where(none, 0, np.argmin(cost, axis=2))
         leaf = np.where(none, vertex_cost * np.outer(ey + 1 + my, ex + 1 + mx) + tile_cost,
                         cost.min(axis=2))
-        errs[size] = np.take_along_axis(err, choice[size][..., None], 2)[..., 0]
         if len(sizes) > 1:
             children = _quads(best[size // 2], nty, ntx).sum(axis=(1, 3))
             split[size] = children < leaf
@@ -206,7 +220,7 @@ def plan(mesh: GradientMesh, tolerance: float, mode: int, vertex_cost: float,
         if size >= MAX_TILE or (nty == 1 and ntx == 1):
             break
         size *= 2
-    tiles, worst = [], 0.0
+    tiles = []
     stack = [(sizes[-1], ty, tx) for ty in range(best[sizes[-1]].shape[0] - 1, -1, -1)
              for tx in range(best[sizes[-1]].shape[1] - 1, -1, -1)]
     while stack:
@@ -221,6 +235,27 @@ def plan(mesh: GradientMesh, tolerance: float, mode: int, vertex_cost: float,
         r0, c0 = ty * size, tx * size
         tiles.append((r0, min(r0 + size, nr), c0, min(c0 + size, nc),
                       STEPS[choice[size][ty, tx]]))
-        worst = max(worst, errs[size][ty, tx])
-    return Lattice(fine, q, levels, np.array(tiles, np.int64).reshape(-1, 5),
-                   float(worst * 255.0), float(best[sizes[-1]].sum()))
+    tiles = np.array(tiles, np.int64).reshape(-1, 5)
+    return _pruned(ref, q, levels, tiles, mode, tol, fine, float(best[sizes[-1]].sum()), prune)
+
+
+def _pruned(ref, q, levels, tiles, mode, tol, fine, estimate, prune) -> Lattice:
+    """The tiles' regular lattices, without the rows and columns they can do without
+    if ``prune`` (``_kernels.prune_tiles``), and their largest error."""
+    n_rows = -(-(tiles[:, 1] - tiles[:, 0]) // tiles[:, 4]) + 1
+    n_cols = -(-(tiles[:, 3] - tiles[:, 2]) // tiles[:, 4]) + 1
+    row_start = np.concatenate([[0], np.cumsum(n_rows)])
+    col_start = np.concatenate([[0], np.cumsum(n_cols)])
+    rows, cols = np.empty(row_start[-1], np.int64), np.empty(col_start[-1], np.int64)
+    counts, err = np.empty((len(tiles), 2), np.int64), np.empty(len(tiles))
+    K.prune_tiles(ref, q, float(levels), tiles, mode, tol, tol if prune else -1.0, rows,
+                  row_start, cols, col_start, counts, err)
+
+    def kept(lines, start, n, count):
+        used = np.arange(len(lines)) - np.repeat(start[:-1], n) < np.repeat(count, n)
+        return lines[used], np.concatenate([[0], np.cumsum(count)])
+
+    rows, row_start = kept(rows, row_start, n_rows, counts[:, 0])
+    cols, col_start = kept(cols, col_start, n_cols, counts[:, 1])
+    return Lattice(fine, q, levels, tiles, rows, row_start, cols, col_start,
+                   float(err.max(initial=0.0) * 255.0), estimate)

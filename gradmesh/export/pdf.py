@@ -24,7 +24,7 @@ import numpy as np
 from .._atomic import atomic_path
 from ..mesh import GradientMesh
 from . import _kernels as K
-from .lattice import Lattice, plan, sample_grid, tile_axis
+from .lattice import Lattice, plan, sample_grid
 
 __all__ = ["DEFAULT_TOLERANCE", "COLOR_SPACES", "BITS_PER_COMPONENT", "LEVELS_SHARE", "MARGIN",
            "color_levels", "color_mesh", "paeth_rows", "pdf_lattice", "shading_records", "write_pdf"]
@@ -126,8 +126,8 @@ def paeth_rows(rec: np.ndarray) -> bytes:
     return np.hstack([np.full((len(a), 1), 4, np.uint8), rows]).tobytes()
 
 
-def shading_records(lat: Lattice, tile: np.ndarray) -> tuple[np.ndarray, int, list[float]]:
-    """One tile's vertices ``(rows, columns, 2 b + k)`` uint8, their bits per coordinate and
+def shading_records(lat: Lattice, t: int) -> tuple[np.ndarray, int, list[float]]:
+    """Tile ``t``'s vertices ``(rows, columns, 2 b + k)`` uint8, their bits per coordinate and
     the ``/Decode`` coordinates.
 
     Per vertex, row by row: x and y (``b`` bytes each, big-endian: the grid
@@ -139,9 +139,9 @@ def shading_records(lat: Lattice, tile: np.ndarray) -> tuple[np.ndarray, int, li
     and resamples it, which darkens the canvas's edge pixels; with the
     margin those fall outside the clip.
     """
-    r0, r1, c0, c1, step = (int(v) for v in tile)
+    r0, r1, c0, c1 = (int(v) for v in lat.tiles[t, :4])
     nr, nc = lat.colors.shape[0] - 1, lat.colors.shape[1] - 1
-    rows, cols = tile_axis(r0, r1, step), tile_axis(c0, c1, step)
+    rows, cols = lat.axes(t)
     # The margin beyond the tile (inside the image), clipped away by /BBox.
     rows = np.concatenate([np.arange(max(r0 - MARGIN, 0), r0), rows,
                            np.arange(r1 + 1, min(r1 + MARGIN, nr) + 1)])
@@ -195,7 +195,7 @@ def write_pdf(mesh: GradientMesh, path: str | os.PathLike,
     top = 255 / lat.levels
     top = int(top) if top == int(top) else top
     for i, tile in enumerate(lat.tiles):
-        rec, bits, decode = shading_records(lat, tile)
+        rec, bits, decode = shading_records(lat, i)
         n_rows, per_row = rec.shape[:2]
         n_vert += n_rows * per_row
         n_tri += 2 * (n_rows - 1) * (per_row - 1)

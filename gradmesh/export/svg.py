@@ -21,7 +21,7 @@ import numpy as np
 from .._atomic import atomic_write
 from ..mesh import GradientMesh
 from . import _kernels as K
-from .lattice import Lattice, plan, tile_axis
+from .lattice import Lattice, plan
 from .pdf import color_mesh
 
 __all__ = ["DEFAULT_TOLERANCE", "NOTE", "svg_lattice", "write_svg"]
@@ -39,7 +39,7 @@ _PATCH_BYTES, _TILE_BYTES = 76.0, 190.0
 
 def svg_lattice(mesh: GradientMesh, tolerance: float = DEFAULT_TOLERANCE) -> Lattice:
     """The tiles :func:`write_svg` writes (bilinear patches)."""
-    return plan(color_mesh(mesh), tolerance, K.BILINEAR, _PATCH_BYTES, _TILE_BYTES)
+    return plan(color_mesh(mesh), tolerance, K.BILINEAR, _PATCH_BYTES, _TILE_BYTES, prune=True)
 
 
 def _num(v: float) -> str:
@@ -47,9 +47,9 @@ def _num(v: float) -> str:
     return f"{v:.1f}".rstrip("0").rstrip(".")
 
 
-def _mesh_gradient(lat: Lattice, index: int, tile: np.ndarray, bicubic: bool) -> str:
-    r0, r1, c0, c1, step = (int(v) for v in tile)
-    rows, cols = tile_axis(r0, r1, step), tile_axis(c0, c1, step)
+def _mesh_gradient(lat: Lattice, index: int, bicubic: bool) -> str:
+    rows, cols = lat.axes(index)
+    r0, c0 = int(rows[0]), int(cols[0])
     f = lat.fine
     dx = [_num(v) for v in np.diff(cols) / f]
     dy = [_num(v) for v in np.diff(rows) / f]
@@ -108,9 +108,10 @@ def write_svg(mesh: GradientMesh, path: str | os.PathLike,
     rects, patches = [], 0
     f = lat.fine
     for i, tile in enumerate(lat.tiles):
-        parts.append(_mesh_gradient(lat, i, tile, bicubic))
-        r0, r1, c0, c1, step = (int(v) for v in tile)
-        patches += (len(tile_axis(r0, r1, step)) - 1) * (len(tile_axis(c0, c1, step)) - 1)
+        parts.append(_mesh_gradient(lat, i, bicubic))
+        r0, r1, c0, c1 = (int(v) for v in tile[:4])
+        rows, cols = lat.axes(i)
+        patches += (len(rows) - 1) * (len(cols) - 1)
         rects.append(f'<rect x="{_num(c0 / f)}" y="{_num(r0 / f)}" width="{_num((c1 - c0) / f)}" '
                      f'height="{_num((r1 - r0) / f)}" fill="url(#m{i})"/>\n')
     parts.append('</defs>\n<g shape-rendering="crispEdges">\n')
