@@ -51,7 +51,7 @@ def sample_grid(mesh: GradientMesh, fine: int = FINE) -> np.ndarray:
     pos = (mesh.positions - centre) * (1 + 1e-7) + centre + 0.5 / fine
     out = np.zeros((h * w, mesh.n_channels))
     RK.render_kernel(face_arrays(mesh, pos), float(fine), float(fine), 0, h, w, out)
-    return np.clip(out, 0.0, 1.0).reshape(h, w, mesh.n_channels)
+    return np.clip(out, 0.0, 1.0, out=out).reshape(h, w, mesh.n_channels)
 
 
 class Lattice(NamedTuple):
