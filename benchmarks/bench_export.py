@@ -62,9 +62,11 @@ from gradmesh.simplify import simplify  # noqa: E402
 SAMPLES = ["astronaut", "camera", "chelsea", "coffee", "smooth"]
 PHOTOS = SAMPLES[:4]
 PRESET = "balanced"   # the vectorize default
-# Where each viewer takes a pixel's colour, in device pixels from its
-# centre (measured: docs/export.md).  pdf.js resamples instead (no offset).
+# Where each viewer takes a pixel's colour at 1x and at 4x, in device pixels
+# from its centre (measured: docs/export.md).  pdf.js resamples instead (no
+# offset).
 CONVENTION = {"mupdf": (0.0, -0.5), "poppler": (0.5, 0.5), "pdfjs": (0.0, 0.0)}
+CONVENTION_4X = {"mupdf": (-0.5, -0.5), "poppler": (0.0, 0.0), "pdfjs": (0.0, 0.0)}
 
 
 def default_mesh(pixels, channels, preset=PRESET):
@@ -99,7 +101,7 @@ def timed(f):
 
 
 def best_of(variants, run, repeats):
-    """``{label: (output, best CPU s, best wall s)}`` of ``run(variant)``, the variants alternating."""
+    """``{label: (output, best CPU s, best wall s)}`` of ``run(variant)``, variants alternating."""
     out = {}
     for _ in range(repeats):
         for label, variant in variants.items():
@@ -147,7 +149,8 @@ def pdf_table(meshes, images, tmp, names, writers, repeats):
     print("PDF at the default tolerance "
           f"({TOLERANCES['.pdf']:g}): PSNR dB at 1x vs our render / vs the source image / "
           "the viewer's bound vs the source, and at 4x vs our 4x render / the bound vs our 4x "
-          "render; 'exact' is the file rasterized at pixel centres (1x ours / src, 4x ours)")
+          "render (inf: the viewer samples pixel centres at 4x); 'exact' is the file rasterized "
+          "at pixel centres (1x ours / src, 4x ours)")
     head = (f"{'sample':>10s} {'rev':>6s} {'own':>6s} {'bytes':>8s} {'x gmz':>5s} {'B/face':>6s} "
             f"{'time s':>6s} {'exact':>17s}")
     for v in names:
@@ -158,7 +161,7 @@ def pdf_table(meshes, images, tmp, names, writers, repeats):
         k = m.n_channels
         g = gmz_bytes(m, src)
         r1, r4 = ours(m, 1), ours(m, 4)
-        bounds = {v: (db(ours(m, 1, CONVENTION[v]), src), db(ours(m, 4, CONVENTION[v]), r4))
+        bounds = {v: (db(ours(m, 1, CONVENTION[v]), src), db(ours(m, 4, CONVENTION_4X[v]), r4))
                   for v in names}
         runs = best_of(writers, lambda w: w[0](m, os.path.join(tmp, f"{name}.pdf")), repeats)
         for label, (_, _, sec) in runs.items():

@@ -305,11 +305,13 @@ def test_pdf_file_size_bound(sample_meshes, tmp_path, name):
     assert ratio <= 20, ratio
 
 
-# Where each viewer takes a pixel's colour, device pixels from its centre
-# (docs/export.md): MuPDF at the top edge, poppler at the corner its last
-# painted neighbour touches (bottom right: the tiles are painted top-down,
-# left to right).
-CONVENTION = {"mupdf": (0.0, -0.5), "poppler": (0.5, 0.5)}
+# Where each viewer takes a pixel's colour, device pixels from its centre, at
+# 1x and at 4x (docs/export.md): MuPDF at the top edge at 1x and the top-left
+# corner at 4x, poppler at 1x at the corner its last painted neighbour
+# touches (bottom right: the tiles are painted top-down, left to right), at
+# 4x at the centre.
+CONVENTION = {1: {"mupdf": (0.0, -0.5), "poppler": (0.5, 0.5)},
+              4: {"mupdf": (-0.5, -0.5), "poppler": (0.0, 0.0)}}
 
 
 @pytest.mark.parametrize("viewer", ["mupdf", "poppler"])
@@ -325,14 +327,14 @@ def test_pdf_in_viewers_at_1x_and_4x(sample_meshes, tmp_path, name, viewer):
     for scale in (1, 4):
         got = viewers.VIEWERS[viewer](path, scale, k)
         # The file is faithful under the viewer's sampling convention ...
-        assert psnr(got[1:-1, 1:-1], ours(m, scale, CONVENTION[viewer])[1:-1, 1:-1]) >= 38
+        assert psnr(got[1:-1, 1:-1], ours(m, scale, CONVENTION[scale][viewer])[1:-1, 1:-1]) >= 38
         # ... which is what it costs against our render and the source
         # (measured floors; at 1x MuPDF is 1.1-3.5 dB below the mesh's own
         # PSNR on the photographs' crops, poppler 1.6-5.2 dB).  Near 50 dB
         # the 8-bit colours and the viewers' integer arithmetic dominate.
         assert psnr(got, ours(m, scale)) >= (24 if scale == 1 else 34)
         if scale == 1:
-            bound = psnr(ours(m, 1, CONVENTION[viewer]), src)
+            bound = psnr(ours(m, 1, CONVENTION[1][viewer]), src)
             assert psnr(got, src) >= min(bound - 0.8, 45)
             assert psnr(got, src) >= min(own - 6, 45)
     # No unpainted pixel between tiles (it would be white).

@@ -116,7 +116,8 @@ def _quads(a: np.ndarray, nty: int, ntx: int) -> np.ndarray:
 
 
 def _size_errors(ref, q, levels, size, mode, tol, child, nty, ntx) -> np.ndarray:
-    """Each tile's largest error at each of ``STEPS``, ``(nty, ntx, len(STEPS))``, inf above ``size``.
+    """Each tile's largest error at each of ``STEPS``, ``(nty, ntx, len(STEPS))`` (inf above
+    ``size``).
 
     At steps up to half the tile, a tile keeps exactly the points its four
     quadrants keep (their sides are multiples of the step), so its error is

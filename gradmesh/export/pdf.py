@@ -27,7 +27,8 @@ from . import _kernels as K
 from .lattice import Lattice, plan, sample_grid
 
 __all__ = ["DEFAULT_TOLERANCE", "COLOR_SPACES", "BITS_PER_COMPONENT", "LEVELS_SHARE", "MARGIN",
-           "color_levels", "color_mesh", "paeth_rows", "pdf_lattice", "shading_records", "write_pdf"]
+           "color_levels", "color_mesh", "paeth_rows", "pdf_lattice", "shading_records",
+           "write_pdf"]
 
 COLOR_SPACES = {1: "/DeviceGray", 3: "/DeviceRGB"}
 # 8-bit units, chosen from what viewers show (docs/export.md): the 1x views
