@@ -90,7 +90,8 @@ def ours(mesh, scale, shift=(0.0, 0.0)):
 
 
 def db(a, b):
-    return 10 * np.log10(1.0 / np.mean((np.asarray(a, float) - b) ** 2))
+    mse = np.mean((np.asarray(a, float) - b) ** 2)
+    return 10 * np.log10(1.0 / mse) if mse > 0 else np.inf
 
 
 def timed(f):
