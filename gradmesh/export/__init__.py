@@ -3,7 +3,7 @@
 Modules
 -------
 lattice
-    The image cut into tiles of regular lattices within a colour tolerance.
+    The image cut into tiles of lattices within a colour tolerance.
 pdf
     One-page PDF, one type 5 (lattice-form Gouraud) shading per tile.
 svg

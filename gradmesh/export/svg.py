@@ -1,8 +1,8 @@
 """SVG 2 export: the mesh as mesh gradients, which Inkscape opens and edits.
 
 :func:`gradmesh.export.lattice.plan` cuts the image into square tiles, each a
-regular lattice whose bilinear patches stay within the tolerance of the
-mesh's interpolant.  Each tile is one ``<meshgradient>``: a grid of Coons
+regular lattice, less the rows and columns it can do without, whose bilinear
+patches stay within the tolerance of the mesh's interpolant.  Each tile is one ``<meshgradient>``: a grid of Coons
 patches with straight sides (one per lattice cell) filling a ``<rect>`` of the
 tile.  The rectangles are drawn without anti-aliasing
 (``shape-rendering="crispEdges"``) so the background does not show through the
