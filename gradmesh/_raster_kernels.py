@@ -2,7 +2,8 @@
 
 Faces are passed flat: ``corners[offsets[f]:offsets[f + 1]]`` are the corner
 positions of face f (counter-clockwise in the shoelace sense), ``nodes`` the
-matching node indices; ``tau, nrm, elen`` the per-corner edge frames of
+matching rows of ``colors`` and ``gradients`` (a node's, or a torn mesh's
+corner override, see ``GradientMesh.corner_data``); ``tau, nrm, elen`` the per-corner edge frames of
 ``edge_frames``.  Pixel ``(r, c)`` is evaluated at
 ``((c + 0.5) / sx, (r + 0.5) / sy)``.
 """

@@ -9,6 +9,11 @@ weights of each pixel on the corners of its face) is the same for every
 channel, so it is formed and solved once (factorized, or iterated on
 all channels together) with every channel a right-hand side column.
 
+A torn mesh (:meth:`GradientMesh.corner_sectors`) has one set of unknowns
+per sector of a node's corners instead of per node: the same equations with
+the corners' sectors as the unknowns' indices (an untorn mesh's sectors are
+its nodes).
+
 A small Tikhonov term pulls each unknown towards a prior ``x0``: the
 Gaussian-smoothed image's value and derivatives sampled bilinearly at the
 node.  Unknown u gets weight ``reg * G[u, u]`` (Marquardt's scaling, so
@@ -444,13 +449,13 @@ def _fit(mesh: GradientMesh, img: np.ndarray, reg: float, smooth_sigma: float,
          progress: Progress | None, equations) -> GradientMesh:
     """Fill ``mesh``'s colours and gradients (in place) and return it."""
     report = progress or (lambda stage, fraction: None)
-    x0 = _prior(img, mesh.positions, smooth_sigma)
-    gram, rhs, faces = equations(mesh, img, report)
+    sector, owner = mesh.corner_sectors()
+    x0 = _prior(img, mesh.positions[owner], smooth_sigma)
+    gram, rhs, faces = equations(mesh, img, report, (sector, len(owner)))
     report("solve", 0.0)
-    u = _solve(gram, rhs, x0, reg, faces).reshape(mesh.n_nodes, 3, -1)
+    u = _solve(gram, rhs, x0, reg, faces).reshape(len(owner), 3, -1)
     report("solve", 1.0)
-    mesh.colors = np.ascontiguousarray(u[:, 0])
-    mesh.gradients = np.ascontiguousarray(np.moveaxis(u[:, 1:], 1, 2))
+    mesh.set_sector_data(sector, u[:, 0], np.moveaxis(u[:, 1:], 1, 2))
     return mesh
 
 
@@ -462,25 +467,34 @@ def _flat(mesh: GradientMesh):
     return nodes, offsets, corners, goff
 
 
-def _face_equations(mesh: GradientMesh, img: np.ndarray, report: Progress):
-    """Normal equations of any mesh: every face's weights from its own pixels."""
+def _face_equations(mesh: GradientMesh, img: np.ndarray, report: Progress, sectors=None):
+    """Normal equations of any mesh: every face's weights from its own pixels.
+
+    The unknowns are those of ``sectors``, ``(sector (C,), S)`` of
+    :meth:`GradientMesh.corner_sectors` (the nodes, and a torn mesh's other
+    sectors); by default the mesh's own.
+    """
     report("assemble", 0.0)
     height, width, k = img.shape
-    nodes, offsets, corners, goff = _flat(mesh)
+    _, offsets, corners, goff = _flat(mesh)
+    if sectors is None:
+        sector, owner = mesh.corner_sectors()
+        sectors = sector, len(owner)
     local_gram = np.empty(9 * goff[-1])
     local_rhs = np.empty((3 * offsets[-1], k))
     # A face's work: its pixels times the squared unknowns of its Gram matrix.
     order = balanced_order(mesh.face_areas() * np.diff(offsets) ** 2.0)
     K.face_normal_equations(corners, offsets, goff, order, img.reshape(-1, k), height, width,
                             local_gram, local_rhs)
-    gram, rhs, faces = _global(mesh.n_nodes, nodes, offsets, local_gram, 9 * goff[:-1],
+    gram, rhs, faces = _global(sectors[1], sectors[0], offsets, local_gram, 9 * goff[:-1],
                                local_rhs)
     report("assemble", 1.0)
     return gram, rhs, faces
 
 
-def _template_equations(mesh: GradientMesh, img: np.ndarray, report: Progress):
-    """Normal equations of a :meth:`GradientMesh.regular` mesh, weights shared per template.
+def _template_equations(mesh: GradientMesh, img: np.ndarray, report: Progress, sectors=None):
+    """Normal equations of a :meth:`GradientMesh.regular` mesh, weights shared per template
+    (an untorn mesh: its sectors are its nodes, ``sectors`` is not used).
 
     A cell's template is the size of its pixel box and the position of its
     corners relative to the box's first pixel (rounded to ``_KEY_QUANTUM``):

@@ -6,6 +6,12 @@ channel.  A renderer interpolates them inside each face with the mesh's
 ``interpolant``: cubic mean value (``"cmv"``, uses the gradients), mean value
 (``"mv"``) or Wachspress (``"wachspress"``, strictly convex faces only).
 
+Torn edges (``tears``) are edges across which the picture may step: each
+face on either side sees its own colour and gradient at the edge's nodes,
+held as per-face corner overrides (``corners``, ``corner_colors``,
+``corner_gradients``).  Everywhere else neighbouring faces see the same node
+data, so the picture is continuous (and CMV-smooth) across untorn edges.
+
 Coordinates: ``x`` is the column, ``y`` the row (pointing down); pixel
 ``(row r, col c)`` is sampled at ``(c + 0.5, r + 0.5)``.  Every face is
 listed so that the shoelace formula, computed literally in these
@@ -115,6 +121,20 @@ def _as_face(value, i: int) -> np.ndarray:
     return arr.astype(np.int64)
 
 
+def _as_pairs(value, name: str) -> np.ndarray:
+    """An ``(M, 2)`` int64 array of index pairs (None: none); shape checked by validation."""
+    if value is None:
+        return np.zeros((0, 2), np.int64)
+    arr = np.array(value)
+    if arr.size == 0:
+        return np.zeros((0, 2), np.int64)
+    if arr.dtype.kind not in "iu" or (not isinstance(value, np.ndarray) and arr.ndim == 2
+                                      and not _BOOL_TYPES.isdisjoint(
+                                          map(type, itertools.chain.from_iterable(value)))):
+        raise ValueError(f"{name}: expected pairs of integer indices, got {quote(value)}")
+    return arr.astype(np.int64)
+
+
 def _cross(u: np.ndarray, v: np.ndarray) -> np.ndarray:
     """z-component of ``u x v`` for arrays ``(..., 2)``."""
     return u[..., 0] * v[..., 1] - u[..., 1] * v[..., 0]
@@ -173,6 +193,14 @@ class GradientMesh:
         per pixel; zeros if omitted.
     interpolant : {"cmv", "mv", "wachspress"}, optional
         How colours are interpolated inside faces.
+    tears : array_like of int, shape (T, 2), optional
+        Torn edges, each an edge ``(a, b)`` shared by two faces; none if omitted.
+    corners : array_like of int, shape (M, 2), optional
+        Corner overrides ``(face, node)``: the node is a corner of the face,
+        which sees ``corner_colors[m]`` and ``corner_gradients[m]`` there
+        instead of the node's own data.
+    corner_colors : array_like, shape (M, k), optional
+    corner_gradients : array_like, shape (M, k, 2), optional
 
     Attributes
     ----------
@@ -183,6 +211,10 @@ class GradientMesh:
     width, height : int
     channels : tuple of str
     interpolant : str
+    tears : ndarray, int64, shape (T, 2)
+    corners : ndarray, int64, shape (M, 2)
+    corner_colors : ndarray, float64, shape (M, k)
+    corner_gradients : ndarray, float64, shape (M, k, 2)
 
     Raises
     ------
@@ -198,13 +230,25 @@ class GradientMesh:
 
     def __init__(self, positions, faces: Sequence, *, width: int, height: int,
                  channels: Sequence[str], colors=None, gradients=None,
-                 interpolant: str = "cmv"):
+                 interpolant: str = "cmv", tears=None, corners=None, corner_colors=None,
+                 corner_gradients=None):
         if isinstance(faces, (str, bytes)) or not isinstance(faces, (Sequence, np.ndarray)):
             raise ValueError("faces must be a list of node index lists, got "
                              f"{type(faces).__name__}")
         self._set_nodes(positions, width, height, channels, colors, gradients, interpolant)
         self.faces = [_as_face(f, i) for i, f in enumerate(faces)]
+        self._set_tears(tears, corners, corner_colors, corner_gradients)
         self.validate()
+
+    def _set_tears(self, tears, corners, corner_colors, corner_gradients) -> None:
+        """Set the torn edges and corner overrides (converted, not validated)."""
+        self.tears = _as_pairs(tears, "tears")
+        self.corners = _as_pairs(corners, "corners")
+        m, k = self.corners.shape[:1], len(self.channels)
+        self.corner_colors = (np.zeros(m + (k,)) if corner_colors is None
+                              else _as_float_array(corner_colors, "corner_colors"))
+        self.corner_gradients = (np.zeros(m + (k, 2)) if corner_gradients is None
+                                 else _as_float_array(corner_gradients, "corner_gradients"))
 
     def _set_nodes(self, positions, width, height, channels, colors, gradients,
                    interpolant) -> None:
@@ -223,7 +267,8 @@ class GradientMesh:
                           else _as_float_array(gradients, "gradients"))
 
     def __repr__(self) -> str:
-        return (f"GradientMesh({self.n_nodes} nodes, {self.n_faces} faces, "
+        torn = f", {len(self.tears)} torn edges" if self.is_torn else ""
+        return (f"GradientMesh({self.n_nodes} nodes, {self.n_faces} faces{torn}, "
                 f"{self.width}x{self.height}, channels={self.channels}, "
                 f"interpolant={self.interpolant!r})")
 
@@ -275,6 +320,7 @@ class GradientMesh:
         mesh = object.__new__(cls)
         mesh._set_nodes(positions, width, height, channels, None, None, interpolant)
         mesh.faces = faces
+        mesh._set_tears(None, None, None, None)
         mesh._validate_header()
         mesh._validate_arrays()
         mesh._validate_magnitudes()
@@ -284,7 +330,8 @@ class GradientMesh:
         """A deep copy (not re-validated: the copy is as valid as ``self``)."""
         new = object.__new__(type(self))
         new.__dict__.update(self.__dict__)
-        for name in ("positions", "colors", "gradients"):
+        for name in ("positions", "colors", "gradients", "tears", "corners", "corner_colors",
+                     "corner_gradients"):
             setattr(new, name, getattr(self, name).copy())
         new.faces = [f.copy() for f in self.faces]
         return new
@@ -306,8 +353,125 @@ class GradientMesh:
 
     @property
     def n_scalars(self) -> int:
-        """Unknowns per mesh: a colour and a 2-vector gradient per node and channel."""
-        return self.n_nodes * self.n_channels * 3
+        """Numbers per mesh: a colour and a 2-vector gradient per node and channel, and per
+        corner override."""
+        return (self.n_nodes + len(self.corners)) * self.n_channels * 3
+
+    @property
+    def is_torn(self) -> bool:
+        """Whether the mesh has torn edges or corner overrides."""
+        return bool(len(self.tears) or len(self.corners))
+
+    def corner_data(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The data every face corner sees.
+
+        Returns
+        -------
+        index : (C,) int64
+            Per corner of :meth:`flat_faces`, its row of ``colors`` and
+            ``gradients``: the node's, or ``N + m`` for corner override m.
+        colors : (N + M, k) float64
+        gradients : (N + M, k, 2) float64
+            The node data followed by the overrides' (the node arrays
+            themselves when there is no override).
+        """
+        flat, offsets = self.flat_faces()
+        if not len(self.corners):
+            return flat, self.colors, self.gradients
+        index = flat.copy()
+        index[self._override_corners(flat, offsets)] = self.n_nodes + np.arange(len(self.corners))
+        return (index, np.concatenate([self.colors, self.corner_colors]),
+                np.concatenate([self.gradients, self.corner_gradients]))
+
+    def _override_corners(self, flat: np.ndarray, offsets: np.ndarray) -> np.ndarray:
+        """Per corner override its index in ``flat``, -1 where the node is not in the face."""
+        n = self.n_nodes
+        face_of = np.repeat(np.arange(self.n_faces), np.diff(offsets))
+        key = face_of * n + flat
+        order = np.argsort(key, kind="stable")
+        want = self.corners[:, 0] * n + self.corners[:, 1]
+        at = np.minimum(np.searchsorted(key[order], want), len(key) - 1)
+        found = order[at]
+        return np.where(key[found] == want, found, -1)
+
+    def corner_sectors(self) -> tuple[np.ndarray, np.ndarray]:
+        """The data slots of the corners: a node's corners joined across its untorn edges.
+
+        Two faces that share an untorn edge see the same data at its nodes,
+        so around a node the torn edges cut its corners into sectors, each
+        with one colour and gradient.
+
+        Returns
+        -------
+        sector : (C,) int64
+            Per corner of :meth:`flat_faces` its sector: sector ``v < N`` is
+            the one holding node v's first corner, the others are numbered
+            from N in the order of their first corners.
+        owner : (S,) int64
+            The node of every sector (``owner[v] = v`` for ``v < N``).
+        """
+        flat, offsets = self.flat_faces()
+        n = self.n_nodes
+        if not len(self.tears):
+            return flat, np.arange(n)
+        from scipy.sparse import coo_matrix
+        from scipy.sparse.csgraph import connected_components
+
+        corner, across = self._untorn_pairs(flat, offsets)
+        total = len(flat)
+        graph = coo_matrix((np.ones(len(corner)), (corner, across)), shape=(total, total))
+        count, label = connected_components(graph, directed=False)
+        first = np.full(count, total)
+        np.minimum.at(first, label, np.arange(total))
+        node_first = np.full(n, total)
+        np.minimum.at(node_first, flat, np.arange(total))
+        slot = np.full(count, -1)
+        slot[label[node_first]] = np.arange(n)
+        extra = np.flatnonzero(slot < 0)
+        extra = extra[np.argsort(first[extra])]
+        slot[extra] = n + np.arange(len(extra))
+        return slot[label], np.concatenate([np.arange(n), flat[first[extra]]])
+
+    def _untorn_pairs(self, flat: np.ndarray, offsets: np.ndarray):
+        """Corner pairs ``(corner[i], across[i])`` at the same node in two faces that
+        share an untorn edge there (each pair listed once per such edge and end)."""
+        n = self.n_nodes
+        nxt = self._next(offsets)
+        a, b = flat, flat[nxt]
+        key = a * n + b
+        order = np.argsort(key)
+        rev = b * n + a
+        at = np.minimum(np.searchsorted(key[order], rev), len(key) - 1)
+        partner = order[at]
+        shared = key[partner] == rev
+        torn = np.zeros(len(flat), bool)
+        if len(self.tears):
+            tkey = np.unique(self.tears.min(axis=1) * n + self.tears.max(axis=1))
+            ekey = np.minimum(a, b) * n + np.maximum(a, b)
+            torn = np.isin(ekey, tkey)
+        m = np.flatnonzero(shared & ~torn)
+        # Edge m runs a -> b in its face, its partner b -> a: corner m (node a)
+        # meets the partner's successor corner, and corner nxt[m] (node b) the partner.
+        return (np.concatenate([m, nxt[m]]),
+                np.concatenate([nxt[partner[m]], partner[m]]))
+
+    def set_sector_data(self, sector: np.ndarray, colors: np.ndarray,
+                        gradients: np.ndarray) -> None:
+        """Set the node data and overrides from per-sector data (in place).
+
+        ``sector`` is :meth:`corner_sectors`'s; sector ``v < N`` becomes node
+        v's own data, every corner in another sector an override (in corner
+        order).
+        """
+        flat, offsets = self.flat_faces()
+        n = self.n_nodes
+        self.colors = np.ascontiguousarray(colors[:n])
+        self.gradients = np.ascontiguousarray(gradients[:n])
+        over = np.flatnonzero(sector >= n)
+        face_of = np.repeat(np.arange(self.n_faces), np.diff(offsets))
+        self.corners = np.stack([face_of[over], flat[over]], axis=1).astype(np.int64)
+        self.corner_colors = np.ascontiguousarray(colors[sector[over]])
+        self.corner_gradients = np.ascontiguousarray(gradients[sector[over]])
 
     def face_polygon(self, i: int) -> np.ndarray:
         """Corner positions of face ``i``, shape ``(len(faces[i]), 2)``."""
@@ -362,6 +526,7 @@ class GradientMesh:
         if not np.isclose(total, self.width * self.height, rtol=AREA_RTOL, atol=0):
             raise ValueError(f"face areas sum to {total!r}, not width * height = "
                              f"{self.width * self.height}: faces overlap or leave gaps")
+        self._validate_tears(flat, offsets)
 
     def _validate_header(self) -> None:
         for name in ("width", "height"):
@@ -390,6 +555,23 @@ class GradientMesh:
             if bad is not None:
                 raise ValueError(f"{name}: node {bad} has a non-finite value: "
                                  f"{arr[bad].tolist()}")
+        m = len(self.corners) if np.ndim(self.corners) == 2 else "M"
+        for name, arr, shape in (("tears", self.tears, ("T", 2)), ("corners", self.corners, (m, 2))):
+            if (not isinstance(arr, np.ndarray) or arr.dtype != np.int64 or arr.ndim != 2
+                    or arr.shape[1] != 2):
+                raise ValueError(f"{name} must be an int64 array of shape {shape}, got "
+                                 f"{getattr(arr, 'shape', type(arr).__name__)}")
+        for name, arr, shape in (("corner_colors", self.corner_colors, (m, k)),
+                                 ("corner_gradients", self.corner_gradients, (m, k, 2))):
+            if not isinstance(arr, np.ndarray) or arr.dtype != np.float64:
+                raise ValueError(f"{name} must be a float64 array")
+            if arr.shape != shape:
+                raise ValueError(f"{name} must have shape {shape} (M corner overrides, k = {k} "
+                                 f"channels), got {arr.shape}")
+            bad = _first(~np.isfinite(arr).all(axis=tuple(range(1, arr.ndim))))
+            if bad is not None:
+                raise ValueError(f"{name}: corner override {bad} has a non-finite value: "
+                                 f"{arr[bad].tolist()}")
         x, y = self.positions.T
         bad = _first((x < 0) | (x > self.width) | (y < 0) | (y > self.height))
         if bad is not None:
@@ -403,14 +585,18 @@ class GradientMesh:
                 raise ValueError(f"{name} {getattr(self, name)} is larger than {MAX_SIDE}")
         span = float(max(self.width, self.height))
         # Limits divided by the span, not values multiplied: 1e308 * W overflows.
-        for name, arr, limit, what in (
-                ("colors", self.colors, MAX_MAGNITUDE, f"{MAX_MAGNITUDE:g}"),
-                ("gradients", self.gradients, MAX_MAGNITUDE / span,
-                 f"{MAX_MAGNITUDE:g} / max(width, height) = {MAX_MAGNITUDE / span:.3g}")):
-            big = np.abs(arr).reshape(len(arr), -1).max(axis=1, initial=0.0)
+        glimit = (MAX_MAGNITUDE / span,
+                  f"{MAX_MAGNITUDE:g} / max(width, height) = {MAX_MAGNITUDE / span:.3g}")
+        for name, arr, (limit, what), row in (
+                ("colors", self.colors, (MAX_MAGNITUDE, f"{MAX_MAGNITUDE:g}"), "node"),
+                ("gradients", self.gradients, glimit, "node"),
+                ("corner_colors", self.corner_colors, (MAX_MAGNITUDE, f"{MAX_MAGNITUDE:g}"),
+                 "corner override"),
+                ("corner_gradients", self.corner_gradients, glimit, "corner override")):
+            big = np.abs(arr).reshape(len(arr), -1 if len(arr) else 0).max(axis=1, initial=0.0)
             bad = _first(big > limit)
             if bad is not None:
-                raise ValueError(f"{name}: node {bad} has a value of magnitude "
+                raise ValueError(f"{name}: {row} {bad} has a value of magnitude "
                                  f"{float(big[bad]):.3g}, over {what}: rendering would overflow")
 
     def _validate_face_lists(self) -> tuple[np.ndarray, np.ndarray]:
@@ -568,3 +754,66 @@ class GradientMesh:
             m = edge[bad]
             raise ValueError(f"face {face_of[m]}: T-junction: node {node[bad]} lies inside edge "
                              f"({a[m]}, {b[m]}); add it to the face's loop")
+
+    def _validate_tears(self, flat: np.ndarray, offsets: np.ndarray) -> None:
+        """Torn edges are edges between two faces; overrides name a corner of their face;
+        faces that share an untorn edge see the same data at its nodes."""
+        n, tears, corners = self.n_nodes, self.tears, self.corners
+        bad = _first(((tears < 0) | (tears >= n)).any(axis=1))
+        if bad is not None:
+            raise ValueError(f"tear {bad}: node index out of range [0, {n}) in "
+                             f"{tears[bad].tolist()}")
+        nxt = self._next(offsets)
+        ekey = np.minimum(flat, flat[nxt]) * n + np.maximum(flat, flat[nxt])
+        keys, uses = np.unique(ekey, return_counts=True)
+        tkey = tears.min(axis=1) * n + tears.max(axis=1)
+        at = np.minimum(np.searchsorted(keys, tkey), max(len(keys) - 1, 0))
+        bad = _first(keys[at] != tkey)
+        if bad is not None:
+            raise ValueError(f"tear {bad}: ({tears[bad, 0]}, {tears[bad, 1]}) is not an edge of "
+                             "the mesh")
+        bad = _first(uses[at] != 2)
+        if bad is not None:
+            raise ValueError(f"tear {bad}: edge ({tears[bad, 0]}, {tears[bad, 1]}) lies on the "
+                             "image border; only an edge between two faces can be torn")
+        order = np.argsort(tkey, kind="stable")
+        dup = _first(np.diff(tkey[order]) == 0)
+        if dup is not None:
+            raise ValueError(f"tear {order[dup + 1]}: edge ({tears[order[dup + 1], 0]}, "
+                             f"{tears[order[dup + 1], 1]}) is listed twice")
+        bad = _first((corners[:, 0] < 0) | (corners[:, 0] >= self.n_faces))
+        if bad is not None:
+            raise ValueError(f"corner override {bad}: face index {corners[bad, 0]} is out of "
+                             f"range [0, {self.n_faces})")
+        where = self._override_corners(flat, offsets)
+        bad = _first(where < 0)
+        if bad is not None:
+            raise ValueError(f"corner override {bad}: node {corners[bad, 1]} is not a corner of "
+                             f"face {corners[bad, 0]}")
+        order = np.argsort(where, kind="stable")
+        dup = _first(np.diff(where[order]) == 0)
+        if dup is not None:
+            m = order[dup + 1]
+            raise ValueError(f"corner override {m}: face {corners[m, 0]}, node {corners[m, 1]} "
+                             "is listed twice")
+        if not len(corners):
+            return
+        index, colors, gradients = self.corner_data()
+        corner, across = self._untorn_pairs(flat, offsets)
+        i, j = index[corner], index[across]
+        differ = (i != j) & ((colors[i] != colors[j]).any(axis=1)
+                             | (gradients[i] != gradients[j]).any(axis=(1, 2)))
+        bad = _first(differ)
+        if bad is None:
+            return
+        face_of = np.repeat(np.arange(self.n_faces), np.diff(offsets))
+        c, d = corner[bad], across[bad]
+        v, f, g = flat[c], face_of[c], face_of[d]
+        p = self.positions[v]
+        inside = 0 < p[0] < self.width and 0 < p[1] < self.height
+        if inside and np.count_nonzero(tears == v) == 1:
+            raise ValueError(f"a tear ends at node {v} inside the image, but faces {f} and {g} "
+                             "see different data there: a tear must end at the image border or "
+                             "where the data rejoin")
+        raise ValueError(f"faces {f} and {g} share an untorn edge at node {v} but see different "
+                         "colours or gradients there (tear the edge, or give both the same data)")

@@ -47,3 +47,6 @@ PRESETS = {
                     metric="rms"),
 }
 DEFAULT_PRESET = "balanced"
+# vectorize --tears: choose torn edges on image steps (gradmesh.tears), or none.
+TEAR_MODES = ("auto", "off")
+DEFAULT_TEARS = "off"

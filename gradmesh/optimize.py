@@ -492,6 +492,9 @@ def optimize_positions(mesh: GradientMesh, image, rounds: int = DEFAULT_ROUNDS, 
         non-finite values, or bad options.
     """
     img = _cmv_mesh_image(mesh, image, "optimize_positions")
+    if mesh.is_torn:
+        raise ValueError("optimize_positions works on a mesh without torn edges; optimise "
+                         "first, then choose the tears")
     rounds = _checks.integer(rounds, "rounds", 0)
     sweeps = _checks.integer(sweeps, "sweeps", 1)
     step = _checks.real(step, "step", 0, lo_open=True)

@@ -38,7 +38,7 @@ from . import formats
 from ._atomic import atomic_write
 from ._checks import real
 from ._text import progress_bar
-from .names import METRICS, RENDER_EXTENSIONS, START_KINDS
+from .names import DEFAULT_TEARS, METRICS, RENDER_EXTENSIONS, START_KINDS, TEAR_MODES
 
 if TYPE_CHECKING:
     import numpy as np
@@ -102,6 +102,10 @@ class VectorizeOptions:
         ``threshold`` or :data:`gradmesh.fit.DEFAULT_QUADTREE_TOL` (8),
         whichever is smaller (:func:`gradmesh.fit.fit_quadtree`; ignored
         with ``grid``).
+    tears : {"auto", "off"}
+        ``auto``: last, tear the mesh edges on image steps where the refit
+        pays for the bytes (:func:`gradmesh.tears.choose_tears`); ``off``: an
+        untorn mesh.
     """
 
     cell: float
@@ -118,6 +122,7 @@ class VectorizeOptions:
     max_start_nodes: int | None = None
     start: str = "grid"
     metric: str = "rms"
+    tears: str = DEFAULT_TEARS
 
     @property
     def quadtree(self) -> bool:
@@ -152,6 +157,8 @@ class VectorizeOptions:
             raise ValueError(f"start must be one of {', '.join(START_KINDS)}, got {self.start!r}")
         if real(self.file_loss, "file_loss", 0.0, unit="dB") > 10:
             raise ValueError(f"file_loss must be at most 10 dB, got {self.file_loss!r}")
+        if self.tears not in TEAR_MODES:
+            raise ValueError(f"tears must be one of {', '.join(TEAR_MODES)}, got {self.tears!r}")
         if self.mesh_format not in ("json", "gmz"):
             raise ValueError(f"mesh format must be json or gmz, got {self.mesh_format!r}")
 
@@ -557,9 +564,19 @@ def vectorize_image(path, options: VectorizeOptions, *,
                   else "no move lowered the error")
         log(f"optimised node positions: {len(done)} of {rounds} rounds kept, "
             f"{sum(r.moves for r in done)} moves, {change} ({time.perf_counter() - t:.2f} s)")
+    if options.tears == "auto":
+        from .tears import choose_tears
+
+        t = time.perf_counter()
+        tried = []
+        mesh = choose_tears(mesh, image.pixels, scale, log=tried)
+        kept = (f"{len(mesh.tears)} torn edges, {len(mesh.corners)} corner overrides"
+                if mesh.is_torn else "none kept")
+        gains = ", ".join(f"{c.tears} at contrast {c.contrast:g}: {c.gain:+.2f} dB" for c in tried)
+        log(f"tears: {kept} ({gains or 'no edge on a step'}; {time.perf_counter() - t:.2f} s)")
     # The optimiser's last round knows the final error (face by face, the
     # render's to 1e-9); render only for the output image or without it.
-    img = render(mesh) if options.render or not done else None
+    img = render(mesh) if options.render or not done or mesh.is_torn else None
     if img is not None:
         final_psnr = psnr(img, image.pixels, peak=scale)
     else:
@@ -580,6 +597,6 @@ def vectorize_image(path, options: VectorizeOptions, *,
     return Vectorized(
         width=w, height=h, channels=image.channels, bits=image.bits, nodes=mesh.n_nodes,
         faces=mesh.n_faces, scalars=mesh.n_scalars, psnr=final_psnr,
-        baseline_psnr=psnr(baseline_raster(image.pixels, 3 * mesh.n_nodes), image.pixels,
+        baseline_psnr=psnr(baseline_raster(image.pixels, mesh.n_scalars // k), image.pixels,
                            peak=scale),
         seconds=time.perf_counter() - t0, mesh_bytes=mesh_bytes, render_bytes=render_bytes)

@@ -102,7 +102,8 @@ class _Plan:
                              "pixels)")
         n_corners = sum(len(f) for f in mesh.faces)
         # Mesh-side arrays: corners, frames (7 floats per corner), node data.
-        self.fixed = 8 * (9 * n_corners + mesh.n_nodes * (2 + 3 * self.k)) + (1 << 20)
+        self.fixed = 8 * (9 * n_corners + mesh.n_nodes * (2 + 3 * self.k)
+                          + len(mesh.corners) * 3 * self.k) + (1 << 20)
         out_row = _BYTES_PER_SAMPLE * width * self.k
         src_row = _BYTES_PER_SAMPLE * self.src_w * self.k if self.area else 0
         # At least one output row and, when downscaling, one source row.
@@ -137,10 +138,14 @@ class _Kernel:
     def __init__(self, mesh: GradientMesh):
         flat, offsets = mesh.flat_faces()
         self.corners = np.ascontiguousarray(mesh.positions[flat])
-        self.flat, self.offsets = flat, offsets
+        self.offsets = offsets
         self.frames = K.face_frames(self.corners, offsets)
-        self.colors = np.ascontiguousarray(mesh.colors)
-        self.gradients = np.ascontiguousarray(mesh.gradients)
+        # The kernel reads corner data through this index: a torn mesh's
+        # corner overrides are rows after the nodes'.
+        index, colors, gradients = mesh.corner_data()
+        self.data_index = index
+        self.colors = np.ascontiguousarray(colors)
+        self.gradients = np.ascontiguousarray(gradients)
         self.kind = INTERPOLANT_CODES[mesh.interpolant]
         self.mesh = mesh
 
@@ -148,7 +153,7 @@ class _Kernel:
         """Rows ``[row0, row1)`` of the point-sampled ``height x width`` render, ``(rows, w, k)``."""
         m = self.mesh
         out = np.zeros(((row1 - row0) * width, m.n_channels))
-        K.render_kernel(self.corners, self.offsets, self.flat, *self.frames, self.colors,
+        K.render_kernel(self.corners, self.offsets, self.data_index, *self.frames, self.colors,
                         self.gradients, width / m.width, height / m.height, self.kind, row0, row1,
                         width, out)
         return out.reshape(row1 - row0, width, m.n_channels)

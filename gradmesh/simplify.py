@@ -142,6 +142,9 @@ class Simplifier:
         img = np.asarray(image, dtype=np.float64)
         if img.ndim == 2:
             img = img[:, :, None]
+        if mesh.is_torn:
+            raise ValueError("the simplifier works on a mesh without torn edges; simplify "
+                             "first, then choose the tears")
         if img.shape != (mesh.height, mesh.width, mesh.n_channels):
             raise ValueError(f"image of shape {img.shape} does not match the mesh "
                              f"({mesh.height}, {mesh.width}, {mesh.n_channels})")

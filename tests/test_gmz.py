@@ -357,6 +357,7 @@ def invalid_mesh(doc):
     m.colors = np.array(doc["colors"], float)
     m.gradients = np.array(doc["gradients"], float)
     m.faces = [np.array(f, np.int64) for f in doc["faces"]]
+    m._set_tears(None, None, None, None)   # untorn
     return m
 
 

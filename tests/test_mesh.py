@@ -241,7 +241,7 @@ def null_gradients(doc):
 
 
 def wrong_version(doc):
-    doc["version"] = 2
+    doc["version"] = 3
 
 
 def float_version(doc):
@@ -366,7 +366,7 @@ CORRUPTIONS = [
     (two_channel_gradients, r"gradients must have shape \(20, 3, 2\).*got \(20, 2, 2\)"),
     (ragged_gradients, r"gradients: not a rectangular array: entry 2 has a different shape"),
     (null_gradients, r"gradients must be a list, got NoneType"),
-    (wrong_version, r"unsupported version 2"),
+    (wrong_version, r"unsupported version 3"),
     (float_version, r"unsupported version 1\.0"),
     (wrong_format, r"format is 'svg', expected 'gradmesh'"),
     (missing_key, r"missing keys \['faces'\]"),

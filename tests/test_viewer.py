@@ -77,6 +77,19 @@ def jittered_mesh():
                         gradients=rng.normal(scale=0.1, size=(m.n_nodes, 3, 2)))
 
 
+def torn_mesh():
+    """64x64, 8x8 cells, torn along x = 24 from the top border to the bottom one and along
+    y = 32 from the left border to node (16, 32) inside, random data per sector."""
+    m = GradientMesh.regular(64, 64, 8, 8, ("R", "G", "B"))
+    m.tears = np.array([[i * 9 + 3, i * 9 + 12] for i in range(8)] + [[36, 37], [37, 38]])
+    sector, owner = m.corner_sectors()
+    rng = np.random.default_rng(11)
+    m.set_sector_data(sector, rng.uniform(0.1, 0.9, (len(owner), 3)),
+                      rng.normal(scale=0.02, size=(len(owner), 3, 2)))
+    m.validate()
+    return m
+
+
 @pytest.fixture(scope="module")
 def meshes():
     """Default-preset meshes of every sample's centre crop, alpha (gray and RGB),
@@ -97,6 +110,7 @@ def meshes():
     out["moved"] = moved_mesh()
     out["shifted"] = shifted_mesh()
     out["jittered"] = jittered_mesh()
+    out["torn"] = torn_mesh()
     return out
 
 
@@ -180,6 +194,10 @@ def decoded_arrays(browser):
             "gradients": np.frombuffer(get(f"{m}.gradients"), "<f8"),
             "offsets": np.frombuffer(get(f"{m}.faceOffsets"), "<i4"),
             "nodes": np.frombuffer(get(f"{m}.faceNodes"), "<i4"),
+            "tears": np.frombuffer(get(f"{m}.tears"), "<i4"),
+            "overrides": np.frombuffer(get(f"{m}.overrideCorners"), "<i4"),
+            "corner_colors": np.frombuffer(get(f"{m}.overrideColors"), "<f8"),
+            "corner_gradients": np.frombuffer(get(f"{m}.overrideGradients"), "<f8"),
             "header": browser.evaluate(f"[{m}.width, {m}.height, {m}.channels, {m}.interpolant]")}
 
 
@@ -206,8 +224,11 @@ def test_js_decoder_agrees_with_python_value_for_value(browser, meshes, tmp_path
         assert np.array_equal(got["offsets"], offsets) and np.array_equal(got["nodes"], flat)
         # Bit patterns, so -0.0 and every last bit count.
         for key, want in (("positions", ref.positions), ("colors", ref.colors),
-                          ("gradients", ref.gradients)):
+                          ("gradients", ref.gradients), ("corner_colors", ref.corner_colors),
+                          ("corner_gradients", ref.corner_gradients)):
             assert np.array_equal(got[key].view("<u8"), want.ravel().view("<u8")), (name, key)
+        assert np.array_equal(got["tears"], ref.tears.ravel())
+        assert np.array_equal(got["overrides"], ref._override_corners(flat, offsets))
 
 
 @needs_browser
@@ -239,7 +260,7 @@ def test_4x_zoom_crop_matches_rasterize_scale_4_at_device_pixel_ratio_2(browser,
 
 @needs_browser
 @pytest.mark.parametrize("name", ["astronaut", "camera_ya", "coffee_mv", "astronaut_wachspress",
-                                  "moved", "shifted", "jittered"])
+                                  "moved", "shifted", "jittered", "torn"])
 def test_shader_values_match_float64_render(browser, meshes, tmp_path, name):
     """The unclipped float32 output against the float64 rasterizer: at 1x, and at 4x where
     (for "shifted") pixel centres lie exactly on edges and nodes; "jittered" has pixel

@@ -132,7 +132,7 @@ def vectorize_options(args, render: str | None, mesh_format: str | None = None):
         grid=args.grid, refit=not args.no_refit, render=render, bits=args.bits,
         max_memory=getattr(args, "max_memory", None),
         mesh_format=mesh_format or getattr(args, "format", "json"),
-        exact=getattr(args, "exact", False), file_loss=args.file_loss)
+        exact=getattr(args, "exact", False), file_loss=args.file_loss, tears=args.tears)
 
 
 def vectorize(args) -> None:

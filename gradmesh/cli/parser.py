@@ -12,8 +12,8 @@ import argparse
 import gradmesh
 from gradmesh._text import quote
 from gradmesh._warmup import NAMES as WARMUP_STEPS
-from gradmesh.names import (DEFAULT_PRESET, DEFORM_INTERPOLANTS, METRICS, PRESETS, SCHEDULES,
-                            START_KINDS)
+from gradmesh.names import (DEFAULT_PRESET, DEFAULT_TEARS, DEFORM_INTERPOLANTS, METRICS, PRESETS,
+                            SCHEDULES, START_KINDS, TEAR_MODES)
 
 from . import commands
 from .errors import UsageError
@@ -132,6 +132,9 @@ def add_vectorize_options(p) -> None:
     p.add_argument("--optimize", type=number(int, 0, 1000), default=None, metavar="N",
                    help="then N rounds of node position optimisation, 0..1000 (preset default;"
                         " images up to 2^17 pixels: 4N rounds of one sweep)")
+    p.add_argument("--tears", choices=TEAR_MODES, default=DEFAULT_TEARS,
+                   help="auto: last, tear the mesh edges on image steps where that pays for "
+                        f"its bytes; off: none (default {DEFAULT_TEARS})")
 
 
 def _vectorize(sub) -> None:

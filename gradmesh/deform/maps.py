@@ -509,7 +509,8 @@ def deform_mesh(mesh: GradientMesh, rest: Cage, deformed: Cage,
     Returns
     -------
     GradientMesh
-        Same faces, colours and interpolant.
+        Same faces, colours, interpolant and torn edges; gradients (a torn
+        mesh's corner overrides' too) turned by the map's Jacobian.
 
     Raises
     ------
@@ -542,7 +543,15 @@ def deform_mesh(mesh: GradientMesh, rest: Cage, deformed: Cage,
         p = int(idx[np.argmin(det)])
         raise ValueError(f"the map folds at mesh node {p} (Jacobian determinant "
                          f"{float(det.min()):.3g}): the deformation is not injective there")
-    grads[idx] = np.einsum("nkj,nji->nki", grads[idx], np.linalg.inv(jac))
+    inv = np.linalg.inv(jac)
+    grads[idx] = np.einsum("nkj,nji->nki", grads[idx], inv)
+    # A torn mesh's corner overrides turn with their node's Jacobian.
+    corner_grads = mesh.corner_gradients.copy()
+    row = np.full(mesh.n_nodes, -1)
+    row[idx] = np.arange(len(idx))
+    sel = np.flatnonzero(row[mesh.corners[:, 1]] >= 0)
+    corner_grads[sel] = np.einsum("nkj,nji->nki", corner_grads[sel],
+                                  inv[row[mesh.corners[sel, 1]]])
     # Nodes on the image border that the map keeps there up to rounding.
     for axis, size in ((0, mesh.width), (1, mesh.height)):
         v = new_pos[:, axis]
@@ -552,7 +561,9 @@ def deform_mesh(mesh: GradientMesh, rest: Cage, deformed: Cage,
     try:
         return GradientMesh(new_pos, mesh.faces, width=mesh.width, height=mesh.height,
                             channels=mesh.channels, colors=mesh.colors, gradients=grads,
-                            interpolant=mesh.interpolant)
+                            interpolant=mesh.interpolant, tears=mesh.tears,
+                            corners=mesh.corners, corner_colors=mesh.corner_colors,
+                            corner_gradients=corner_grads)
     except ValueError as exc:
         raise ValueError(f"the deformed mesh is not valid ({exc}): the map must keep the image "
                          "border on the border and must not fold faces") from None

@@ -50,8 +50,9 @@ def sample_grid(mesh: GradientMesh, fine: int = FINE) -> np.ndarray:
     corners = np.ascontiguousarray(pos[flat])
     frames = RK.face_frames(corners, offsets)
     out = np.zeros((h * w, mesh.n_channels))
-    RK.render_kernel(corners, offsets, flat, *frames, np.ascontiguousarray(mesh.colors),
-                     np.ascontiguousarray(mesh.gradients), float(fine), float(fine),
+    index, colors, gradients = mesh.corner_data()   # a torn mesh's overrides too
+    RK.render_kernel(corners, offsets, index, *frames, np.ascontiguousarray(colors),
+                     np.ascontiguousarray(gradients), float(fine), float(fine),
                      INTERPOLANT_CODES[mesh.interpolant], 0, h, w, out)
     return np.clip(out, 0.0, 1.0).reshape(h, w, mesh.n_channels)
 

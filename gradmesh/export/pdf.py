@@ -60,6 +60,8 @@ def color_mesh(mesh: GradientMesh) -> GradientMesh:
         out.channels = mesh.channels[:k]
         out.colors = np.ascontiguousarray(mesh.colors[:, :k])
         out.gradients = np.ascontiguousarray(mesh.gradients[:, :k])
+        out.corner_colors = np.ascontiguousarray(mesh.corner_colors[:, :k])
+        out.corner_gradients = np.ascontiguousarray(mesh.corner_gradients[:, :k])
         return out
     raise ValueError(f"vector export needs a gray, RGB or RGBA mesh, this one has channels "
                      f"{', '.join(mesh.channels)}")

@@ -32,6 +32,7 @@ import re
 import struct
 import zlib
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -74,7 +75,8 @@ _REPAIR_BITS = 4              # extra position bits per repair of a face
 _REPAIRS = 200
 
 _MODE_QUANTISED, _MODE_EXACT = 0, 1
-_SEC_END, _SEC_FACES, _SEC_POSITIONS, _SEC_VALUES = 0, 1, 2, 3
+_SEC_END, _SEC_FACES, _SEC_POSITIONS, _SEC_VALUES, _SEC_TEARS = 0, 1, 2, 3, 4
+_REQUIRED = (_SEC_FACES, _SEC_POSITIONS, _SEC_VALUES)
 _SEC_OPTIONAL = 0x80          # a reader may skip an unknown section with this bit
 _SECTION = struct.Struct("<BI")
 
@@ -290,23 +292,41 @@ def _gradient_exponents(mesh: GradientMesh) -> np.ndarray:
     return np.floor(-np.log2(_radius(mesh))).astype(np.int64)
 
 
-def _quantise_values(mesh: GradientMesh, step: float, expo: np.ndarray):
+class _Codes(NamedTuple):
+    """Integer codes of the node colours and gradients, and of the corner
+    overrides' (a gradient on its node's step)."""
+    colors: np.ndarray
+    gradients: np.ndarray
+    gstep: np.ndarray
+    corner_colors: np.ndarray
+    corner_gradients: np.ndarray
+
+    def mesh(self, placed: GradientMesh, step: float) -> GradientMesh:
+        """A copy of ``placed`` with the values these codes decode to."""
+        out = placed.copy()
+        out.colors = self.colors * step
+        out.gradients = self.gradients * self.gstep[:, None, None]
+        out.corner_colors = self.corner_colors * step
+        out.corner_gradients = self.corner_gradients * self.gstep[placed.corners[:, 1], None, None]
+        return out
+
+
+def _quantise_values(mesh: GradientMesh, step: float, expo: np.ndarray) -> _Codes | None:
     """Colour and gradient codes at colour step ``step``; None if too large."""
     gstep = GRADIENT_RATIO * step * np.ldexp(1.0, expo)
-    ccodes = np.round(mesh.colors / step)
-    gcodes = np.round(mesh.gradients / gstep[:, None, None])
-    if max(np.abs(ccodes).max(), np.abs(gcodes).max()) > _MAX_CODE:
+    codes = [np.round(mesh.colors / step), np.round(mesh.gradients / gstep[:, None, None]),
+             np.round(mesh.corner_colors / step),
+             np.round(mesh.corner_gradients / gstep[mesh.corners[:, 1], None, None])]
+    if max(np.abs(c).max(initial=0.0) for c in codes) > _MAX_CODE:
         return None
-    return ccodes.astype(np.int64), gcodes.astype(np.int64), gstep
+    cc, gc, occ, ogc = (c.astype(np.int64) for c in codes)
+    return _Codes(cc, gc, gstep, occ, ogc)
 
 
-def _with(mesh: GradientMesh, positions=None, colors=None, gradients=None) -> GradientMesh:
-    """A copy of a valid mesh with other node arrays (checked by the caller)."""
+def _with(mesh: GradientMesh, positions) -> GradientMesh:
+    """A copy of a valid mesh with other positions (checked by the caller)."""
     out = mesh.copy()
-    if positions is not None:
-        out.positions = positions
-    if colors is not None:
-        out.colors, out.gradients = colors, gradients
+    out.positions = positions
     return out
 
 
@@ -379,12 +399,12 @@ def quantise(mesh: GradientMesh, image=None, file_loss: float = DEFAULT_FILE_LOS
     best_pos, placed = None, mesh
     lo, hi = _POSITION_BITS
     top = _quantise_positions(mesh, hi)
-    if top is not None and passes(m := _with(mesh, positions=top[0]), POSITION_SHARE):
+    if top is not None and passes(m := _with(mesh, top[0]), POSITION_SHARE):
         best_pos, placed = (hi, top), m
         while lo < hi:  # invariant: best_pos holds the passing bits hi
             mid = (lo + hi) // 2
             q = _quantise_positions(mesh, mid)
-            if q is not None and passes(m := _with(mesh, positions=q[0]), POSITION_SHARE):
+            if q is not None and passes(m := _with(mesh, q[0]), POSITION_SHARE):
                 best_pos, placed, hi = (mid, q), m, mid
             else:
                 lo = mid + 1
@@ -397,9 +417,7 @@ def quantise(mesh: GradientMesh, image=None, file_loss: float = DEFAULT_FILE_LOS
         v = _quantise_values(mesh, unit * 2.0 ** log_step, expo)
         if v is None:
             return None, None
-        c, g, gstep = v
-        return v, _with(placed, colors=c * (unit * 2.0 ** log_step),
-                        gradients=g * gstep[:, None, None])
+        return v, v.mesh(placed, unit * 2.0 ** log_step)
 
     best_val, best_mesh = None, placed
     lo, hi = _STEP_RANGE
@@ -543,11 +561,33 @@ def encode(mesh: GradientMesh, exact: bool = False, image=None,
             body.append(refs[name].astype(np.uint8).tobytes())
             _put_ints(body, streams[name])
     payload.append(_section(_SEC_VALUES, body))
+    if mesh.is_torn:
+        payload.append(_section(_SEC_TEARS, _tear_body(mesh, streams)))
     payload.append(struct.pack("<B", _SEC_END))
     raw = b"".join(payload)
     frame = zstandard.ZstdCompressor(level=ZSTD_LEVEL).compress(raw)
     head = _HEADER.pack(MAGIC, VERSION, 0, len(raw), len(frame)) + frame
     return head + _CRC.pack(zlib.crc32(head))
+
+
+def _tear_body(mesh: GradientMesh, streams: dict) -> list:
+    """Section 4: torn edges, the overrides' corners and their values."""
+    body = [struct.pack("<II", len(mesh.tears), len(mesh.corners))]
+    for name in ("tear node", "tear span", "override face", "override corner"):
+        (_put_words if name == "override corner" else _put_ints)(body, streams[name])
+    if "override colour" not in streams:
+        _put_floats(body, mesh.corner_colors)
+        _put_floats(body, mesh.corner_gradients)
+    else:
+        _put_ints(body, streams["override gradient"])
+        _put_ints(body, streams["override colour"])
+    return body
+
+
+def _corner_positions(mesh: GradientMesh) -> np.ndarray:
+    """Per corner override the position of its node in its face's loop."""
+    flat, offsets = mesh.flat_faces()
+    return mesh._override_corners(flat, offsets) - offsets[mesh.corners[:, 0]]
 
 
 def _section(tag: int, body: list) -> bytes:
@@ -560,13 +600,25 @@ def _streams(mesh: GradientMesh, q: Quantised | None) -> tuple[dict, dict]:
     sees), and the channel references of the gradient and colour streams."""
     lengths, deltas = _face_deltas(mesh)
     streams, refs = {"face length": lengths, "face node": deltas}, {}
+    if mesh.is_torn:
+        streams["tear node"] = np.diff(mesh.tears[:, 0], prepend=0)
+        streams["tear span"] = mesh.tears[:, 1] - mesh.tears[:, 0]
+        streams["override face"] = np.diff(mesh.corners[:, 0], prepend=0)
+        streams["override corner"] = _corner_positions(mesh)
     if q is not None and q._positions is not None:
         for axis, (_, j, o, extra) in zip("xy", q._positions):
             streams[f"{axis} lattice"] = np.diff(j, prepend=0)    # lattice steps
             streams[f"{axis} extra bits"] = extra                 # zero but where repaired
             streams[f"{axis} offset"] = o                         # from the lattice node
     if q is not None and q._values is not None:
-        (c, g, _), expo = q._values
+        codes, expo = q._values
+        c, g = codes.colors, codes.gradients
+        if mesh.is_torn:
+            # An override's codes minus its node's: zero on the side that
+            # keeps the node's data, small where the step is small.
+            node = mesh.corners[:, 1]
+            streams["override gradient"] = np.moveaxis(codes.corner_gradients - g[node], 0, -1)
+            streams["override colour"] = (codes.corner_colors - c[node]).T
         cres = _predict(mesh.faces, mesh.n_nodes, q.mesh.positions, q.color_step,
                         q.mesh.gradients, c, False)
         streams["gradient step"] = np.diff(expo, prepend=0)
@@ -636,11 +688,42 @@ def _decode_payload(r: _Reader, version: int) -> GradientMesh:
         bodies = _sections(r)
         faces = _decode_faces(bodies[_SEC_FACES], n_faces)
         positions = _decode_positions(bodies[_SEC_POSITIONS], width, height, n)
-        colors, gradients = _decode_values(bodies[_SEC_VALUES], n, k, faces, positions, head)
+        colors, gradients, codes = _decode_values(bodies[_SEC_VALUES], n, k, faces, positions,
+                                                  head)
+        if _SEC_TEARS in bodies:
+            head.update(_decode_tears(bodies[_SEC_TEARS], n, k, faces, codes))
         for tag, body in bodies.items():
             body.done(f"section {tag}")
     r.done("the mesh")
     return GradientMesh(positions, faces, colors=colors, gradients=gradients, **head)
+
+
+def _decode_tears(r: _Reader, n: int, k: int, faces, codes) -> dict:
+    """Section 4 as the constructor's keyword arguments."""
+    t, m = r.unpack("II")
+    lengths = np.array([len(f) for f in faces], np.int64)
+    if max(t, m) > lengths.sum():
+        raise ValueError("corrupt payload: more tears or corner overrides than corners")
+    a = np.cumsum(r.ints(t, "tear node"))
+    tears = np.stack([a, a + r.ints(t, "tear span")], axis=1)
+    face = np.cumsum(r.ints(m, "override face"))
+    pos = r.words(m, "override corner").astype(np.int64)
+    if m and (face.min() < 0 or face.max() >= len(faces) or (pos >= lengths[face]).any()):
+        raise ValueError("corrupt payload: a corner override names no corner of a face")
+    node = np.array([faces[f][p] for f, p in zip(face, pos)], np.int64)
+    if codes is None:
+        cc = r.floats(m * k, "override colour").reshape(m, k)
+        cg = r.floats(m * k * 2, "override gradient").reshape(m, k, 2)
+    else:
+        step, gstep, c, g = codes
+        dg = np.moveaxis(r.ints(m * k * 2, "override gradient").reshape(k, 2, m), -1, 0)
+        dc = r.ints(m * k, "override colour").reshape(k, m).T
+        if m and max(np.abs(dg).max(), np.abs(dc).max()) > _MAX_CODE:
+            raise ValueError("corrupt payload: override codes out of range")
+        cc = (c[node] + dc) * step
+        cg = (g[node] + dg) * gstep[node, None, None]
+    return dict(tears=tears, corners=np.stack([face, node], axis=1), corner_colors=cc,
+                corner_gradients=cg)
 
 
 def _sections(r: _Reader) -> dict:
@@ -652,12 +735,12 @@ def _sections(r: _Reader) -> dict:
         body = _Reader(r.take(size))
         if tag & _SEC_OPTIONAL:
             continue
-        if tag not in (_SEC_FACES, _SEC_POSITIONS, _SEC_VALUES):
+        if tag not in _REQUIRED + (_SEC_TEARS,):
             raise ValueError(f"corrupt payload: unknown section {tag} (a newer writer's?)")
         if bodies and tag <= max(bodies):
             raise ValueError(f"corrupt payload: section {tag} out of order or repeated")
         bodies[tag] = body
-    missing = {_SEC_FACES, _SEC_POSITIONS, _SEC_VALUES} - set(bodies)
+    missing = set(_REQUIRED) - set(bodies)
     if missing:
         raise ValueError(f"corrupt payload: section {min(missing)} is missing")
     return bodies
@@ -706,8 +789,10 @@ def _exact_values(r: _Reader, n: int, k: int):
 
 
 def _decode_values(r: _Reader, n: int, k: int, faces, positions, head):
+    """``(colours, gradients, codes)``: codes ``(step, gradient steps (N,), colour codes,
+    gradient codes)`` of a quantised block, for the overrides; None for an exact one."""
     if (exact := _exact_values(r, n, k)) is not None:
-        return exact
+        return exact + (None,)
     step, gbase = r.unpack("dd")
     if not (math.isfinite(step) and step > 0 and math.isfinite(gbase) and gbase > 0):
         raise ValueError("corrupt payload: value steps")
@@ -723,9 +808,10 @@ def _decode_values(r: _Reader, n: int, k: int, faces, positions, head):
     flat = np.concatenate(faces) if faces else np.zeros(0, np.int64)
     if flat.size and (flat.min() < 0 or flat.max() >= n):
         GradientMesh(positions, faces, **head)   # the loader's message for the index
-    gradients = g * (gbase * np.ldexp(1.0, expo))[:, None, None]
+    gstep = gbase * np.ldexp(1.0, expo)
+    gradients = g * gstep[:, None, None]
     c = _predict(faces, n, positions, step, gradients, cres, True)
-    return c * step, gradients
+    return c * step, gradients, (step, gstep, c, g)
 
 
 # ----------------------------------------------------------------------

@@ -1,4 +1,7 @@
-"""The JSON mesh file (version 1), specified in ``docs/mesh-format.md``.
+"""The JSON mesh file (versions 1 and 2), specified in ``docs/mesh-format.md``.
+
+A mesh without tears is written as version 1, a torn mesh as version 2 (the
+same keys, then its torn edges and corner overrides).
 
 Functions
 ---------
@@ -22,23 +25,31 @@ from .._atomic import atomic_write
 from .._text import quote
 from ..mesh import GradientMesh
 
-__all__ = ["FORMAT", "VERSION", "MAX_DEPTH", "to_dict", "from_dict", "to_text", "write", "read"]
+__all__ = ["FORMAT", "VERSION", "VERSIONS", "MAX_DEPTH", "to_dict", "from_dict", "to_text",
+           "write", "read"]
 
 FORMAT = "gradmesh"
-VERSION = 1
+#: The version written for a torn mesh (an untorn one is written as version 1).
+VERSION = 2
+VERSIONS = (1, 2)
 # Key order of the file format; files are written in this order.
-_KEYS = ("format", "version", "width", "height", "channels", "interpolant",
-         "positions", "colors", "gradients", "faces")
+_KEYS_V1 = ("format", "version", "width", "height", "channels", "interpolant",
+            "positions", "colors", "gradients", "faces")
+_TEAR_KEYS = ("tears", "corners", "corner_colors", "corner_gradients")
+_KEYS = {1: _KEYS_V1, 2: _KEYS_V1 + _TEAR_KEYS}
+# Keys written one array per line.
+_ROWS = ("positions", "colors", "gradients", "faces") + _TEAR_KEYS
 # Deepest JSON nesting a mesh file may have (it needs 4: gradients); deeper
 # documents are refused before parsing, which would recurse once per level.
 MAX_DEPTH = 32
 
 
 def to_dict(mesh: GradientMesh) -> dict:
-    """The mesh as plain Python data: the JSON document, keys in file order."""
-    return {
+    """The mesh as plain Python data: the JSON document, keys in file order (version 2
+    for a torn mesh, else version 1)."""
+    data = {
         "format": FORMAT,
-        "version": VERSION,
+        "version": 2 if mesh.is_torn else 1,
         "width": mesh.width,
         "height": mesh.height,
         "channels": list(mesh.channels),
@@ -48,6 +59,10 @@ def to_dict(mesh: GradientMesh) -> dict:
         "gradients": mesh.gradients.tolist(),
         "faces": [f.tolist() for f in mesh.faces],
     }
+    if mesh.is_torn:
+        for key in _TEAR_KEYS:
+            data[key] = getattr(mesh, key).tolist()
+    return data
 
 
 def from_dict(data) -> GradientMesh:
@@ -62,26 +77,30 @@ def from_dict(data) -> GradientMesh:
     """
     if not isinstance(data, dict):
         raise ValueError(f"expected a JSON object at the top level, got {type(data).__name__}")
-    missing = [k for k in _KEYS if k not in data]
+    version = data.get("version")
+    if "version" in data and (type(version) is not int or version not in VERSIONS):
+        raise ValueError(f"unsupported version {quote(version)}; this reader knows versions "
+                         f"{', '.join(map(str, VERSIONS))}")
+    keys = _KEYS.get(version, _KEYS_V1)
+    missing = [k for k in keys if k not in data]
     if missing:
         raise ValueError(f"missing keys {missing}")
-    unknown = sorted(set(data) - set(_KEYS))
+    unknown = sorted(set(data) - set(keys))
     if unknown:
-        raise ValueError(f"unknown keys {quote(unknown)}")
+        raise ValueError(f"unknown keys {quote(unknown)}"
+                         + (" (torn edges need version 2)" if set(unknown) & set(_TEAR_KEYS)
+                            else ""))
     if data["format"] != FORMAT:
         raise ValueError(f"format is {quote(data['format'])}, expected {FORMAT!r}")
-    version = data["version"]
-    if type(version) is not int or version != VERSION:
-        raise ValueError(f"unsupported version {quote(version)}; this reader knows version "
-                         f"{VERSION}")
     # Lists, as JSON gives them; in particular not null, which the
     # constructor would take as "all zeros" for colors and gradients.
-    for key in ("channels", "positions", "colors", "gradients", "faces"):
-        if not isinstance(data[key], list):
+    for key in keys[4:]:
+        if key != "interpolant" and not isinstance(data[key], list):
             raise ValueError(f"{key} must be a list, got {type(data[key]).__name__}")
+    tears = {key: data[key] for key in _TEAR_KEYS if key in data}
     return GradientMesh(data["positions"], data["faces"], width=data["width"],
                         height=data["height"], channels=data["channels"], colors=data["colors"],
-                        gradients=data["gradients"], interpolant=data["interpolant"])
+                        gradients=data["gradients"], interpolant=data["interpolant"], **tears)
 
 
 def to_text(mesh: GradientMesh) -> str:
@@ -93,7 +112,7 @@ def to_text(mesh: GradientMesh) -> str:
     """
     lines = []
     for key, value in to_dict(mesh).items():
-        if key in ("positions", "colors", "gradients", "faces"):
+        if key in _ROWS:
             rows = ",\n    ".join(map(json.dumps, value))
             lines.append(f'  "{key}": [\n    {rows}\n  ]')
         else:

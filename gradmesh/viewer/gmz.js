@@ -1,5 +1,5 @@
 // Readers of gradmesh mesh files: the compact binary .gmz (versions 1 and 2) and the
-// JSON format (version 1), both specified in docs/mesh-format.md.  Everything
+// JSON format (versions 1 and 2), both specified in docs/mesh-format.md.  Everything
 // that knows the file layout lives here, so a new .gmz version changes only
 // this module.
 //
@@ -7,8 +7,12 @@
 //   width, height, channels: [string], interpolant: "cmv" | "mv" | "wachspress",
 //   positions: Float64Array(2N)  (x, y per node),
 //   colors: Float64Array(N k), gradients: Float64Array(N k 2)  (d/dx, d/dy per channel),
-//   faceOffsets: Int32Array(F + 1), faceNodes: Int32Array(corners)
+//   faceOffsets: Int32Array(F + 1), faceNodes: Int32Array(corners),
+//   tears: Int32Array(2T)  (node pairs of the torn edges),
+//   overrideCorners: Int32Array(M)  (the flat corner index of each corner override),
+//   overrideColors: Float64Array(M k), overrideGradients: Float64Array(M k 2)
 // }
+// A face corner with an override sees its data instead of its node's.
 // Values are the same float64 numbers gradmesh.formats.gmz.decode produces.  Errors
 // are thrown as MeshError with a one-line message.  The structure is checked
 // (counts, indices, finite numbers, nodes inside the image); the geometric
@@ -27,6 +31,7 @@ const NO_REFERENCE = 255;
 const SEC_END = 0;
 const SEC_OPTIONAL = 0x80;
 const SECTIONS = [1, 2, 3]; // faces, positions, values
+const SEC_TEARS = 4;        // torn edges and corner overrides, when the mesh has them
 
 export class MeshError extends Error {
   constructor(message) {
@@ -292,9 +297,11 @@ function parentsOf(faceOffsets, faceNodes, n) {
   return [start, Int32Array.from(parents)];
 }
 
+// [colours, gradients, codes]: codes {s, t, expo, gcodes, ccodes} of a quantised
+// block (for the corner overrides), null for an exact one.
 function decodeValues(r, n, k, faceOffsets, faceNodes, positions) {
   const mode = r.u8();
-  if (mode === 1) return [r.floats(n * k, "colour"), r.floats(n * k * 2, "gradient")];
+  if (mode === 1) return [r.floats(n * k, "colour"), r.floats(n * k * 2, "gradient"), null];
   if (mode !== 0) throw new MeshError(`corrupt payload: value mode ${mode}`);
   const s = r.f64();
   const t = r.f64();
@@ -306,6 +313,7 @@ function decodeValues(r, n, k, faceOffsets, faceNodes, positions) {
     if (Math.abs(expo[i]) > 1000) throw new MeshError("corrupt payload: gradient step out of range");
   }
   const gradients = channelStream(r, n, k, 2, "gradient");
+  const gcodes = gradients.slice();
   for (let i = 0; i < n; i++) {
     const step = t * pow2(expo[i]);
     for (let j = 0; j < 2 * k; j++) gradients[i * 2 * k + j] *= step;
@@ -329,9 +337,60 @@ function decodeValues(r, n, k, faceOffsets, faceNodes, positions) {
       codes[i * k + c] += Math.floor(acc / m / s + 0.5);
     }
   }
+  const ccodes = codes.slice();
   for (let i = 0; i < n * k; i++) codes[i] *= s;
-  return [codes, gradients];
+  return [codes, gradients, { s, t, expo, gcodes, ccodes }];
 }
+
+// Section 4: torn edges, the overrides' corners and their values (an override's
+// codes are its node's plus the stored difference).
+function decodeTears(r, k, faceOffsets, faceNodes, quant) {
+  const T = r.u32();
+  const M = r.u32();
+  const F = faceOffsets.length - 1;
+  if (Math.max(T, M) > faceOffsets[F]) {
+    throw new MeshError("corrupt payload: more tears or corner overrides than corners");
+  }
+  const a = cumsum(r.signed(T, "tear node"));
+  const span = r.signed(T, "tear span");
+  const tears = new Int32Array(2 * T);
+  for (let i = 0; i < T; i++) {
+    tears[2 * i] = a[i];
+    tears[2 * i + 1] = a[i] + span[i];
+  }
+  const face = cumsum(r.signed(M, "override face"));
+  const pos = r.unsigned(M, "override corner");
+  const corner = new Int32Array(M);
+  for (let m = 0; m < M; m++) {
+    const f = face[m];
+    if (!(f >= 0 && f < F && pos[m] < faceOffsets[f + 1] - faceOffsets[f])) {
+      throw new MeshError("corrupt payload: a corner override names no corner of a face");
+    }
+    corner[m] = faceOffsets[f] + pos[m];
+  }
+  if (!quant) {
+    return { tears, overrideCorners: corner, overrideColors: r.floats(M * k, "override colour"),
+             overrideGradients: r.floats(M * k * 2, "override gradient") };
+  }
+  const dg = r.signed(M * k * 2, "override gradient");  // channel, axis, override
+  const dc = r.signed(M * k, "override colour");        // channel, override
+  const colors = new Float64Array(M * k);
+  const gradients = new Float64Array(M * k * 2);
+  for (let m = 0; m < M; m++) {
+    const v = faceNodes[corner[m]];
+    const step = quant.t * pow2(quant.expo[v]);
+    for (let c = 0; c < k; c++) {
+      colors[m * k + c] = (quant.ccodes[v * k + c] + dc[c * M + m]) * quant.s;
+      for (let x = 0; x < 2; x++) {
+        gradients[(m * k + c) * 2 + x] = (quant.gcodes[(v * k + c) * 2 + x] + dg[(c * 2 + x) * M + m]) * step;
+      }
+    }
+  }
+  return { tears, overrideCorners: corner, overrideColors: colors, overrideGradients: gradients };
+}
+
+const UNTORN = { tears: new Int32Array(0), overrideCorners: new Int32Array(0),
+                 overrideColors: new Float64Array(0), overrideGradients: new Float64Array(0) };
 
 // The sections of a version-2 payload up to the end tag: {tag: Reader}.
 function sections(r) {
@@ -340,7 +399,7 @@ function sections(r) {
   for (let tag = r.u8(); tag !== SEC_END; tag = r.u8()) {
     const body = r.sub(r.u32());
     if (tag & SEC_OPTIONAL) continue;
-    if (!SECTIONS.includes(tag)) throw new MeshError(`corrupt payload: unknown section ${tag} (a newer writer's?)`);
+    if (!SECTIONS.includes(tag) && tag !== SEC_TEARS) throw new MeshError(`corrupt payload: unknown section ${tag} (a newer writer's?)`);
     if (tag <= last) throw new MeshError(`corrupt payload: section ${tag} out of order or repeated`);
     out[tag] = body;
     last = tag;
@@ -436,18 +495,20 @@ function decodePayload(r, version) {
       faceNodes[c] = node;
     }
   }
-  let positions, colors, gradients;
+  let positions, colors, gradients, quant;
+  let torn = UNTORN;
   if (version === 1) {
     positions = decodePositionsV1(r, width, height, n);
     [colors, gradients] = decodeValuesV1(r, n, k);
   } else {
     positions = decodePositions(bodies[2], width, height, n);
-    [colors, gradients] = decodeValues(bodies[3], n, k, faceOffsets, faceNodes, positions);
-    for (const tag of SECTIONS) bodies[tag].done(`section ${tag}`);
+    [colors, gradients, quant] = decodeValues(bodies[3], n, k, faceOffsets, faceNodes, positions);
+    if (bodies[SEC_TEARS]) torn = decodeTears(bodies[SEC_TEARS], k, faceOffsets, faceNodes, quant);
+    for (const tag of Object.keys(bodies)) bodies[tag].done(`section ${tag}`);
   }
   r.done("the mesh");
   return checkMesh({ width, height, channels, interpolant: INTERPOLANTS[interp], positions,
-                     colors, gradients, faceOffsets, faceNodes });
+                     colors, gradients, faceOffsets, faceNodes, ...torn });
 }
 
 function flatNumbers(rows, inner, name) {
@@ -481,7 +542,9 @@ export function parseJsonMesh(text) {
   if (doc === null || typeof doc !== "object" || doc.format !== "gradmesh") {
     throw new MeshError('not a gradmesh JSON file ("format" is not "gradmesh")');
   }
-  if (doc.version !== 1) throw new MeshError(`unsupported mesh version ${JSON.stringify(doc.version)}`);
+  if (doc.version !== 1 && doc.version !== 2) {
+    throw new MeshError(`unsupported mesh version ${JSON.stringify(doc.version)}`);
+  }
   const { width, height, channels, interpolant } = doc;
   if (!Number.isInteger(width) || !Number.isInteger(height) || width < 1 || height < 1) {
     throw new MeshError("width and height must be positive integers");
@@ -513,13 +576,39 @@ export function parseJsonMesh(text) {
     }
     faceNodes[faceOffsets[i] + j] = v;
   }));
+  const torn = doc.version === 2 ? jsonTears(doc, k, faceOffsets, faceNodes) : UNTORN;
   return checkMesh({ width, height, channels, interpolant, positions, colors, gradients,
-                     faceOffsets, faceNodes });
+                     faceOffsets, faceNodes, ...torn });
+}
+
+// Version 2's torn edges and corner overrides, the overrides by flat corner index.
+function jsonTears(doc, k, faceOffsets, faceNodes) {
+  const tears = Int32Array.from(flatNumbers(doc.tears, [2], "tears"));
+  const pairs = flatNumbers(doc.corners, [2], "corners");
+  const M = pairs.length / 2;
+  const overrideCorners = new Int32Array(M);
+  for (let m = 0; m < M; m++) {
+    const f = pairs[2 * m];
+    const v = pairs[2 * m + 1];
+    let at = -1;
+    if (Number.isInteger(f) && f >= 0 && f + 1 < faceOffsets.length) {
+      for (let c = faceOffsets[f]; c < faceOffsets[f + 1]; c++) if (faceNodes[c] === v) at = c;
+    }
+    if (at < 0) throw new MeshError(`corner override ${m}: node ${v} is not a corner of face ${f}`);
+    overrideCorners[m] = at;
+  }
+  const overrideColors = flatNumbers(doc.corner_colors, [k], "corner_colors");
+  const overrideGradients = flatNumbers(doc.corner_gradients, [k, 2], "corner_gradients");
+  if (overrideColors.length !== M * k || overrideGradients.length !== M * k * 2) {
+    throw new MeshError("corners, corner_colors and corner_gradients must have one row per override");
+  }
+  return { tears, overrideCorners, overrideColors, overrideGradients };
 }
 
 function checkMesh(m) {
   if (m.faceOffsets.length < 2) throw new MeshError("the mesh has no faces");
-  for (const [name, a] of [["position", m.positions], ["colour", m.colors], ["gradient", m.gradients]]) {
+  for (const [name, a] of [["position", m.positions], ["colour", m.colors], ["gradient", m.gradients],
+                           ["colour", m.overrideColors], ["gradient", m.overrideGradients]]) {
     for (let i = 0; i < a.length; i++) {
       if (!Number.isFinite(a[i])) throw new MeshError(`a ${name} is not a finite number`);
     }

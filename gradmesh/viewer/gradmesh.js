@@ -573,15 +573,17 @@ export class MeshViewer {
   _build() {
     const { gl, mesh } = this;
     const { positions: P, faceOffsets: off, faceNodes: nodes, colors, gradients } = mesh;
+    const over = mesh.overrideCorners || new Int32Array(0);
     const k = mesh.channels.length;
     const F = off.length - 1;
     const nc = off[F];
-    if (nc >= 2 ** 24 || F >= 2 ** 24 || 3 * (P.length / 2) >= 2 ** 24) {
+    if (nc >= 2 ** 24 || F >= 2 ** 24 || 3 * (P.length / 2 + over.length) >= 2 ** 24) {
       throw new ViewerError("the mesh has too many corners for the viewer");
     }
     // Per corner: position relative to its face's reference point (the box
     // centre rounded to float32; the difference taken in float64, so the
-    // shader's float32 sees small numbers), node index.
+    // shader's float32 sees small numbers), the row of its data: its node's,
+    // or a torn mesh's corner override's (after the nodes).
     const corners = new Float32Array(4 * nc);
     const pos = new Float32Array(2 * nc);
     const ref = new Float32Array(2 * nc);
@@ -592,6 +594,8 @@ export class MeshViewer {
     // the sum of (face + 1) over its faces, so the other face is that sum
     // minus (this face + 1), minus 1; -1 on the border.
     const n = P.length / 2;
+    const data = Int32Array.from(nodes);
+    over.forEach((c, m) => { data[c] = n + m; });
     const edgeKey = (c, f) => {
       const a = nodes[c], b = nodes[c + 1 < off[f + 1] ? c + 1 : off[f]];
       return Math.min(a, b) * n + Math.max(a, b);
@@ -612,7 +616,7 @@ export class MeshViewer {
       const rx = Math.fround(0.5 * (Math.min(...xs) + Math.max(...xs)));
       const ry = Math.fround(0.5 * (Math.min(...ys) + Math.max(...ys)));
       for (let c = a; c < b; c++) {
-        corners.set([xs[c - a] - rx, ys[c - a] - ry, nodes[c], users.get(edgeKey(c, f)) - f - 2],
+        corners.set([xs[c - a] - rx, ys[c - a] - ry, data[c], users.get(edgeKey(c, f)) - f - 2],
                     4 * c);
         pos.set([xs[c - a], ys[c - a]], 2 * c);
         ref.set([rx, ry], 2 * c);
@@ -621,17 +625,19 @@ export class MeshViewer {
       faceData.set([a, b - a, rx, ry], 4 * f);
       triangulate(xs, ys, tris, a);
     }
-    const nodeData = new Float32Array(12 * n);
-    for (let v = 0; v < n; v++) {
+    const rows = n + over.length;
+    const nodeData = new Float32Array(12 * rows);
+    for (let v = 0; v < rows; v++) {
+      const [cs, gs, i] = v < n ? [colors, gradients, v] : [mesh.overrideColors, mesh.overrideGradients, v - n];
       for (let ch = 0; ch < k; ch++) {
-        nodeData[12 * v + ch] = colors[v * k + ch];
-        nodeData[12 * v + 4 + ch] = gradients[(v * k + ch) * 2];
-        nodeData[12 * v + 8 + ch] = gradients[(v * k + ch) * 2 + 1];
+        nodeData[12 * v + ch] = cs[i * k + ch];
+        nodeData[12 * v + 4 + ch] = gs[(i * k + ch) * 2];
+        nodeData[12 * v + 8 + ch] = gs[(i * k + ch) * 2 + 1];
       }
     }
     this.cornerTex = dataTexture(gl, corners, nc);
     this.faceTex = dataTexture(gl, faceData, F);
-    this.nodeTex = dataTexture(gl, nodeData, 3 * n);
+    this.nodeTex = dataTexture(gl, nodeData, 3 * rows);
 
     let maxn = 3;
     for (let f = 0; f < F; f++) maxn = Math.max(maxn, off[f + 1] - off[f]);
