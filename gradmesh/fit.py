@@ -71,6 +71,11 @@ DEFAULT_QUADTREE_TOL = 8.0
 # (value, d/dx or d/dy), for unknowns no pixel depends on: any positive
 # value makes them well posed, and their rows are decoupled anyway.
 _FLOOR = 1e-12
+# Sectors at torn nodes: the least prior weight, relative to the mean diagonal
+# of the kind of unknown, and how far (px) from the node into the sector the
+# prior is sampled (see _sector_points).
+_TORN_REG = 1e-5
+_TORN_PRIOR = 1.0
 # Quantum (pixels) to which cell corner offsets are rounded when grouping
 # cells into templates: far below any weight-relevant shift, far above the
 # rounding error of the grid positions (width * j / cols).
@@ -450,13 +455,42 @@ def _fit(mesh: GradientMesh, img: np.ndarray, reg: float, smooth_sigma: float,
     """Fill ``mesh``'s colours and gradients (in place) and return it."""
     report = progress or (lambda stage, fraction: None)
     sector, owner = mesh.corner_sectors()
-    x0 = _prior(img, mesh.positions[owner], smooth_sigma)
+    where, torn = _sector_points(mesh, sector, owner)
+    x0 = _prior(img, where, smooth_sigma)
     gram, rhs, faces = equations(mesh, img, report, (sector, len(owner)))
     report("solve", 0.0)
-    u = _solve(gram, rhs, x0, reg, faces).reshape(len(owner), 3, -1)
+    u = _solve(gram, rhs, x0, reg, faces, np.repeat(torn, 3)).reshape(len(owner), 3, -1)
     report("solve", 1.0)
     mesh.set_sector_data(sector, u[:, 0], np.moveaxis(u[:, 1:], 1, 2))
     return mesh
+
+
+def _sector_points(mesh: GradientMesh, sector: np.ndarray, owner: np.ndarray):
+    """Where each sector's prior is sampled, and which sectors are at a torn node.
+
+    A node's own position, but for the sectors of a node on a torn edge: there
+    :data:`_TORN_PRIOR` px from the node towards the mean of its faces'
+    centroids in the sector, so that each side of a step gets its own side's
+    value, not the blur across it.
+    """
+    n = mesh.n_nodes
+    pos = mesh.positions[owner]
+    torn = np.zeros(len(owner), bool)
+    if not len(mesh.tears):
+        return pos, torn
+    torn[np.unique(mesh.tears)] = True
+    torn[n:] = True
+    flat, offsets = mesh.flat_faces()
+    corners = mesh.positions[flat]
+    centroid = np.add.reduceat(corners, offsets[:-1]) / np.diff(offsets)[:, None]
+    toward = np.zeros((len(owner), 2))
+    np.add.at(toward, sector, np.repeat(centroid, np.diff(offsets), axis=0) - corners)
+    length = np.hypot(*toward.T)
+    move = torn & (length > 0)
+    pos = pos.copy()
+    pos[move] += _TORN_PRIOR * toward[move] / length[move, None]
+    np.clip(pos, 0.0, [mesh.width, mesh.height], out=pos)
+    return pos, torn
 
 
 def _flat(mesh: GradientMesh):
@@ -634,7 +668,8 @@ def _bilinear(img: np.ndarray, positions: np.ndarray) -> np.ndarray:
     return top * (1.0 - fv) + bottom * fv
 
 
-def _solve(gram, rhs: np.ndarray, x0: np.ndarray, reg: float, faces: _Faces) -> np.ndarray:
+def _solve(gram, rhs: np.ndarray, x0: np.ndarray, reg: float, faces: _Faces,
+           torn: np.ndarray | None = None) -> np.ndarray:
     """Minimize ``|W u - b|^2 + sum_u lam_u (u - x0_u)^2`` for all channels at once.
 
     ``gram = W^T W`` as node blocks (see ``_global``; its blocks are
@@ -660,6 +695,10 @@ def _solve(gram, rhs: np.ndarray, x0: np.ndarray, reg: float, faces: _Faces) -> 
     diag = np.diagonal(a[dslot], axis1=1, axis2=2).ravel()
     kind_mean = diag.reshape(-1, 3).mean(axis=0)
     lam = reg * np.maximum(diag, _FLOOR * np.tile(kind_mean, len(diag) // 3))
+    if reg > 0 and torn is not None and torn.any():
+        # A sector beside a tear may see a sliver of pixels only: its unknowns
+        # get at least _TORN_REG of the mean weight of their kind.
+        lam[torn] = np.maximum(lam[torn], _TORN_REG * np.tile(kind_mean, len(diag) // 3)[torn])
     total = diag + lam
     if not (total > 0).all():
         node = int(np.flatnonzero(total <= 0)[0]) // 3

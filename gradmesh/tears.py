@@ -47,12 +47,15 @@ SIDE = 1.0
 #: PSNR (dB) a file gains per unit of ln(bytes) along the simplifier's curve
 #: (chelsea: 7.7 dB for 6.2 times the nodes), the price of an override's bytes.
 DB_PER_BYTE_SHARE = 4.2
-#: Bytes of a ``.gmz`` file per node, and per corner override (measured on
-#: the bundled samples at the balanced preset, docs/gmz.md).
+#: Bytes of a ``.gmz`` file per node (the bundled photographs at the balanced
+#: preset, docs/gmz.md), and per corner override (the flat-colour graphic of
+#: benchmarks/bench_tears.py: 9.1).
 NODE_BYTES = 8.3
-OVERRIDE_BYTES = 4.0
-# Faces a snap may put back before it gives up.
-_REPAIRS = 50
+OVERRIDE_BYTES = 9.0
+# Faces a snap may put back before it gives up, and the share of its area a
+# face must keep.
+_REPAIRS = 400
+_MIN_AREA = 0.25
 
 
 def tear(mesh: GradientMesh, edges) -> GradientMesh:
@@ -170,19 +173,26 @@ def snap(mesh: GradientMesh, edges: np.ndarray, offset: np.ndarray) -> GradientM
     x, y = mesh.positions.T
     move[(x == 0) | (x == mesh.width), 0] = 0.0
     move[(y == 0) | (y == mesh.height), 1] = 0.0
-    pos = mesh.positions + move
+    out = mesh.copy()
+    out.positions = mesh.positions + move
+    flat, offsets = mesh.flat_faces()
     for _ in range(_REPAIRS):
-        try:
-            out = mesh.copy()
-            out.positions = pos
-            out.validate()
-            return out
-        except ValueError as exc:
-            hit = re.match(r"face (\d+):", str(exc))
-            nodes = mesh.faces[int(hit.group(1))] if hit else np.flatnonzero(count)
-            if np.array_equal(pos[nodes], mesh.positions[nodes]):
-                return mesh
-            pos[nodes] = mesh.positions[nodes]
+        # Faces the moves fold or crush first, all at once; then what validation finds.
+        thin = np.flatnonzero(out.face_areas() < _MIN_AREA * np.maximum(mesh.face_areas(), 0))
+        if thin.size:
+            back = np.concatenate([mesh.faces[f] for f in thin])
+        else:
+            try:
+                out.validate()
+                return out
+            except ValueError as exc:
+                hit = re.match(r"face (\d+):", str(exc))
+                if hit is None:
+                    return mesh
+                back = mesh.faces[int(hit.group(1))]
+        if np.array_equal(out.positions[back], mesh.positions[back]):
+            return mesh
+        out.positions[back] = mesh.positions[back]
     return mesh
 
 

@@ -418,7 +418,9 @@ def test_sections_unknown_optional_skipped_required_rejected():
     extra = secs + [(0x84, b"per-face corner data of a later writer")]
     got = gmz.decode(container(payload_of(head, extra)))
     assert got.colors.tobytes() == want.colors.tobytes()
-    with pytest.raises(ValueError, match="unknown section 4"):
+    with pytest.raises(ValueError, match="unknown section 5"):
+        gmz.decode(container(payload_of(head, secs + [(5, b"")])))
+    with pytest.raises(ValueError, match="ends early"):   # section 4: torn edges
         gmz.decode(container(payload_of(head, secs + [(4, b"")])))
     with pytest.raises(ValueError, match="section 2 out of order or repeated"):
         gmz.decode(container(payload_of(head, [secs[0], secs[2], secs[1]])))

@@ -584,6 +584,29 @@ def _tear_body(mesh: GradientMesh, streams: dict) -> list:
     return body
 
 
+def _previous_at_node(nodes: np.ndarray) -> np.ndarray:
+    """Per entry the index of the last earlier entry with the same node, or -1."""
+    order = np.lexsort((np.arange(len(nodes)), nodes))
+    prev = np.full(len(nodes), -1)
+    same = nodes[order][1:] == nodes[order][:-1]
+    prev[order[1:][same]] = order[:-1][same]
+    return prev
+
+
+def _undo_previous(nodes: np.ndarray, first: np.ndarray, diffs: np.ndarray) -> np.ndarray:
+    """Codes from :func:`_previous_at_node` differences: per node, its first entry's
+    ``first`` plus the running sum of the differences of its entries, in order."""
+    order = np.lexsort((np.arange(len(nodes)), nodes))
+    run = np.cumsum(diffs[order], axis=0)
+    start = np.ones(len(nodes), bool)
+    start[1:] = nodes[order][1:] != nodes[order][:-1]
+    group = np.cumsum(start) - 1
+    before = (run - diffs[order])[start]          # the running sum before each group
+    out = np.empty_like(diffs)
+    out[order] = first[order] + run - before[group]
+    return out
+
+
 def _corner_positions(mesh: GradientMesh) -> np.ndarray:
     """Per corner override the position of its node in its face's loop."""
     flat, offsets = mesh.flat_faces()
@@ -614,11 +637,15 @@ def _streams(mesh: GradientMesh, q: Quantised | None) -> tuple[dict, dict]:
         codes, expo = q._values
         c, g = codes.colors, codes.gradients
         if mesh.is_torn:
-            # An override's codes minus its node's: zero on the side that
-            # keeps the node's data, small where the step is small.
+            # An override's codes minus the previous override's at the same node
+            # (zero within a sector), the first minus the node's.
+            prev = _previous_at_node(mesh.corners[:, 1])
             node = mesh.corners[:, 1]
-            streams["override gradient"] = np.moveaxis(codes.corner_gradients - g[node], 0, -1)
-            streams["override colour"] = (codes.corner_colors - c[node]).T
+            for name, own, base in (("override gradient", codes.corner_gradients, g),
+                                    ("override colour", codes.corner_colors, c)):
+                ref = np.where((prev >= 0).reshape((-1,) + (1,) * (own.ndim - 1)),
+                               own[np.maximum(prev, 0)], base[node])
+                streams[name] = np.moveaxis(own - ref, 0, -1)
         cres = _predict(mesh.faces, mesh.n_nodes, q.mesh.positions, q.color_step,
                         q.mesh.gradients, c, False)
         streams["gradient step"] = np.diff(expo, prepend=0)
@@ -720,8 +747,11 @@ def _decode_tears(r: _Reader, n: int, k: int, faces, codes) -> dict:
         dc = r.ints(m * k, "override colour").reshape(k, m).T
         if m and max(np.abs(dg).max(), np.abs(dc).max()) > _MAX_CODE:
             raise ValueError("corrupt payload: override codes out of range")
-        cc = (c[node] + dc) * step
-        cg = (g[node] + dg) * gstep[node, None, None]
+        oc, og = _undo_previous(node, c[node], dc), _undo_previous(node, g[node], dg)
+        if m and max(np.abs(oc).max(), np.abs(og).max()) > _MAX_CODE:
+            raise ValueError("corrupt payload: override codes out of range")
+        cc = oc * step
+        cg = og * gstep[node, None, None]
     return dict(tears=tears, corners=np.stack([face, node], axis=1), corner_colors=cc,
                 corner_gradients=cg)
 

@@ -374,17 +374,29 @@ function decodeTears(r, k, faceOffsets, faceNodes, quant) {
   }
   const dg = r.signed(M * k * 2, "override gradient");  // channel, axis, override
   const dc = r.signed(M * k, "override colour");        // channel, override
+  // Each difference is from the previous override at the same node, the first from the node.
+  const cc = new Float64Array(M * k);
+  const gc = new Float64Array(M * k * 2);
+  const last = new Map();
+  for (let m = 0; m < M; m++) {
+    const v = faceNodes[corner[m]];
+    const p = last.has(v) ? last.get(v) : -1;
+    last.set(v, m);
+    for (let c = 0; c < k; c++) {
+      cc[m * k + c] = (p < 0 ? quant.ccodes[v * k + c] : cc[p * k + c]) + dc[c * M + m];
+      for (let x = 0; x < 2; x++) {
+        gc[(m * k + c) * 2 + x] = (p < 0 ? quant.gcodes[(v * k + c) * 2 + x] : gc[(p * k + c) * 2 + x])
+          + dg[(c * 2 + x) * M + m];
+      }
+    }
+  }
   const colors = new Float64Array(M * k);
   const gradients = new Float64Array(M * k * 2);
   for (let m = 0; m < M; m++) {
     const v = faceNodes[corner[m]];
     const step = quant.t * pow2(quant.expo[v]);
-    for (let c = 0; c < k; c++) {
-      colors[m * k + c] = (quant.ccodes[v * k + c] + dc[c * M + m]) * quant.s;
-      for (let x = 0; x < 2; x++) {
-        gradients[(m * k + c) * 2 + x] = (quant.gcodes[(v * k + c) * 2 + x] + dg[(c * 2 + x) * M + m]) * step;
-      }
-    }
+    for (let j = 0; j < k; j++) colors[m * k + j] = cc[m * k + j] * quant.s;
+    for (let j = 0; j < 2 * k; j++) gradients[m * 2 * k + j] = gc[m * 2 * k + j] * step;
   }
   return { tears, overrideCorners: corner, overrideColors: colors, overrideGradients: gradients };
 }
