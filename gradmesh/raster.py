@@ -132,30 +132,45 @@ class _Plan:
 MAX_PIXELS = 400_000_000
 
 
+def face_arrays(mesh: GradientMesh, positions: np.ndarray | None = None) -> K.FaceArrays:
+    """The flat face arrays every render kernel takes, built once per mesh.
+
+    Parameters
+    ----------
+    mesh : GradientMesh
+    positions : (N, 2) float64, optional
+        Node positions to use instead of ``mesh.positions`` (a shifted or
+        scaled copy); the topology, colours and gradients (and a torn mesh's
+        corner overrides) are the mesh's.
+
+    Returns
+    -------
+    FaceArrays
+        See :mod:`gradmesh._raster_kernels`.
+    """
+    flat, offsets = mesh.flat_faces()
+    pos = mesh.positions if positions is None else positions
+    corners = np.ascontiguousarray(pos[flat], dtype=np.float64)
+    tau, nrm, elen, wcor = K.face_frames(corners, offsets)
+    # The kernels read a corner's data through this index: a torn mesh's
+    # corner overrides are rows after the nodes'.
+    index, colors, gradients = mesh.corner_data()
+    return K.FaceArrays(INTERPOLANT_CODES[mesh.interpolant], corners, offsets, index, tau, nrm,
+                        elen, wcor, np.ascontiguousarray(colors), np.ascontiguousarray(gradients))
+
+
 class _Kernel:
     """The mesh's flat arrays, prepared once, rendering any rows at a given size."""
 
     def __init__(self, mesh: GradientMesh):
-        flat, offsets = mesh.flat_faces()
-        self.corners = np.ascontiguousarray(mesh.positions[flat])
-        self.offsets = offsets
-        self.frames = K.face_frames(self.corners, offsets)
-        # The kernel reads corner data through this index: a torn mesh's
-        # corner overrides are rows after the nodes'.
-        index, colors, gradients = mesh.corner_data()
-        self.data_index = index
-        self.colors = np.ascontiguousarray(colors)
-        self.gradients = np.ascontiguousarray(gradients)
-        self.kind = INTERPOLANT_CODES[mesh.interpolant]
+        self.faces = face_arrays(mesh)
         self.mesh = mesh
 
     def rows(self, height: int, width: int, row0: int, row1: int) -> np.ndarray:
         """Rows ``[row0, row1)`` of the point-sampled ``height x width`` render, ``(rows, w, k)``."""
         m = self.mesh
         out = np.zeros(((row1 - row0) * width, m.n_channels))
-        K.render_kernel(self.corners, self.offsets, self.data_index, *self.frames, self.colors,
-                        self.gradients, width / m.width, height / m.height, self.kind, row0, row1,
-                        width, out)
+        K.render_kernel(self.faces, width / m.width, height / m.height, row0, row1, width, out)
         return out.reshape(row1 - row0, width, m.n_channels)
 
 
