@@ -40,7 +40,7 @@ from gradmesh.pipeline import VectorizeOptions, vectorize_image  # noqa: E402
 from gradmesh.raster import render  # noqa: E402
 
 SAMPLES = ["astronaut", "camera", "chelsea", "coffee", "smooth"]
-THRESHOLD_STEPS = (0.8, 0.65)
+THRESHOLD_STEPS = (0.7, 0.5)
 
 
 def graphic(size: int = 256) -> np.ndarray:
