@@ -285,3 +285,22 @@ def test_export_lattice_samples_each_side_with_its_own_data():
         pts = np.column_stack([np.full(len(ys), x), ys])
         want = np.clip(face_interpolant(mesh, f, pts), 0, 1)
         np.testing.assert_allclose(grid[1:20, int(2 * x)], want, rtol=0, atol=1e-5)
+
+
+def test_vectorize_tears_flag(tmp_path, capsys):
+    from gradmesh.io import write_image
+
+    img = np.full((40, 48, 3), 0.2, np.float32)
+    img[:, 21:] = 0.8                                   # a step at x = 21
+    path = tmp_path / "step.png"
+    write_image(str(path), img, bits=8)
+    out = tmp_path / "m.json"
+    assert main(["vectorize", str(path), "-o", str(out), "--preset", "fast", "--tears",
+                 "auto"]) == 0
+    lines = [l for l in capsys.readouterr().out.splitlines() if l.startswith("tears: ")]
+    assert len(lines) == 1, lines
+    mesh = jsonfile.read(str(out))
+    assert ("none kept" in lines[0]) == (not mesh.is_torn)
+    assert main(["vectorize", str(path), "-o", str(tmp_path / "x.json"), "--tears", "on"]) == 2
+    assert "--tears" in capsys.readouterr().err
+    assert not (tmp_path / "x.json").exists()
