@@ -5,8 +5,8 @@ A mesh's faces reach the kernels as one :class:`FaceArrays` bundle, flat:
 (counter-clockwise in the shoelace sense), ``nodes`` the matching rows of
 ``colors`` and ``gradients`` (a node's, or a torn mesh's corner override,
 see ``GradientMesh.corner_data``); ``tau, nrm, elen`` the per-corner edge
-frames of ``edge_frames``, ``wcor`` the Wachspress corner weights.  One face is a :class:`Face` of the
-same arrays' slices.  Pixel ``(r, c)`` is evaluated at
+frames of ``edge_frames``, ``wcor`` the Wachspress corner weights.  One face
+is a :class:`Face` of the same arrays' slices.  Pixel ``(r, c)`` is evaluated at
 ``((c + 0.5) / sx, (r + 0.5) / sy)``.
 """
 
