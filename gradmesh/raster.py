@@ -102,7 +102,8 @@ class _Plan:
                              "pixels)")
         n_corners = sum(len(f) for f in mesh.faces)
         # Mesh-side arrays: corners, frames (7 floats per corner), node data.
-        self.fixed = 8 * (9 * n_corners + mesh.n_nodes * (2 + 3 * self.k)) + (1 << 20)
+        self.fixed = 8 * (9 * n_corners + mesh.n_nodes * (2 + 3 * self.k)
+                          + len(mesh.corners) * 3 * self.k) + (1 << 20)
         out_row = _BYTES_PER_SAMPLE * width * self.k
         src_row = _BYTES_PER_SAMPLE * self.src_w * self.k if self.area else 0
         # At least one output row and, when downscaling, one source row.
@@ -139,7 +140,8 @@ def face_arrays(mesh: GradientMesh, positions: np.ndarray | None = None) -> K.Fa
     mesh : GradientMesh
     positions : (N, 2) float64, optional
         Node positions to use instead of ``mesh.positions`` (a shifted or
-        scaled copy); the topology, colours and gradients are the mesh's.
+        scaled copy); the topology, colours and gradients (and a torn mesh's
+        corner overrides) are the mesh's.
 
     Returns
     -------
@@ -150,9 +152,11 @@ def face_arrays(mesh: GradientMesh, positions: np.ndarray | None = None) -> K.Fa
     pos = mesh.positions if positions is None else positions
     corners = np.ascontiguousarray(pos[flat], dtype=np.float64)
     tau, nrm, elen, wcor = K.face_frames(corners, offsets)
-    return K.FaceArrays(INTERPOLANT_CODES[mesh.interpolant], corners, offsets, flat, tau, nrm,
-                        elen, wcor, np.ascontiguousarray(mesh.colors),
-                        np.ascontiguousarray(mesh.gradients))
+    # The kernels read a corner's data through this index: a torn mesh's
+    # corner overrides are rows after the nodes'.
+    index, colors, gradients = mesh.corner_data()
+    return K.FaceArrays(INTERPOLANT_CODES[mesh.interpolant], corners, offsets, index, tau, nrm,
+                        elen, wcor, np.ascontiguousarray(colors), np.ascontiguousarray(gradients))
 
 
 class _Kernel:
