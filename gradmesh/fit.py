@@ -9,6 +9,11 @@ weights of each pixel on the corners of its face) is the same for every
 channel, so it is formed and solved once (factorized, or iterated on
 all channels together) with every channel a right-hand side column.
 
+A torn mesh (:meth:`GradientMesh.corner_sectors`) has one set of unknowns
+per sector of a node's corners instead of per node: the same equations with
+the corners' sectors as the unknowns' indices (an untorn mesh's sectors are
+its nodes).
+
 A small Tikhonov term pulls each unknown towards a prior ``x0``: the
 Gaussian-smoothed image's value and derivatives sampled bilinearly at the
 node.  Unknown u gets weight ``reg * G[u, u]`` (Marquardt's scaling, so
@@ -66,6 +71,11 @@ DEFAULT_QUADTREE_TOL = 8.0
 # (value, d/dx or d/dy), for unknowns no pixel depends on: any positive
 # value makes them well posed, and their rows are decoupled anyway.
 _FLOOR = 1e-12
+# Sectors at torn nodes: the least prior weight, relative to the mean diagonal
+# of the kind of unknown, and how far (px) from the node into the sector the
+# prior is sampled (see _sector_points).
+_TORN_REG = 1e-5
+_TORN_PRIOR = 1.0
 # Quantum (pixels) to which cell corner offsets are rounded when grouping
 # cells into templates: far below any weight-relevant shift, far above the
 # rounding error of the grid positions (width * j / cols).
@@ -496,18 +506,19 @@ def _fit(mesh: GradientMesh, img: np.ndarray, reg: float, smooth_sigma: float,
          progress: Progress | None, equations, pins: Pins | None = None) -> GradientMesh:
     """Fill ``mesh``'s colours and gradients (in place) and return it."""
     report = progress or (lambda stage, fraction: None)
-    x0 = _prior(img, mesh.positions, smooth_sigma)
-    gram, rhs, faces = equations(mesh, img, report)
+    sector, owner = mesh.corner_sectors()
+    where, torn = _sector_points(mesh, sector, owner)
+    x0 = _prior(img, where, smooth_sigma)
+    gram, rhs, faces = equations(mesh, img, report, (sector, len(owner)))
     if pins is not None:
         nodes, given = _pinned_unknowns(mesh, pins)
         _pin(gram, rhs, x0, nodes, given)
     report("solve", 0.0)
-    u = _solve(gram, rhs, x0, reg, faces).reshape(mesh.n_nodes, 3, -1)
+    u = _solve(gram, rhs, x0, reg, faces, np.repeat(torn, 3)).reshape(len(owner), 3, -1)
     if pins is not None:
         u[nodes] = given  # exact: the solve returns them only to rounding
     report("solve", 1.0)
-    mesh.colors = np.ascontiguousarray(u[:, 0])
-    mesh.gradients = np.ascontiguousarray(np.moveaxis(u[:, 1:], 1, 2))
+    mesh.set_sector_data(sector, u[:, 0], np.moveaxis(u[:, 1:], 1, 2))
     return mesh
 
 
@@ -522,7 +533,11 @@ def _pinned_unknowns(mesh: GradientMesh, pins: Pins) -> tuple[np.ndarray, np.nda
     if not (np.isfinite(colors).all() and np.isfinite(gradients).all()):
         raise ValueError("pins hold non-finite values")
     given = np.concatenate([colors[:, None, :], np.moveaxis(gradients, 2, 1)], axis=1)
-    return pins.match(mesh), given
+    nodes = pins.match(mesh)
+    if len(mesh.tears) and np.isin(nodes, mesh.tears).any():
+        raise ValueError("a pinned node is on a torn edge; pins hold one colour per node")
+    # An untorn node's unknowns are those of its own sector, numbered as the node.
+    return nodes, given
 
 
 def _pin(gram, rhs: np.ndarray, x0: np.ndarray, nodes: np.ndarray, given: np.ndarray) -> None:
@@ -548,6 +563,34 @@ def _pin(gram, rhs: np.ndarray, x0: np.ndarray, nodes: np.ndarray, given: np.nda
     x0.reshape(n, 3, k)[nodes] = given
 
 
+def _sector_points(mesh: GradientMesh, sector: np.ndarray, owner: np.ndarray):
+    """Where each sector's prior is sampled, and which sectors are at a torn node.
+
+    A node's own position, but for the sectors of a node on a torn edge: there
+    :data:`_TORN_PRIOR` px from the node towards the mean of its faces'
+    centroids in the sector, so that each side of a step gets its own side's
+    value, not the blur across it.
+    """
+    n = mesh.n_nodes
+    pos = mesh.positions[owner]
+    torn = np.zeros(len(owner), bool)
+    if not len(mesh.tears):
+        return pos, torn
+    torn[np.unique(mesh.tears)] = True
+    torn[n:] = True
+    flat, offsets = mesh.flat_faces()
+    corners = mesh.positions[flat]
+    centroid = np.add.reduceat(corners, offsets[:-1]) / np.diff(offsets)[:, None]
+    toward = np.zeros((len(owner), 2))
+    np.add.at(toward, sector, np.repeat(centroid, np.diff(offsets), axis=0) - corners)
+    length = np.hypot(*toward.T)
+    move = torn & (length > 0)
+    pos = pos.copy()
+    pos[move] += _TORN_PRIOR * toward[move] / length[move, None]
+    np.clip(pos, 0.0, [mesh.width, mesh.height], out=pos)
+    return pos, torn
+
+
 def _flat(mesh: GradientMesh):
     """Flat node list, offsets, corner positions and cumulative n^2 of the faces."""
     nodes, offsets = mesh.flat_faces()
@@ -556,25 +599,34 @@ def _flat(mesh: GradientMesh):
     return nodes, offsets, corners, goff
 
 
-def _face_equations(mesh: GradientMesh, img: np.ndarray, report: Progress):
-    """Normal equations of any mesh: every face's weights from its own pixels."""
+def _face_equations(mesh: GradientMesh, img: np.ndarray, report: Progress, sectors=None):
+    """Normal equations of any mesh: every face's weights from its own pixels.
+
+    The unknowns are those of ``sectors``, ``(sector (C,), S)`` of
+    :meth:`GradientMesh.corner_sectors` (the nodes, and a torn mesh's other
+    sectors); by default the mesh's own.
+    """
     report("assemble", 0.0)
     height, width, k = img.shape
-    nodes, offsets, corners, goff = _flat(mesh)
+    _, offsets, corners, goff = _flat(mesh)
+    if sectors is None:
+        sector, owner = mesh.corner_sectors()
+        sectors = sector, len(owner)
     local_gram = np.empty(9 * goff[-1])
     local_rhs = np.empty((3 * offsets[-1], k))
     # A face's work: its pixels times the squared unknowns of its Gram matrix.
     order = balanced_order(mesh.face_areas() * np.diff(offsets) ** 2.0)
     K.face_normal_equations(corners, offsets, goff, order, img.reshape(-1, k), height, width,
                             local_gram, local_rhs)
-    gram, rhs, faces = _global(mesh.n_nodes, nodes, offsets, local_gram, 9 * goff[:-1],
+    gram, rhs, faces = _global(sectors[1], sectors[0], offsets, local_gram, 9 * goff[:-1],
                                local_rhs)
     report("assemble", 1.0)
     return gram, rhs, faces
 
 
-def _template_equations(mesh: GradientMesh, img: np.ndarray, report: Progress):
-    """Normal equations of a :meth:`GradientMesh.regular` mesh, weights shared per template.
+def _template_equations(mesh: GradientMesh, img: np.ndarray, report: Progress, sectors=None):
+    """Normal equations of a :meth:`GradientMesh.regular` mesh, weights shared per template
+    (an untorn mesh: its sectors are its nodes, ``sectors`` is not used).
 
     A cell's template is the size of its pixel box and the position of its
     corners relative to the box's first pixel (rounded to ``_KEY_QUANTUM``):
@@ -714,7 +766,8 @@ def _bilinear(img: np.ndarray, positions: np.ndarray) -> np.ndarray:
     return top * (1.0 - fv) + bottom * fv
 
 
-def _solve(gram, rhs: np.ndarray, x0: np.ndarray, reg: float, faces: _Faces) -> np.ndarray:
+def _solve(gram, rhs: np.ndarray, x0: np.ndarray, reg: float, faces: _Faces,
+           torn: np.ndarray | None = None) -> np.ndarray:
     """Minimize ``|W u - b|^2 + sum_u lam_u (u - x0_u)^2`` for all channels at once.
 
     ``gram = W^T W`` as node blocks (see ``_global``; its blocks are
@@ -740,6 +793,10 @@ def _solve(gram, rhs: np.ndarray, x0: np.ndarray, reg: float, faces: _Faces) -> 
     diag = np.diagonal(a[dslot], axis1=1, axis2=2).ravel()
     kind_mean = diag.reshape(-1, 3).mean(axis=0)
     lam = reg * np.maximum(diag, _FLOOR * np.tile(kind_mean, len(diag) // 3))
+    if reg > 0 and torn is not None and torn.any():
+        # A sector beside a tear may see a sliver of pixels only: its unknowns
+        # get at least _TORN_REG of the mean weight of their kind.
+        lam[torn] = np.maximum(lam[torn], _TORN_REG * np.tile(kind_mean, len(diag) // 3)[torn])
     total = diag + lam
     if not (total > 0).all():
         node = int(np.flatnonzero(total <= 0)[0]) // 3

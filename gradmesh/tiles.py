@@ -194,8 +194,8 @@ def plan_tiles(width: int, height: int, size: int, options: VectorizeOptions) ->
     Raises
     ------
     ValueError
-        For a tile side below :data:`MIN_TILE` or a fixed ``grid`` (a grid of
-        the whole image cannot be cut into tiles).
+        For a tile side below :data:`MIN_TILE`, a fixed ``grid`` (a grid of
+        the whole image cannot be cut into tiles) or torn edges.
     """
     from .fit import DEFAULT_LEVELS, cell_for_nodes, grid_shape, quadtree_lattice
 
@@ -203,6 +203,9 @@ def plan_tiles(width: int, height: int, size: int, options: VectorizeOptions) ->
         raise ValueError(f"tile size must be an integer >= {MIN_TILE}, got {size!r}")
     if options.grid is not None:
         raise ValueError("a fixed grid (ROWSxCOLS) covers the whole image; give --cell for tiles")
+    if options.tears != "off":
+        raise ValueError("torn edges are not made in tiles (a seam node holds one colour); "
+                         "use --tears off with --tiles")
     tw, th = min(size, width), min(size, height)
     budget = tile_budget(options, tw * th, width * height)
     if options.quadtree:

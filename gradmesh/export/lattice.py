@@ -7,7 +7,10 @@ gradients).  :func:`plan` samples the mesh's interpolant once on a fine grid
 with a quadtree of square tiles.  Each tile is a regular lattice keeping every
 ``2^l``-th grid point; the tile takes the coarsest step whose shading stays
 within the tolerance at every grid point it covers, and a tile is split in
-four where that costs fewer bytes (a cost model given by the writer).
+four where that costs fewer bytes (a cost model given by the writer).  On
+request each chosen lattice then drops the rows, and then the columns, that
+it can do without (one sweep each, a line at a time, still within the
+tolerance).
 Neighbouring tiles share their edge's positions exactly, so nothing leaks
 between them.  The shading is as faithful as the grid: half-pixel steps at
 most, edges of faces included.
@@ -24,7 +27,7 @@ from ..mesh import GradientMesh
 from ..raster import face_arrays
 from . import _kernels as K
 
-__all__ = ["FINE", "Lattice", "plan", "sample_grid", "tile_axis"]
+__all__ = ["FINE", "Lattice", "plan", "sample_grid"]
 
 # Grid points per mesh pixel.  Two puts every pixel centre and corner on the
 # grid (a 1x view samples the lattice's own points) and gives 4x views
@@ -48,39 +51,53 @@ def sample_grid(mesh: GradientMesh, fine: int = FINE) -> np.ndarray:
     pos = (mesh.positions - centre) * (1 + 1e-7) + centre + 0.5 / fine
     out = np.zeros((h * w, mesh.n_channels))
     RK.render_kernel(face_arrays(mesh, pos), float(fine), float(fine), 0, h, w, out)
-    return np.clip(out, 0.0, 1.0).reshape(h, w, mesh.n_channels)
-
-
-def tile_axis(lo: int, hi: int, step: int) -> np.ndarray:
-    """Kept grid indices of a tile side ``lo .. hi``: every ``step``-th, and ``hi``."""
-    return np.append(np.arange(lo, hi, step), hi)
+    return np.clip(out, 0.0, 1.0, out=out).reshape(h, w, mesh.n_channels)
 
 
 class Lattice(NamedTuple):
-    """Tiles covering an image, each a regular lattice of 8-bit colours.
+    """Tiles covering an image, each a lattice of colour codes.
 
     Attributes
     ----------
     fine : int
         Grid points per mesh pixel.
     colors : (R, C, k) uint8
-        The mesh's interpolant at grid point ``(c / fine, r / fine)``.
+        The mesh's interpolant at grid point ``(c / fine, r / fine)``, as
+        codes of ``levels`` steps: colour ``code / levels``.
+    levels : int
+        255 for 8-bit colours.
     tiles : (T, 5) int64
         ``r0, r1, c0, c1, step`` per tile: grid rows ``r0 .. r1`` and columns
-        ``c0 .. c1`` (inclusive; neighbours share their edge), keeping every
-        ``step``-th point and the last (:func:`tile_axis`).  In an order
-        where each tile's right and lower neighbours come after it (top
-        tiles row by row, the quadtree's leaves in Z order inside them);
-        deterministic.
+        ``c0 .. c1`` (inclusive; neighbours share their edge), and the step
+        of the regular lattice its own was pruned from.  In an order where
+        each tile's right and lower neighbours come after it (top tiles row
+        by row, the quadtree's leaves in Z order inside them); deterministic.
+    rows, row_start : (n,) int64, (T + 1,) int64
+        Tile ``t`` keeps grid rows ``rows[row_start[t]:row_start[t + 1]]``
+        (increasing, ``r0`` and ``r1`` included); likewise ``cols, col_start``.
+    cols, col_start : (m,) int64, (T + 1,) int64
     error : float
         Largest difference of the tiles' shading from the interpolant at the
         grid points, 8-bit units.
+    estimate : float
+        The file's bytes by the planner's cost model (before pruning).
     """
 
     fine: int
     colors: np.ndarray
+    levels: int
     tiles: np.ndarray
+    rows: np.ndarray
+    row_start: np.ndarray
+    cols: np.ndarray
+    col_start: np.ndarray
     error: float
+    estimate: float
+
+    def axes(self, t: int) -> tuple[np.ndarray, np.ndarray]:
+        """Grid rows and columns kept by tile ``t``."""
+        return (self.rows[self.row_start[t]:self.row_start[t + 1]],
+                self.cols[self.col_start[t]:self.col_start[t + 1]])
 
 
 def _check_tolerance(tolerance) -> float:
@@ -90,8 +107,45 @@ def _check_tolerance(tolerance) -> float:
     return tol
 
 
+def _quads(a: np.ndarray, nty: int, ntx: int) -> np.ndarray:
+    """``a (cty, ctx, ...)`` of tiles half the size, zero-padded and grouped by parent:
+    ``(nty, 2, ntx, 2, ...)``."""
+    pad = np.zeros((2 * nty, 2 * ntx) + a.shape[2:])
+    pad[:a.shape[0], :a.shape[1]] = a
+    return pad.reshape((nty, 2, ntx, 2) + a.shape[2:])
+
+
+def _size_errors(ref, q, levels, size, mode, tol, child, nty, ntx) -> np.ndarray:
+    """Each tile's largest error at each of ``STEPS``, ``(nty, ntx, len(STEPS))`` (inf above
+    ``size``).
+
+    At steps up to half the tile, a tile keeps exactly the points its four
+    quadrants keep (their sides are multiples of the step), so its error is
+    the largest of theirs (``child``, the errors of the tiles half the
+    size); only the step of the whole side is new.  Errors above ``tol``
+    are lower bounds (see ``_kernels.tile_errors``), except at step 1,
+    which is exact: it is the fallback when nothing meets the tolerance.
+    """
+    err = np.full((nty, ntx, len(STEPS)), np.inf)
+    if child is None:
+        new = np.flatnonzero(STEPS <= size)
+        exact = np.empty((nty, ntx, 1))
+        K.tile_errors(ref, q, levels, size, STEPS[:1], mode, np.inf, exact)
+        err[..., :1] = exact
+        new = new[1:]
+    else:
+        err[:] = _quads(child, nty, ntx).max(axis=(1, 3))
+        new = np.flatnonzero(STEPS == size)
+    if len(new):
+        out = np.empty((nty, ntx, len(new)))
+        K.tile_errors(ref, q, levels, size, STEPS[new], mode, tol, out)
+        err[..., new] = out
+    return err
+
+
 def plan(mesh: GradientMesh, tolerance: float, mode: int, vertex_cost: float,
-         tile_cost: float, fine: int = FINE) -> Lattice:
+         tile_cost: float, fine: int = FINE, margin: int = 0, levels: int = 255,
+         grid: np.ndarray | None = None, prune: bool = False) -> Lattice:
     """Tile the image with lattices within ``tolerance`` at the fewest estimated bytes.
 
     Parameters
@@ -100,52 +154,66 @@ def plan(mesh: GradientMesh, tolerance: float, mode: int, vertex_cost: float,
     tolerance : float
         Largest allowed difference between the shading and the mesh's
         interpolant (both clipped to [0, 1]) at any grid point, 8-bit units,
-        > 0.  Below the 8-bit colours' own rounding (0.5) every tile keeps
-        every grid point.
+        > 0.  Below the colour codes' own rounding (``127.5 / levels``)
+        every tile keeps every grid point.
     mode : int
         ``_kernels.TRIANGLES`` (PDF) or ``_kernels.BILINEAR`` (SVG).
     vertex_cost, tile_cost : float
         Estimated bytes per kept point and per tile, which set where a tile
         is split.
     fine : int, optional
+    margin : int, optional
+        Grid points the writer adds beyond each tile side inside the image
+        (counted as kept points).
+    levels : int, optional
+        Colour codes run ``0 .. levels`` (<= 255): colour ``code / levels``.
+        Fewer levels make smaller files and leave less of the tolerance to
+        the shading.
+    grid : ndarray, optional
+        ``sample_grid(mesh, fine)``, when already computed.
+    prune : bool, optional
+        Drop the rows, then the columns, of each chosen lattice that it can
+        do without within the tolerance (one sweep each, a line at a time).
+        Fewer points, but more of them near the tolerance: the shading's
+        PSNR falls where the regular lattices had room to spare.
 
     Returns
     -------
     Lattice
     """
     tol = _check_tolerance(tolerance) / 255.0
-    ref = sample_grid(mesh, fine)
-    q = np.round(ref * 255.0).astype(np.uint8)
+    if not (isinstance(levels, (int, np.integer)) and 1 <= levels <= 255):
+        raise ValueError(f"levels must be an integer from 1 to 255, got {levels!r}")
+    ref = sample_grid(mesh, fine) if grid is None else grid
+    q = np.round(ref * levels).astype(np.uint8)
     nr, nc = ref.shape[0] - 1, ref.shape[1] - 1       # grid steps per side
-    best, split, choice, errs = {}, {}, {}, {}
+    best, split, choice = {}, {}, {}
     size = MIN_TILE
-    sizes = []
+    sizes, err = [], None
     while True:
         sizes.append(size)
         nty, ntx = -(-nr // size), -(-nc // size)
-        err = np.full((nty, ntx, len(STEPS)), np.inf)
-        K.tile_errors(ref, q, size, STEPS, mode, err)
+        err = _size_errors(ref, q, float(levels), size, mode, tol, err, nty, ntx)
         # Sides of each tile (border tiles are cut by the image) and the
-        # points kept at each step.
-        ey = np.minimum(size, nr - size * np.arange(nty))
-        ex = np.minimum(size, nc - size * np.arange(ntx))
+        # points kept at each step, with the writer's margin inside the image.
+        starts_y, starts_x = size * np.arange(nty), size * np.arange(ntx)
+        ey = np.minimum(size, nr - starts_y)
+        ex = np.minimum(size, nc - starts_x)
+        my = margin * ((starts_y > 0).astype(int) + (starts_y + size < nr))
+        mx = margin * ((starts_x > 0).astype(int) + (starts_x + size < nc))
         cost = np.full(err.shape, np.inf)
         for li, s in enumerate(STEPS):
             if s > size:
                 break
-            n = np.outer(-(-ey // s) + 1, -(-ex // s) + 1)
+            n = np.outer(-(-ey // s) + 1 + my, -(-ex // s) + 1 + mx)
             cost[..., li] = np.where(err[..., li] <= tol, vertex_cost * n + tile_cost, np.inf)
         # Nothing meets the tolerance (below the rounding): keep every point.
         none = ~np.isfinite(cost).any(axis=2)
         choice[size] = np.where(none, 0, np.argmin(cost, axis=2))
-        leaf = np.where(none, vertex_cost * np.outer(ey + 1, ex + 1) + tile_cost,
+        leaf = np.where(none, vertex_cost * np.outer(ey + 1 + my, ex + 1 + mx) + tile_cost,
                         cost.min(axis=2))
-        errs[size] = np.take_along_axis(err, choice[size][..., None], 2)[..., 0]
         if len(sizes) > 1:
-            child = best[size // 2]
-            pad = np.zeros((2 * nty, 2 * ntx))
-            pad[:child.shape[0], :child.shape[1]] = child
-            children = pad.reshape(nty, 2, ntx, 2).sum(axis=(1, 3))
+            children = _quads(best[size // 2], nty, ntx).sum(axis=(1, 3))
             split[size] = children < leaf
             best[size] = np.minimum(children, leaf)
         else:
@@ -153,7 +221,7 @@ def plan(mesh: GradientMesh, tolerance: float, mode: int, vertex_cost: float,
         if size >= MAX_TILE or (nty == 1 and ntx == 1):
             break
         size *= 2
-    tiles, worst = [], 0.0
+    tiles = []
     stack = [(sizes[-1], ty, tx) for ty in range(best[sizes[-1]].shape[0] - 1, -1, -1)
              for tx in range(best[sizes[-1]].shape[1] - 1, -1, -1)]
     while stack:
@@ -168,5 +236,27 @@ def plan(mesh: GradientMesh, tolerance: float, mode: int, vertex_cost: float,
         r0, c0 = ty * size, tx * size
         tiles.append((r0, min(r0 + size, nr), c0, min(c0 + size, nc),
                       STEPS[choice[size][ty, tx]]))
-        worst = max(worst, errs[size][ty, tx])
-    return Lattice(fine, q, np.array(tiles, np.int64).reshape(-1, 5), float(worst * 255.0))
+    tiles = np.array(tiles, np.int64).reshape(-1, 5)
+    return _pruned(ref, q, levels, tiles, mode, tol, fine, float(best[sizes[-1]].sum()), prune)
+
+
+def _pruned(ref, q, levels, tiles, mode, tol, fine, estimate, prune) -> Lattice:
+    """The tiles' regular lattices, without the rows and columns they can do without
+    if ``prune`` (``_kernels.prune_tiles``), and their largest error."""
+    n_rows = -(-(tiles[:, 1] - tiles[:, 0]) // tiles[:, 4]) + 1
+    n_cols = -(-(tiles[:, 3] - tiles[:, 2]) // tiles[:, 4]) + 1
+    row_start = np.concatenate([[0], np.cumsum(n_rows)])
+    col_start = np.concatenate([[0], np.cumsum(n_cols)])
+    rows, cols = np.empty(row_start[-1], np.int64), np.empty(col_start[-1], np.int64)
+    counts, err = np.empty((len(tiles), 2), np.int64), np.empty(len(tiles))
+    K.prune_tiles(ref, q, float(levels), tiles, mode, tol, tol if prune else -1.0, rows,
+                  row_start, cols, col_start, counts, err)
+
+    def kept(lines, start, n, count):
+        used = np.arange(len(lines)) - np.repeat(start[:-1], n) < np.repeat(count, n)
+        return lines[used], np.concatenate([[0], np.cumsum(count)])
+
+    rows, row_start = kept(rows, row_start, n_rows, counts[:, 0])
+    cols, col_start = kept(cols, col_start, n_cols, counts[:, 1])
+    return Lattice(fine, q, levels, tiles, rows, row_start, cols, col_start,
+                   float(err.max(initial=0.0) * 255.0), estimate)

@@ -32,6 +32,7 @@ import re
 import struct
 import zlib
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -62,9 +63,11 @@ POSITION_SHARE = 0.3
 #: A node's gradient step is at most ``GRADIENT_RATIO * colour step / r``, r
 #: the largest bounding-box diagonal of its faces.
 GRADIENT_RATIO = 16.0
-# Colour steps tried, in 1/255 of the colour unit (log2 bounds, bisection).
+# Colour steps tried, in 1/255 of the colour unit (log2 bounds).
 _STEP_RANGE = (-12.0, 6.0)
-_STEP_ROUNDS = 10
+_STEP_START = 0.0             # the first colour step tried: one 255th of the range
+_STEP_TOL = 0.02              # log2 of the colour step: about 0.2 % of the bytes
+_POSITION_START = -3.0        # the first position step tried: 2^-3 px
 # Position steps tried: 2^-p px for p in this range.
 _POSITION_BITS = (1, 20)
 _MAX_CODE = 2 ** 40          # larger codes: store float64 instead
@@ -74,7 +77,8 @@ _REPAIR_BITS = 4              # extra position bits per repair of a face
 _REPAIRS = 200
 
 _MODE_QUANTISED, _MODE_EXACT = 0, 1
-_SEC_END, _SEC_FACES, _SEC_POSITIONS, _SEC_VALUES = 0, 1, 2, 3
+_SEC_END, _SEC_FACES, _SEC_POSITIONS, _SEC_VALUES, _SEC_TEARS = 0, 1, 2, 3, 4
+_REQUIRED = (_SEC_FACES, _SEC_POSITIONS, _SEC_VALUES)
 _SEC_OPTIONAL = 0x80          # a reader may skip an unknown section with this bit
 _SECTION = struct.Struct("<BI")
 
@@ -290,23 +294,41 @@ def _gradient_exponents(mesh: GradientMesh) -> np.ndarray:
     return np.floor(-np.log2(_radius(mesh))).astype(np.int64)
 
 
-def _quantise_values(mesh: GradientMesh, step: float, expo: np.ndarray):
+class _Codes(NamedTuple):
+    """Integer codes of the node colours and gradients, and of the corner
+    overrides' (a gradient on its node's step)."""
+    colors: np.ndarray
+    gradients: np.ndarray
+    gstep: np.ndarray
+    corner_colors: np.ndarray
+    corner_gradients: np.ndarray
+
+    def mesh(self, placed: GradientMesh, step: float) -> GradientMesh:
+        """A copy of ``placed`` with the values these codes decode to."""
+        out = placed.copy()
+        out.colors = self.colors * step
+        out.gradients = self.gradients * self.gstep[:, None, None]
+        out.corner_colors = self.corner_colors * step
+        out.corner_gradients = self.corner_gradients * self.gstep[placed.corners[:, 1], None, None]
+        return out
+
+
+def _quantise_values(mesh: GradientMesh, step: float, expo: np.ndarray) -> _Codes | None:
     """Colour and gradient codes at colour step ``step``; None if too large."""
     gstep = GRADIENT_RATIO * step * np.ldexp(1.0, expo)
-    ccodes = np.round(mesh.colors / step)
-    gcodes = np.round(mesh.gradients / gstep[:, None, None])
-    if max(np.abs(ccodes).max(), np.abs(gcodes).max()) > _MAX_CODE:
+    codes = [np.round(mesh.colors / step), np.round(mesh.gradients / gstep[:, None, None]),
+             np.round(mesh.corner_colors / step),
+             np.round(mesh.corner_gradients / gstep[mesh.corners[:, 1], None, None])]
+    if max(np.abs(c).max(initial=0.0) for c in codes) > _MAX_CODE:
         return None
-    return ccodes.astype(np.int64), gcodes.astype(np.int64), gstep
+    cc, gc, occ, ogc = (c.astype(np.int64) for c in codes)
+    return _Codes(cc, gc, gstep, occ, ogc)
 
 
-def _with(mesh: GradientMesh, positions=None, colors=None, gradients=None) -> GradientMesh:
-    """A copy of a valid mesh with other node arrays (checked by the caller)."""
+def _with(mesh: GradientMesh, positions) -> GradientMesh:
+    """A copy of a valid mesh with other positions (checked by the caller)."""
     out = mesh.copy()
-    if positions is not None:
-        out.positions = positions
-    if colors is not None:
-        out.colors, out.gradients = colors, gradients
+    out.positions = positions
     return out
 
 
@@ -343,6 +365,65 @@ class _Judge:
         return math.inf if self.base == 0 else 10.0 * math.log10(mse / self.base)
 
 
+def _coarsest(loss, lo: float, hi: float, start: float, tol: float, budget: float):
+    """The largest ``x`` in ``[lo, hi]`` with ``loss(x) <= budget``, to ``tol``.
+
+    Returns ``(x, loss(x))``, or ``(None, None)`` if ``lo`` fails too.  With
+    ``tol = 1`` only integers are tried.  Each trial is aimed at where the
+    model ``log2 loss = 2 x + c`` (quantisation noise of a step ``2^x``) puts
+    the budget, fitted to the nearest passing and failing trials so far,
+    and kept strictly inside their bracket, so the bracket shrinks every
+    time: about four trials instead of a bisection's ten.  The result is the
+    largest passing trial whose next failing one lies within ``tol``.
+    """
+    integer = tol >= 1.0
+    tried = {}
+    passing = failing = None   # the bracket: largest passing, smallest failing x
+
+    def aim(x, value):
+        if value <= 0.0:   # no loss, or a gain: far coarser
+            return x + 4.0
+        if not math.isfinite(value):
+            return x - 4.0
+        return x + 0.5 * math.log2(budget / value)
+
+    x = start
+    while True:
+        tried[x] = value = loss(x)
+        if value <= budget:
+            passing = x if passing is None else max(passing, x)
+        else:
+            failing = x if failing is None else min(failing, x)
+        if passing is not None and (passing >= hi or (failing is not None
+                                                      and failing - passing <= tol)):
+            return passing, tried[passing]
+        if failing is not None and failing <= lo:
+            return None, None
+        if passing is not None and failing is not None:
+            vp, vf = tried[passing], tried[failing]
+            if 0.0 < vp and math.isfinite(vf) and vf > vp:  # secant in (x, log2 loss)
+                target = passing + ((failing - passing) * math.log2(budget / vp)
+                                    / math.log2(vf / vp))
+            else:
+                target = 0.5 * (passing + failing)
+            low, high = passing, failing
+        elif passing is not None:
+            target, low, high = aim(passing, tried[passing]), passing, None
+        else:
+            target, low, high = aim(failing, tried[failing]), None, failing
+        target -= 0.25 * tol   # just inside the budget: the next miss then closes the bracket
+        if integer:
+            target = math.floor(target + 0.5)
+        # Strictly inside the bracket and the range, by at least a quarter tol
+        # (one step for integers), so the search always ends.
+        step = 1.0 if integer else 0.25 * tol
+        if low is not None:
+            target = max(target, low + step)
+        if high is not None:
+            target = min(target, high - step)
+        x = min(max(target, lo), hi)
+
+
 def quantise(mesh: GradientMesh, image=None, file_loss: float = DEFAULT_FILE_LOSS) -> Quantised:
     """The steps of a quantised ``.gmz`` file and the mesh it decodes to.
 
@@ -369,53 +450,46 @@ def quantise(mesh: GradientMesh, image=None, file_loss: float = DEFAULT_FILE_LOS
     file_loss = real(file_loss, "file_loss", 0.0, unit="dB")
     judge = _Judge(mesh, image, file_loss)
 
-    losses = {}   # of the candidates tested, by id (the result's is not measured again)
-
-    def passes(candidate, share):
-        losses[id(candidate)] = judge.loss(candidate)
-        return losses[id(candidate)] <= judge.budget * share
-
     # Positions: the coarsest step whose loss fits their share.
-    best_pos, placed = None, mesh
+    placements = {}
+
+    def placed_at(x):  # x = -bits: larger is coarser
+        if x not in placements:
+            q = _quantise_positions(mesh, int(-x))
+            placements[x] = (q, None if q is None else _with(mesh, q[0]))
+        return placements[x]
+
+    def position_loss(x):
+        m = placed_at(x)[1]
+        return math.inf if m is None else judge.loss(m)
+
     lo, hi = _POSITION_BITS
-    top = _quantise_positions(mesh, hi)
-    if top is not None and passes(m := _with(mesh, positions=top[0]), POSITION_SHARE):
-        best_pos, placed = (hi, top), m
-        while lo < hi:  # invariant: best_pos holds the passing bits hi
-            mid = (lo + hi) // 2
-            q = _quantise_positions(mesh, mid)
-            if q is not None and passes(m := _with(mesh, positions=q[0]), POSITION_SHARE):
-                best_pos, placed, hi = (mid, q), m, mid
-            else:
-                lo = mid + 1
+    x, pos_loss = _coarsest(position_loss, -hi, -lo, _POSITION_START, 1.0,
+                            judge.budget * POSITION_SHARE)
+    best_pos, placed = (None, mesh) if x is None else ((int(-x), placed_at(x)[0]), placed_at(x)[1])
 
     # Colours and gradients: the largest common step within the whole budget.
     expo = _gradient_exponents(mesh)
     unit = judge.unit if judge.image is None else max(1.0, float(np.ptp(mesh.colors))) / 255.0
+    values = {}
 
-    def candidate(log_step):
-        v = _quantise_values(mesh, unit * 2.0 ** log_step, expo)
-        if v is None:
-            return None, None
-        c, g, gstep = v
-        return v, _with(placed, colors=c * (unit * 2.0 ** log_step),
-                        gradients=g * gstep[:, None, None])
+    def valued_at(x):  # x = log2 of the step in units
+        if x not in values:
+            v = _quantise_values(mesh, unit * 2.0 ** x, expo)
+            values[x] = (v, None if v is None else v.mesh(placed, unit * 2.0 ** x))
+        return values[x]
 
-    best_val, best_mesh = None, placed
-    lo, hi = _STEP_RANGE
-    v, m = candidate(lo)
-    if v is not None and passes(m, 1.0):
-        best_val, best_mesh, best_log = v, m, lo
-        for _ in range(_STEP_ROUNDS):
-            mid = 0.5 * (lo + hi)
-            v, m = candidate(mid)
-            if v is not None and passes(m, 1.0):
-                best_val, best_mesh, best_log, lo = v, m, mid, mid
-            else:
-                hi = mid
+    def value_loss(x):
+        m = valued_at(x)[1]
+        return math.inf if m is None else judge.loss(m)
+
+    best_log, loss = _coarsest(value_loss, *_STEP_RANGE, _STEP_START, _STEP_TOL, judge.budget)
+    best_val, best_mesh = (None, placed) if best_log is None else valued_at(best_log)
+    if best_log is None:
+        loss = pos_loss if best_pos else 0.0
     return Quantised(mesh=best_mesh, position_bits=best_pos[0] if best_pos else None,
                      color_step=unit * 2.0 ** best_log if best_val else None,
-                     loss=losses.get(id(best_mesh), 0.0),
+                     loss=loss,
                      _positions=best_pos[1][1] if best_pos else None,
                      _values=(best_val, expo) if best_val else None,
                      against_image=judge.image is not None)
@@ -543,11 +617,56 @@ def encode(mesh: GradientMesh, exact: bool = False, image=None,
             body.append(refs[name].astype(np.uint8).tobytes())
             _put_ints(body, streams[name])
     payload.append(_section(_SEC_VALUES, body))
+    if mesh.is_torn:
+        payload.append(_section(_SEC_TEARS, _tear_body(mesh, streams)))
     payload.append(struct.pack("<B", _SEC_END))
     raw = b"".join(payload)
     frame = zstandard.ZstdCompressor(level=ZSTD_LEVEL).compress(raw)
     head = _HEADER.pack(MAGIC, VERSION, 0, len(raw), len(frame)) + frame
     return head + _CRC.pack(zlib.crc32(head))
+
+
+def _tear_body(mesh: GradientMesh, streams: dict) -> list:
+    """Section 4: torn edges, the overrides' corners and their values."""
+    body = [struct.pack("<II", len(mesh.tears), len(mesh.corners))]
+    for name in ("tear node", "tear span", "override face", "override corner"):
+        (_put_words if name == "override corner" else _put_ints)(body, streams[name])
+    if "override colour" not in streams:
+        _put_floats(body, mesh.corner_colors)
+        _put_floats(body, mesh.corner_gradients)
+    else:
+        _put_ints(body, streams["override gradient"])
+        _put_ints(body, streams["override colour"])
+    return body
+
+
+def _previous_at_node(nodes: np.ndarray) -> np.ndarray:
+    """Per entry the index of the last earlier entry with the same node, or -1."""
+    order = np.lexsort((np.arange(len(nodes)), nodes))
+    prev = np.full(len(nodes), -1)
+    same = nodes[order][1:] == nodes[order][:-1]
+    prev[order[1:][same]] = order[:-1][same]
+    return prev
+
+
+def _undo_previous(nodes: np.ndarray, first: np.ndarray, diffs: np.ndarray) -> np.ndarray:
+    """Codes from :func:`_previous_at_node` differences: per node, its first entry's
+    ``first`` plus the running sum of the differences of its entries, in order."""
+    order = np.lexsort((np.arange(len(nodes)), nodes))
+    run = np.cumsum(diffs[order], axis=0)
+    start = np.ones(len(nodes), bool)
+    start[1:] = nodes[order][1:] != nodes[order][:-1]
+    group = np.cumsum(start) - 1
+    before = (run - diffs[order])[start]          # the running sum before each group
+    out = np.empty_like(diffs)
+    out[order] = first[order] + run - before[group]
+    return out
+
+
+def _corner_positions(mesh: GradientMesh) -> np.ndarray:
+    """Per corner override the position of its node in its face's loop."""
+    flat, offsets = mesh.flat_faces()
+    return mesh._override_corners(flat, offsets) - offsets[mesh.corners[:, 0]]
 
 
 def _section(tag: int, body: list) -> bytes:
@@ -560,13 +679,29 @@ def _streams(mesh: GradientMesh, q: Quantised | None) -> tuple[dict, dict]:
     sees), and the channel references of the gradient and colour streams."""
     lengths, deltas = _face_deltas(mesh)
     streams, refs = {"face length": lengths, "face node": deltas}, {}
+    if mesh.is_torn:
+        streams["tear node"] = np.diff(mesh.tears[:, 0], prepend=0)
+        streams["tear span"] = mesh.tears[:, 1] - mesh.tears[:, 0]
+        streams["override face"] = np.diff(mesh.corners[:, 0], prepend=0)
+        streams["override corner"] = _corner_positions(mesh)
     if q is not None and q._positions is not None:
         for axis, (_, j, o, extra) in zip("xy", q._positions):
             streams[f"{axis} lattice"] = np.diff(j, prepend=0)    # lattice steps
             streams[f"{axis} extra bits"] = extra                 # zero but where repaired
             streams[f"{axis} offset"] = o                         # from the lattice node
     if q is not None and q._values is not None:
-        (c, g, _), expo = q._values
+        codes, expo = q._values
+        c, g = codes.colors, codes.gradients
+        if mesh.is_torn:
+            # An override's codes minus the previous override's at the same node
+            # (zero within a sector), the first minus the node's.
+            prev = _previous_at_node(mesh.corners[:, 1])
+            node = mesh.corners[:, 1]
+            for name, own, base in (("override gradient", codes.corner_gradients, g),
+                                    ("override colour", codes.corner_colors, c)):
+                ref = np.where((prev >= 0).reshape((-1,) + (1,) * (own.ndim - 1)),
+                               own[np.maximum(prev, 0)], base[node])
+                streams[name] = np.moveaxis(own - ref, 0, -1)
         cres = _predict(mesh.faces, mesh.n_nodes, q.mesh.positions, q.color_step,
                         q.mesh.gradients, c, False)
         streams["gradient step"] = np.diff(expo, prepend=0)
@@ -636,11 +771,45 @@ def _decode_payload(r: _Reader, version: int) -> GradientMesh:
         bodies = _sections(r)
         faces = _decode_faces(bodies[_SEC_FACES], n_faces)
         positions = _decode_positions(bodies[_SEC_POSITIONS], width, height, n)
-        colors, gradients = _decode_values(bodies[_SEC_VALUES], n, k, faces, positions, head)
+        colors, gradients, codes = _decode_values(bodies[_SEC_VALUES], n, k, faces, positions,
+                                                  head)
+        if _SEC_TEARS in bodies:
+            head.update(_decode_tears(bodies[_SEC_TEARS], n, k, faces, codes))
         for tag, body in bodies.items():
             body.done(f"section {tag}")
     r.done("the mesh")
     return GradientMesh(positions, faces, colors=colors, gradients=gradients, **head)
+
+
+def _decode_tears(r: _Reader, n: int, k: int, faces, codes) -> dict:
+    """Section 4 as the constructor's keyword arguments."""
+    t, m = r.unpack("II")
+    lengths = np.array([len(f) for f in faces], np.int64)
+    if max(t, m) > lengths.sum():
+        raise ValueError("corrupt payload: more tears or corner overrides than corners")
+    a = np.cumsum(r.ints(t, "tear node"))
+    tears = np.stack([a, a + r.ints(t, "tear span")], axis=1)
+    face = np.cumsum(r.ints(m, "override face"))
+    pos = r.words(m, "override corner").astype(np.int64)
+    if m and (face.min() < 0 or face.max() >= len(faces) or (pos >= lengths[face]).any()):
+        raise ValueError("corrupt payload: a corner override names no corner of a face")
+    node = np.array([faces[f][p] for f, p in zip(face, pos)], np.int64)
+    if codes is None:
+        cc = r.floats(m * k, "override colour").reshape(m, k)
+        cg = r.floats(m * k * 2, "override gradient").reshape(m, k, 2)
+    else:
+        step, gstep, c, g = codes
+        dg = np.moveaxis(r.ints(m * k * 2, "override gradient").reshape(k, 2, m), -1, 0)
+        dc = r.ints(m * k, "override colour").reshape(k, m).T
+        if m and max(np.abs(dg).max(), np.abs(dc).max()) > _MAX_CODE:
+            raise ValueError("corrupt payload: override codes out of range")
+        oc, og = _undo_previous(node, c[node], dc), _undo_previous(node, g[node], dg)
+        if m and max(np.abs(oc).max(), np.abs(og).max()) > _MAX_CODE:
+            raise ValueError("corrupt payload: override codes out of range")
+        cc = oc * step
+        cg = og * gstep[node, None, None]
+    return dict(tears=tears, corners=np.stack([face, node], axis=1), corner_colors=cc,
+                corner_gradients=cg)
 
 
 def _sections(r: _Reader) -> dict:
@@ -652,12 +821,12 @@ def _sections(r: _Reader) -> dict:
         body = _Reader(r.take(size))
         if tag & _SEC_OPTIONAL:
             continue
-        if tag not in (_SEC_FACES, _SEC_POSITIONS, _SEC_VALUES):
+        if tag not in _REQUIRED + (_SEC_TEARS,):
             raise ValueError(f"corrupt payload: unknown section {tag} (a newer writer's?)")
         if bodies and tag <= max(bodies):
             raise ValueError(f"corrupt payload: section {tag} out of order or repeated")
         bodies[tag] = body
-    missing = {_SEC_FACES, _SEC_POSITIONS, _SEC_VALUES} - set(bodies)
+    missing = set(_REQUIRED) - set(bodies)
     if missing:
         raise ValueError(f"corrupt payload: section {min(missing)} is missing")
     return bodies
@@ -706,8 +875,10 @@ def _exact_values(r: _Reader, n: int, k: int):
 
 
 def _decode_values(r: _Reader, n: int, k: int, faces, positions, head):
+    """``(colours, gradients, codes)``: codes ``(step, gradient steps (N,), colour codes,
+    gradient codes)`` of a quantised block, for the overrides; None for an exact one."""
     if (exact := _exact_values(r, n, k)) is not None:
-        return exact
+        return exact + (None,)
     step, gbase = r.unpack("dd")
     if not (math.isfinite(step) and step > 0 and math.isfinite(gbase) and gbase > 0):
         raise ValueError("corrupt payload: value steps")
@@ -723,9 +894,10 @@ def _decode_values(r: _Reader, n: int, k: int, faces, positions, head):
     flat = np.concatenate(faces) if faces else np.zeros(0, np.int64)
     if flat.size and (flat.min() < 0 or flat.max() >= n):
         GradientMesh(positions, faces, **head)   # the loader's message for the index
-    gradients = g * (gbase * np.ldexp(1.0, expo))[:, None, None]
+    gstep = gbase * np.ldexp(1.0, expo)
+    gradients = g * gstep[:, None, None]
     c = _predict(faces, n, positions, step, gradients, cres, True)
-    return c * step, gradients
+    return c * step, gradients, (step, gstep, c, g)
 
 
 # ----------------------------------------------------------------------
