@@ -55,8 +55,19 @@ def test_warmup_command_reports_what_it_compiled(capsys):
     assert "gradmesh: compiling kernels: compiled CMV coordinates (1 of 1 parts" in err
 
 
+def test_warmup_without_steps_compiles_every_part(monkeypatch, capsys):
+    from gradmesh.cli import commands
+
+    asked = []
+    monkeypatch.setattr(commands, "_compile_ahead",
+                        lambda steps, workers: asked.append(tuple(steps)) or {})
+    assert main(["warmup", "--workers", "1"]) == 0
+    assert asked == [_warmup.NAMES]
+
+
 @pytest.mark.parametrize("argv, pattern", [
-    (["warmup", "bogus"], "invalid choice"),
+    (["warmup", "bogus"], "invalid choice: 'bogus'"),
+    (["warmup", "cmv", "bogus"], "invalid choice: 'bogus'"),
     (["warmup", "--workers", "0"], "--workers"),
 ])
 def test_warmup_bad_arguments_exit_2(capsys, argv, pattern):

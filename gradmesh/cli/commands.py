@@ -76,6 +76,10 @@ def _pipeline_steps(options) -> tuple:
 def warmup(args) -> None:
     from gradmesh._warmup import NAMES
 
+    unknown = [s for s in args.steps if s not in NAMES]
+    if unknown:
+        raise UsageError(f"argument STEP: invalid choice: {unknown[0]!r} "
+                         f"(choose from {', '.join(NAMES)})")
     t0 = time.perf_counter()
     steps = args.steps or NAMES
     times = _compile_ahead(steps, args.workers)

@@ -297,7 +297,9 @@ def _warmup(sub) -> None:
     """gradmesh warmup [STEP...]"""
     w = sub.add_parser("warmup", help="compile the kernels ahead into the cache (for images of "
                                       "containers and cluster workers; a first run does it anyway)")
-    w.add_argument("steps", nargs="*", choices=WARMUP_STEPS, metavar="STEP",
+    # No choices=: with nargs="*" Python 3.11's argparse checks the empty
+    # default against them and refuses a bare `gradmesh warmup`.
+    w.add_argument("steps", nargs="*", metavar="STEP",
                    help=f"parts to compile, with the parts they need: {', '.join(WARMUP_STEPS)} "
                         "(default all; export and deform compile on first use)")
     w.add_argument("--workers", type=number(int, 1, 64), default=2,
