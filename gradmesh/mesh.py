@@ -159,6 +159,18 @@ def _segments_touch(a, b, c, d) -> np.ndarray:
             | ((d3 == 0) & _in_box(a, b, c)) | ((d4 == 0) & _in_box(a, b, d)))
 
 
+def _check_values(name: str, arr, shape: tuple, rows: str, row: str, k: int) -> None:
+    """A float64 array of ``shape`` with finite values, or a ValueError naming its first bad row."""
+    if not isinstance(arr, np.ndarray) or arr.dtype != np.float64:
+        raise ValueError(f"{name} must be a float64 array")
+    if arr.shape != shape:
+        raise ValueError(f"{name} must have shape {shape} ({rows}, k = {k} channels), "
+                         f"got {arr.shape}")
+    bad = _first(~np.isfinite(arr).all(axis=tuple(range(1, arr.ndim))))
+    if bad is not None:
+        raise ValueError(f"{name}: {row} {bad} has a non-finite value: {arr[bad].tolist()}")
+
+
 def _first(mask: np.ndarray) -> int | None:
     """Index of the first true entry of a 1-D mask."""
     hits = np.flatnonzero(mask)
@@ -545,16 +557,7 @@ class GradientMesh:
         n = self.positions.shape[0] if np.ndim(self.positions) == 2 else "N"
         expected = {"positions": (n, 2), "colors": (n, k), "gradients": (n, k, 2)}
         for name, shape in expected.items():
-            arr = getattr(self, name)
-            if not isinstance(arr, np.ndarray) or arr.dtype != np.float64:
-                raise ValueError(f"{name} must be a float64 array")
-            if arr.shape != shape:
-                raise ValueError(f"{name} must have shape {shape} (N nodes, k = {k} channels), "
-                                 f"got {arr.shape}")
-            bad = _first(~np.isfinite(arr).all(axis=tuple(range(1, arr.ndim))))
-            if bad is not None:
-                raise ValueError(f"{name}: node {bad} has a non-finite value: "
-                                 f"{arr[bad].tolist()}")
+            _check_values(name, getattr(self, name), shape, "N nodes", "node", k)
         m = len(self.corners) if np.ndim(self.corners) == 2 else "M"
         for name, arr, shape in (("tears", self.tears, ("T", 2)), ("corners", self.corners, (m, 2))):
             if (not isinstance(arr, np.ndarray) or arr.dtype != np.int64 or arr.ndim != 2
@@ -563,15 +566,7 @@ class GradientMesh:
                                  f"{getattr(arr, 'shape', type(arr).__name__)}")
         for name, arr, shape in (("corner_colors", self.corner_colors, (m, k)),
                                  ("corner_gradients", self.corner_gradients, (m, k, 2))):
-            if not isinstance(arr, np.ndarray) or arr.dtype != np.float64:
-                raise ValueError(f"{name} must be a float64 array")
-            if arr.shape != shape:
-                raise ValueError(f"{name} must have shape {shape} (M corner overrides, k = {k} "
-                                 f"channels), got {arr.shape}")
-            bad = _first(~np.isfinite(arr).all(axis=tuple(range(1, arr.ndim))))
-            if bad is not None:
-                raise ValueError(f"{name}: corner override {bad} has a non-finite value: "
-                                 f"{arr[bad].tolist()}")
+            _check_values(name, arr, shape, "M corner overrides", "corner override", k)
         x, y = self.positions.T
         bad = _first((x < 0) | (x > self.width) | (y < 0) | (y > self.height))
         if bad is not None:

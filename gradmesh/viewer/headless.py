@@ -26,6 +26,8 @@ import time
 __all__ = ["find_browser", "Browser", "BrowserError"]
 
 #: Candidate executables, Debian's headless shell first.
+# The DevTools protocol's field naming the attached page a command goes to.
+_PAGE_KEY = "sessionId"
 CANDIDATES = ("chromium-headless-shell", "chromium", "chromium-browser", "google-chrome")
 _FLAGS = ("--headless", "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
           "--no-sandbox", "--disable-background-networking", "--disable-component-update",
@@ -100,8 +102,8 @@ class Browser:
         self.console: list[str] = []
         try:
             target = self.send("Target.createTarget", {"url": "about:blank"})["targetId"]
-            self.session = self.send("Target.attachToTarget",
-                                     {"targetId": target, "flatten": True})["sessionId"]
+            self.page = self.send("Target.attachToTarget",
+                                  {"targetId": target, "flatten": True})[_PAGE_KEY]
             for domain in ("Page", "Runtime", "Network"):
                 self.call(f"{domain}.enable")
         except BaseException:
@@ -127,13 +129,13 @@ class Browser:
         msg, self._buf = self._buf.split(b"\0", 1)
         return json.loads(msg)
 
-    def send(self, method: str, params: dict | None = None, session: str | None = None) -> dict:
-        """Send one command (to the browser, or to ``session``) and return its result."""
+    def send(self, method: str, params: dict | None = None, page: str | None = None) -> dict:
+        """Send one command (to the browser, or to the attached ``page``) and return its result."""
         self._next_id += 1
         mid = self._next_id
         msg = {"id": mid, "method": method, "params": params or {}}
-        if session:
-            msg["sessionId"] = session
+        if page:
+            msg[_PAGE_KEY] = page
         os.write(self._to_child, json.dumps(msg).encode() + b"\0")
         deadline = time.monotonic() + self.timeout
         while True:
@@ -157,7 +159,7 @@ class Browser:
 
     def call(self, method: str, params: dict | None = None) -> dict:
         """A command to the page."""
-        return self.send(method, params, self.session)
+        return self.send(method, params, self.page)
 
     # ------------------------------------------------------------------
     def open(self, url: str, width: int, height: int, dpr: float = 1.0,
