@@ -126,18 +126,19 @@ def _rhs(w, pix, img, out):
                 out[u, ch] += wu * img[px, ch]
 
 
-def face_normal_equations(corners, offsets, goff, order, img, height, width, gram, rhs):
-    """Local Gram matrices and right-hand sides of every face, from its own pixels.
+def face_normal_equations(corners, offsets, goff, order, img, height, width, gram, rhs, sq):
+    """Local Gram matrices, right-hand sides and sums of squared values ``sq (F, k)`` of
+    every face, from its own pixels.
 
     Faces are visited in ``order`` (a permutation: see
     :func:`gradmesh._threads.balanced_order`), split between threads.
     """
     in_threads(_face_normal_equations, order, corners, offsets, goff, img, height, width, gram,
-               rhs)
+               rhs, sq)
 
 
 @njit(cache=True, error_model="numpy", nogil=True)
-def _face_normal_equations(order, corners, offsets, goff, img, height, width, gram, rhs):
+def _face_normal_equations(order, corners, offsets, goff, img, height, width, gram, rhs, sq):
     for i in range(order.shape[0]):
         f = order[i]
         lo = offsets[f]
@@ -148,6 +149,50 @@ def _face_normal_equations(order, corners, offsets, goff, img, height, width, gr
         w = _pixel_weights(poly, pix, width)
         _gram(w, gram[9 * goff[f]:9 * goff[f + 1]].reshape((q, q)))
         _rhs(w, pix, img, rhs[3 * lo:3 * hi])
+        sq[f] = 0.0
+        for p in range(pix.shape[0]):
+            for ch in range(img.shape[1]):
+                v = np.float64(img[pix[p], ch])  # a float32 square would round to float32
+                sq[f, ch] += v * v
+
+
+@njit(cache=True, error_model="numpy")
+def face_residuals(nodes, offsets, goff, gram, rhs, sq, u, out, scale):
+    """Squared residual of every face's pixels under the node data ``u (S, 3, k)``.
+
+    Face f's local system (``W`` its pixels' weights, ``b`` their values) gives
+    ``|b - W x|^2 = b'b - 2 x'(W'b) + x'(W'W)x`` per channel, ``x`` the data of
+    its corners (unknown ``nodes[c]`` at corner c).  ``out[f]`` is its sum over
+    the channels; ``scale[f]`` that of ``b'b + x'(W'W)x``, the size of the
+    terms that cancel (the rounding error is a small multiple of the machine
+    epsilon times it).
+    """
+    k = u.shape[2]
+    for f in range(offsets.shape[0] - 1):
+        lo = offsets[f]
+        hi = offsets[f + 1]
+        q = 3 * (hi - lo)
+        g = gram[9 * goff[f]:9 * goff[f + 1]].reshape((q, q))
+        x = np.empty((q, k))
+        for c in range(hi - lo):
+            for a in range(3):
+                for ch in range(k):
+                    x[3 * c + a, ch] = u[nodes[lo + c], a, ch]
+        total = 0.0
+        size = 0.0
+        for ch in range(k):
+            quad = 0.0
+            lin = 0.0
+            for i in range(q):
+                gx = 0.0
+                for j in range(q):
+                    gx += g[i, j] * x[j, ch]
+                quad += x[i, ch] * gx
+                lin += x[i, ch] * rhs[3 * lo + i, ch]
+            total += sq[f, ch] - 2.0 * lin + quad
+            size += sq[f, ch] + abs(quad)
+        out[f] = total
+        scale[f] = size
 
 
 # Regular grids: the weights of a pixel depend only on its offset from its

@@ -92,6 +92,12 @@ _MIN_TEMPLATE_ROWS = 1 << 16
 _CG_RTOL = 1e-11
 _CG_MAXITER = 2000
 _CG_MIN_NODES = 2_000
+# A face's squared error from its normal equations is a difference of sums of
+# squares, off by up to 55 machine epsilons of them against a render (1 MP
+# and 0.3 MP photographs, cell 8 and the default preset; 1.2e-14).  Below
+# this fraction of them it could be off by more than 1e-9 of itself (the
+# optimiser's move tolerance), so fit_mesh(face_errors=True) gives NaN there.
+_RESIDUAL_TOL = 1e-5
 
 Progress = Callable[[str, float], None]
 
@@ -415,7 +421,8 @@ def _quadtree_topology(img: np.ndarray, cell: float, tol: float, levels: int,
 
 def fit_mesh(mesh: GradientMesh, pixels, reg: float = DEFAULT_REG,
              smooth_sigma: float = DEFAULT_SMOOTH_SIGMA,
-             progress: Progress | None = None, pins: Pins | None = None) -> GradientMesh:
+             progress: Progress | None = None, pins: Pins | None = None,
+             face_errors: bool = False):
     """Refit the colours and gradients of a mesh to an image, keeping its geometry.
 
     Parameters
@@ -429,6 +436,9 @@ def fit_mesh(mesh: GradientMesh, pixels, reg: float = DEFAULT_REG,
         As for :func:`fit_regular`.
     pins : Pins, optional
         Nodes whose data are given: the others are fitted with these fixed.
+    face_errors : bool, optional
+        Also return the squared error of every face from its normal equations
+        (no render, see :func:`gradmesh._fit_kernels.face_residuals`).
 
     Returns
     -------
@@ -436,6 +446,12 @@ def fit_mesh(mesh: GradientMesh, pixels, reg: float = DEFAULT_REG,
         A copy of ``mesh`` with the same positions and faces and the fitted
         ``colors (N, k)`` and ``gradients (N, k, 2)``; pinned nodes hold
         exactly their pins' values.
+    errors : ndarray, shape (n_faces,) float64
+        With ``face_errors``: each face's squared error against the image in
+        8-bit units (``(255 (render - image))^2`` summed over its pixel
+        centres and channels, as the optimiser scores it); NaN where it is
+        below ``_RESIDUAL_TOL`` of the terms that cancel in it, so rounding
+        could decide it (an image the mesh reproduces nearly exactly).
 
     Raises
     ------
@@ -447,7 +463,8 @@ def fit_mesh(mesh: GradientMesh, pixels, reg: float = DEFAULT_REG,
     """
     img = _cmv_mesh_image(mesh, pixels, "fit_mesh")
     reg, smooth_sigma = _check_weights(reg, smooth_sigma)
-    return _fit(mesh.copy(), img, reg, smooth_sigma, progress, _face_equations, pins)
+    return _fit(mesh.copy(), img, reg, smooth_sigma, progress, _face_equations, pins,
+                face_errors)
 
 
 # ----------------------------------------------------------------------
@@ -503,8 +520,10 @@ def _check_weights(reg, smooth_sigma) -> tuple[float, float]:
 # Normal equations
 
 def _fit(mesh: GradientMesh, img: np.ndarray, reg: float, smooth_sigma: float,
-         progress: Progress | None, equations, pins: Pins | None = None) -> GradientMesh:
-    """Fill ``mesh``'s colours and gradients (in place) and return it."""
+         progress: Progress | None, equations, pins: Pins | None = None,
+         errors: bool = False):
+    """Fill ``mesh``'s colours and gradients (in place) and return it (and with
+    ``errors``, its faces' squared errors, see :func:`fit_mesh`)."""
     report = progress or (lambda stage, fraction: None)
     sector, owner = mesh.corner_sectors()
     where, torn = _sector_points(mesh, sector, owner)
@@ -519,7 +538,15 @@ def _fit(mesh: GradientMesh, img: np.ndarray, reg: float, smooth_sigma: float,
         u[nodes] = given  # exact: the solve returns them only to rounding
     report("solve", 1.0)
     mesh.set_sector_data(sector, u[:, 0], np.moveaxis(u[:, 1:], 1, 2))
-    return mesh
+    if not errors:
+        return mesh
+    goff, local_gram, local_rhs, sq = faces.local
+    out = np.empty(len(goff) - 1)
+    size = np.empty(len(goff) - 1)
+    K.face_residuals(faces.nodes, faces.offsets, goff, local_gram, local_rhs, sq,
+                     np.ascontiguousarray(u), out, size)
+    out[out < _RESIDUAL_TOL * size] = np.nan
+    return mesh, out * (255.0 * 255.0)
 
 
 def _pinned_unknowns(mesh: GradientMesh, pins: Pins) -> tuple[np.ndarray, np.ndarray]:
@@ -614,14 +641,15 @@ def _face_equations(mesh: GradientMesh, img: np.ndarray, report: Progress, secto
         sectors = sector, len(owner)
     local_gram = np.empty(9 * goff[-1])
     local_rhs = np.empty((3 * offsets[-1], k))
+    sq = np.empty((len(offsets) - 1, k))
     # A face's work: its pixels times the squared unknowns of its Gram matrix.
     order = balanced_order(mesh.face_areas() * np.diff(offsets) ** 2.0)
     K.face_normal_equations(corners, offsets, goff, order, img.reshape(-1, k), height, width,
-                            local_gram, local_rhs)
+                            local_gram, local_rhs, sq)
     gram, rhs, faces = _global(sectors[1], sectors[0], offsets, local_gram, 9 * goff[:-1],
                                local_rhs)
     report("assemble", 1.0)
-    return gram, rhs, faces
+    return gram, rhs, faces._replace(local=(goff, local_gram, local_rhs, sq))
 
 
 def _template_equations(mesh: GradientMesh, img: np.ndarray, report: Progress, sectors=None):
@@ -694,13 +722,16 @@ class _Faces(NamedTuple):
     """The face loops (``nodes``, ``offsets``) with the face of every corner and
     the corners of every node (``ptr``, ``corner``: CSR over nodes, in face
     order), for the preconditioner.  ``shared``: faces with equal values have
-    equal local systems (None: take every face as distinct)."""
+    equal local systems (None: take every face as distinct).  ``local``: the
+    per-face systems ``(goff, gram, rhs, sq)`` of ``_face_equations`` (see
+    :func:`gradmesh._fit_kernels.face_residuals`), or None."""
     nodes: np.ndarray
     offsets: np.ndarray
     face_of: np.ndarray
     ptr: np.ndarray
     corner: np.ndarray
     shared: np.ndarray | None = None
+    local: tuple | None = None
 
 
 def _global(n, nodes, offsets, gram, gram_off, local_rhs):

@@ -285,12 +285,15 @@ class _Optimizer:
         self.active = np.zeros(len(self.movable), bool)
         self.active[order[fits]] = True
 
-    def errors(self, mesh: GradientMesh) -> np.ndarray:
-        """Squared error of every face of ``mesh`` (same topology)."""
-        box = np.tile([0, self.width, 0, self.height], (mesh.n_faces, 1))
-        return _face_errors(self.offsets, self.flat, np.ascontiguousarray(mesh.positions),
+    def errors(self, mesh: GradientMesh, faces: np.ndarray | None = None) -> np.ndarray:
+        """Squared error of every face of ``mesh`` (same topology), or of ``faces`` only."""
+        faces = np.arange(mesh.n_faces) if faces is None else faces
+        box = np.tile([0, self.width, 0, self.height], (len(faces), 1))
+        return _face_errors(*_subset(self.offsets, self.flat, faces),
+                            np.ascontiguousarray(mesh.positions),
                             np.ascontiguousarray(mesh.colors),
-                            np.ascontiguousarray(mesh.gradients), self.image, self.face_work, box)
+                            np.ascontiguousarray(mesh.gradients), self.image,
+                            self.face_work[faces], box)
 
     def directions(self, nodes: np.ndarray, sweep: int):
         """Trial node and offset pairs for ``nodes``: 4 moves if free, 2 along the border."""
@@ -597,9 +600,13 @@ def optimize_positions(mesh: GradientMesh, image, rounds: int = DEFAULT_ROUNDS, 
             last = error - moved_error < _MIN_GAIN * error
             best, face_err, error = moved, work_err, moved_error
             if not last:
-                trial = fit_mesh(moved, img, reg=reg, smooth_sigma=smooth_sigma,
-                                 pins=pins)  # validates
-                trial_err = opt.errors(trial)
+                # The refit's face errors come from its normal equations; a
+                # render only where they are too small to be resolved so.
+                trial, trial_err = fit_mesh(moved, img, reg=reg, smooth_sigma=smooth_sigma,
+                                            pins=pins, face_errors=True)  # validates
+                unsure = np.flatnonzero(np.isnan(trial_err))
+                if len(unsure):
+                    trial_err[unsure] = opt.errors(trial, unsure)
                 if trial_err.sum() < moved_error:
                     best, face_err, error = trial, trial_err, float(trial_err.sum())
             # Nodes that stopped get another, smaller chance on the new data.

@@ -152,6 +152,39 @@ def test_normal_equations_equal_dense_brute_force(make):
     np.testing.assert_allclose(fitted.gradients, np.moveaxis(u[:, 1:], 1, 2), rtol=0, atol=1e-10)
 
 
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_face_errors_equal_those_of_an_independent_render(dtype):
+    from gradmesh.raster import pixel_faces
+
+    mesh = irregular_mesh()
+    rng = np.random.default_rng(5)
+    f, _ = quadratic(rng, 3, mesh.height, mesh.width)
+    x, y = centres(mesh.height, mesh.width)
+    # A step, a quadratic and noise: no face fits exactly.
+    img = (f(x, y) + 0.3 * (x > 0.7 * y)[..., None]
+           + 0.02 * rng.standard_normal((mesh.height, mesh.width, 3))).astype(dtype)
+    pins = F.Pins(mesh.positions[[2]], np.array([[0.1, 0.2, 0.3]]), np.zeros((1, 3, 2)))
+    for kw in (dict(), dict(reg=0.0), dict(pins=pins)):
+        fitted, err = fit_mesh(mesh, img, face_errors=True, **kw)
+        plain = fit_mesh(mesh, img, **kw)
+        np.testing.assert_array_equal(fitted.colors, plain.colors)
+        sq = ((render(fitted) - img.astype(float)) * 255.0) ** 2
+        label = pixel_faces(fitted, mesh.height, mesh.width)
+        expect = np.array([sq[label == i].sum() for i in range(mesh.n_faces)])
+        assert expect.min() > 1.0
+        np.testing.assert_allclose(err, expect, rtol=1e-9)
+
+
+def test_face_errors_are_unresolved_where_the_fit_is_exact():
+    mesh = irregular_mesh()
+    f, _ = quadratic(np.random.default_rng(1), 3, mesh.height, mesh.width)
+    img = f(*centres(mesh.height, mesh.width))
+    fitted, err = fit_mesh(mesh, img, reg=0.0, face_errors=True)
+    assert (((render(fitted) - img) * 255.0) ** 2).sum() < 1e-12
+    # Rounding decides an exact face's difference of sums: NaN, never a made-up number.
+    assert np.isnan(err).all()
+
+
 def hexagon_mesh(channels=CH):
     """A 7 x 4 grid whose cells are merged in horizontal pairs (hexagons with a
     straight corner top and bottom), but for one column of quads."""
