@@ -1,10 +1,11 @@
 """Numba kernels of the node position optimiser: face errors, trial-face checks, colouring."""
 
 import numpy as np
-from numba import njit, prange
+from numba import njit
 
 from ._raster_kernels import CMV, face_geometry, face_values, make_scratch
 from ._scan import face_rows, polygon_spans_rows
+from ._threads import in_threads
 from .coords._cmv_kernels import BATCH
 
 
@@ -105,7 +106,6 @@ def _batch_sq_error(face, colors, gradients, image, px, py, m, scratch, wbuf, va
     return acc
 
 
-@njit(cache=True, error_model="numpy", parallel=True)
 def face_sq_errors(offsets, loops, order, positions, colors, gradients, image, box, out):
     """Squared error (8-bit units^2) of each face's CMV interpolant, over part of its pixels.
 
@@ -118,10 +118,20 @@ def face_sq_errors(offsets, loops, order, positions, colors, gradients, image, b
     star sample the same pixels).  Pixels are summed in raster order, so the
     result does not depend on ``order`` (a permutation of the faces that only
     splits the work between threads, see
-    :func:`gradmesh._threads.balanced_order`).
+    :func:`gradmesh._threads.balanced_order`).  The faces are split between
+    Python threads (:func:`gradmesh._threads.in_threads`), not ``prange``: this
+    is only called from Python, and a ``prange`` loop would compile the
+    interpolation a second time.
     """
+    in_threads(_face_sq_errors, order, offsets, loops, positions, colors, gradients, image, box,
+               out)
+
+
+@njit(cache=True, error_model="numpy", nogil=True)
+def _face_sq_errors(order, offsets, loops, positions, colors, gradients, image, box, out):
+    """``face_sq_errors`` of the faces ``order``."""
     H, W, k = image.shape
-    for t in prange(order.shape[0]):
+    for t in range(order.shape[0]):
         j = order[t]
         lo, hi = offsets[j], offsets[j + 1]
         n = hi - lo
@@ -162,11 +172,16 @@ def face_sq_errors(offsets, loops, order, positions, colors, gradients, image, b
         out[j] = acc
 
 
-@njit(cache=True, error_model="numpy", parallel=True)
 def trial_faces(offsets, loops, corner, positions, gap, ok):
     """``ok[j]``: whether trial face ``loops[offsets[j]:offsets[j + 1]]``, whose corner
     ``corner[j]`` moved, is admissible (:func:`moved_face_ok`)."""
-    for j in prange(offsets.shape[0] - 1):
+    in_threads(_trial_faces, np.arange(offsets.shape[0] - 1), offsets, loops, corner, positions,
+               gap, ok)
+
+
+@njit(cache=True, error_model="numpy", nogil=True)
+def _trial_faces(faces, offsets, loops, corner, positions, gap, ok):
+    for j in faces:
         ok[j] = moved_face_ok(_polygon(loops, offsets[j], offsets[j + 1], positions), corner[j], gap)
 
 
