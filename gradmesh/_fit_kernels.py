@@ -26,6 +26,7 @@ import numpy as np
 from numba import njit, prange
 
 from ._scan import polygon_pixels, polygon_spans, span_capacity
+from ._sort import sort_ints
 from ._threads import in_threads
 from .coords._cmv_kernels import cmv_node_weights_block, edge_frames
 
@@ -256,7 +257,7 @@ def _neighbours(nodes, offsets, face_of, ptr, corner, i):
         for c in range(offsets[f], offsets[f + 1]):
             buf[m] = nodes[c]
             m += 1
-    buf.sort()
+    sort_ints(buf)
     u = 0
     for t in range(m):
         if t == 0 or buf[t] != buf[u - 1]:

@@ -95,7 +95,7 @@ def _polygon(loops, lo, hi, positions):
 def _batch_sq_error(face, colors, gradients, image, px, py, m, scratch, wbuf, vals):
     """Squared error (8-bit units^2) of ``face``'s CMV interpolant summed over the
     pixel centres ``(px[:m], py[:m])``."""
-    face_values(CMV, face, colors, gradients, px[:m], py[:m], scratch, wbuf, vals)
+    face_values(np.int64(CMV), face, colors, gradients, px[:m], py[:m], scratch, wbuf, vals)
     acc = 0.0
     for s in range(m):
         r = int(py[s])
@@ -143,7 +143,9 @@ def _face_sq_errors(order, offsets, loops, positions, colors, gradients, image, 
         if r1 > r0:
             spans = np.empty(((r1 - r0) * (n // 2 + 1), 3), np.int64)
             ns = polygon_spans_rows(poly[:, 0].copy(), ys, 1.0, 1.0, r0, r1, W, spans)
-            face = face_geometry(CMV, poly, loops[lo:hi])
+            # np.int64: with the literal code numba would compile the
+            # interpolation again, beside the renderer's (int64) copy.
+            face = face_geometry(np.int64(CMV), poly, loops[lo:hi])
             scratch = make_scratch(n)
             px = np.empty(BATCH)
             py = np.empty(BATCH)

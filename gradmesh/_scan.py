@@ -45,7 +45,9 @@ def polygon_spans(xs, ys, sx, sy, height, width, out):
     int
         Number of spans written.
     """
-    return polygon_spans_rows(xs, ys, sx, sy, 0, height, width, out)
+    # np.int64(0): a literal 0 would compile a second copy of the scan (the
+    # renderer and the optimiser pass int64 rows).
+    return polygon_spans_rows(xs, ys, sx, sy, np.int64(0), height, width, out)
 
 
 @njit(cache=True, error_model="numpy")

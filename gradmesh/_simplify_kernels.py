@@ -5,6 +5,7 @@ from numba import njit, prange
 
 from ._raster_kernels import face_geometry, face_values, make_scratch
 from ._scan import polygon_pixels
+from ._sort import sort_ints
 from ._threads import deal
 from ._codes import METRIC_CODES
 
@@ -765,7 +766,9 @@ def run(topo, hp, cache, const, scr, ops_mask, limit, bound, max_ops, history, t
         history[k, 1] = op
         history[k, 2] = cost
         nt = apply_op(topo, hp, const, scr, v, op, touched)
-        rescore(topo, hp, cache, const, scr, np.sort(touched[:nt]), ops_mask, bound, threads)
+        changed = touched[:nt].copy()
+        sort_ints(changed)
+        rescore(topo, hp, cache, const, scr, changed, ops_mask, bound, threads)
         done += 1
         if done >= max_ops:
             return RUN_MORE, cost

@@ -108,9 +108,15 @@ def _step_engine():
     import numpy as np
 
     from . import _simplify_kernels as K
+    from ._sort import sort_ints
     from ._threads import deal
     from .simplify import Simplifier
 
+    # The scorers' split of faces between threads and the shared sort:
+    # compiled first, so the fit and the scoring (on the two workers)
+    # both find them cached.
+    _compile(deal, np.ones(4), np.int64(2))
+    _compile(sort_ints, np.ones(4, np.int64))
     img = _image()
     s = Simplifier(_mesh(img), img)
     st = s._initial_state()
@@ -120,9 +126,6 @@ def _step_engine():
     _compile(K.cache_slot, s._cache, meta, buf, np.int64(0))
     _compile(K.cache_clear, s._cache, meta)
     _compile(K.heap_set, st.heap, meta, np.int64(0), 0.0, True)
-    # The scorers' split of faces between threads: compiled here, early, so
-    # the fit and the scoring (on the two workers) both find it cached.
-    _compile(deal, np.ones(4), np.int64(2))
 
 
 def _step_values():
