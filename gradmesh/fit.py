@@ -467,6 +467,34 @@ def fit_mesh(mesh: GradientMesh, pixels, reg: float = DEFAULT_REG,
                 face_errors)
 
 
+class _Refits:
+    """Refits of one untorn mesh topology whose nodes move in places (the
+    optimiser's rounds), each with its faces' squared errors (as
+    ``fit_mesh(..., face_errors=True)``).
+
+    Each face's local normal equations are kept and recomputed only where a
+    corner moved: the same sums, so the same system as :func:`fit_mesh`'s.
+    Conjugate gradients start from the mesh's current data, not the prior:
+    the same solution to the solver's tolerance, in fewer iterations.
+    """
+
+    def __init__(self, img: np.ndarray, reg: float, smooth_sigma: float, pins: Pins | None):
+        self.img, self.reg, self.smooth_sigma, self.pins = img, reg, smooth_sigma, pins
+        self.keep = None
+
+    def __call__(self, mesh: GradientMesh) -> tuple[GradientMesh, np.ndarray]:
+        mesh.validate()
+        keep = self.keep
+
+        def equations(m, img, report, sectors):
+            gram, rhs, faces = _face_equations(m, img, report, sectors, keep)
+            self.keep = (m.positions.copy(), faces.local)
+            return gram, rhs, faces
+        start = np.concatenate([mesh.colors[:, None], np.moveaxis(mesh.gradients, 2, 1)], axis=1)
+        return _fit(mesh.copy(), self.img, self.reg, self.smooth_sigma, None, equations,
+                    self.pins, True, start.reshape(-1, mesh.n_channels))
+
+
 # ----------------------------------------------------------------------
 # Validation
 
@@ -521,9 +549,11 @@ def _check_weights(reg, smooth_sigma) -> tuple[float, float]:
 
 def _fit(mesh: GradientMesh, img: np.ndarray, reg: float, smooth_sigma: float,
          progress: Progress | None, equations, pins: Pins | None = None,
-         errors: bool = False):
+         errors: bool = False, start: np.ndarray | None = None):
     """Fill ``mesh``'s colours and gradients (in place) and return it (and with
-    ``errors``, its faces' squared errors, see :func:`fit_mesh`)."""
+    ``errors``, its faces' squared errors, see :func:`fit_mesh`).  ``start``
+    (``(3S, k)``, the solver's layout): where conjugate gradients start, instead
+    of the prior."""
     report = progress or (lambda stage, fraction: None)
     sector, owner = mesh.corner_sectors()
     where, torn = _sector_points(mesh, sector, owner)
@@ -532,8 +562,10 @@ def _fit(mesh: GradientMesh, img: np.ndarray, reg: float, smooth_sigma: float,
     if pins is not None:
         nodes, given = _pinned_unknowns(mesh, pins)
         _pin(gram, rhs, x0, nodes, given)
+        if start is not None:
+            start.reshape(len(owner), 3, -1)[nodes] = given
     report("solve", 0.0)
-    u = _solve(gram, rhs, x0, reg, faces, np.repeat(torn, 3)).reshape(len(owner), 3, -1)
+    u = _solve(gram, rhs, x0, reg, faces, np.repeat(torn, 3), start).reshape(len(owner), 3, -1)
     if pins is not None:
         u[nodes] = given  # exact: the solve returns them only to rounding
     report("solve", 1.0)
@@ -626,12 +658,15 @@ def _flat(mesh: GradientMesh):
     return nodes, offsets, corners, goff
 
 
-def _face_equations(mesh: GradientMesh, img: np.ndarray, report: Progress, sectors=None):
+def _face_equations(mesh: GradientMesh, img: np.ndarray, report: Progress, sectors=None,
+                    keep=None):
     """Normal equations of any mesh: every face's weights from its own pixels.
 
     The unknowns are those of ``sectors``, ``(sector (C,), S)`` of
     :meth:`GradientMesh.corner_sectors` (the nodes, and a torn mesh's other
-    sectors); by default the mesh's own.
+    sectors); by default the mesh's own.  ``keep``: ``(positions, local)`` of
+    an earlier call on the same topology, whose per-face systems ``local``
+    (overwritten) serve the faces none of whose corners moved since.
     """
     report("assemble", 0.0)
     height, width, k = img.shape
@@ -639,11 +674,18 @@ def _face_equations(mesh: GradientMesh, img: np.ndarray, report: Progress, secto
     if sectors is None:
         sector, owner = mesh.corner_sectors()
         sectors = sector, len(owner)
-    local_gram = np.empty(9 * goff[-1])
-    local_rhs = np.empty((3 * offsets[-1], k))
-    sq = np.empty((len(offsets) - 1, k))
     # A face's work: its pixels times the squared unknowns of its Gram matrix.
-    order = balanced_order(mesh.face_areas() * np.diff(offsets) ** 2.0)
+    work = mesh.face_areas() * np.diff(offsets) ** 2.0
+    if keep is None:
+        local_gram = np.empty(9 * goff[-1])
+        local_rhs = np.empty((3 * offsets[-1], k))
+        sq = np.empty((len(offsets) - 1, k))
+        order = balanced_order(work)
+    else:
+        before, (_, local_gram, local_rhs, sq) = keep
+        moved = (before != mesh.positions).any(axis=1)
+        redo = np.flatnonzero(np.logical_or.reduceat(moved[mesh.flat_faces()[0]], offsets[:-1]))
+        order = redo[balanced_order(work[redo])]
     K.face_normal_equations(corners, offsets, goff, order, img.reshape(-1, k), height, width,
                             local_gram, local_rhs, sq)
     gram, rhs, faces = _global(sectors[1], sectors[0], offsets, local_gram, 9 * goff[:-1],
@@ -798,7 +840,7 @@ def _bilinear(img: np.ndarray, positions: np.ndarray) -> np.ndarray:
 
 
 def _solve(gram, rhs: np.ndarray, x0: np.ndarray, reg: float, faces: _Faces,
-           torn: np.ndarray | None = None) -> np.ndarray:
+           torn: np.ndarray | None = None, start: np.ndarray | None = None) -> np.ndarray:
     """Minimize ``|W u - b|^2 + sum_u lam_u (u - x0_u)^2`` for all channels at once.
 
     ``gram = W^T W`` as node blocks (see ``_global``; its blocks are
@@ -840,7 +882,8 @@ def _solve(gram, rhs: np.ndarray, x0: np.ndarray, reg: float, faces: _Faces,
     # two), which only the direct solver detects.
     y = None
     if reg > 0 and n >= _CG_MIN_NODES:
-        y = _cg(indptr, indices, a, b, (x0 / scale[:, None]).reshape(n, 3, k), faces)
+        first = x0 if start is None else start
+        y = _cg(indptr, indices, a, b, (first / scale[:, None]).reshape(n, 3, k), faces)
     if y is None:
         system = as_sparse((indptr, indices, a)).tocsc()
         try:

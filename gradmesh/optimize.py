@@ -44,7 +44,11 @@ move lowered its star's error at fixed node data, so the moved mesh with
 the data as they were is better than the round's start, by an amount the
 per-face errors give exactly (no render); the refit is kept only if the
 full squared error after it is lower still (the refit minimizes the error
-plus a tiny Tikhonov term, so this is checked, not assumed).  The error
+plus a tiny Tikhonov term, so this is checked, not assumed).  That error
+comes from the refit's own normal equations, face by face (no render
+either, but for faces fitted so closely that rounding could decide it);
+the refits recompute the normal equations of the faces with a moved corner
+only (``gradmesh.fit._Refits``).  The error
 therefore never rises from round to round.  A round whose moves gain less
 than ``_MIN_GAIN`` of the error is the last and skips the refit: a refit
 and its render cost about a fit, too much for so little.
@@ -63,7 +67,7 @@ import numpy as np
 from . import _checks, _optimize_kernels as K
 from ._text import progress_bar
 from ._threads import balanced_order
-from .fit import DEFAULT_REG, DEFAULT_SMOOTH_SIGMA, Pins, _cmv_mesh_image, fit_mesh
+from .fit import DEFAULT_REG, DEFAULT_SMOOTH_SIGMA, Pins, _check_weights, _cmv_mesh_image, _Refits
 from .mesh import GradientMesh
 
 __all__ = ["optimize_positions", "schedule", "SMALL_IMAGE", "Round", "DEFAULT_ROUNDS",
@@ -532,7 +536,7 @@ def optimize_positions(mesh: GradientMesh, image, rounds: int = DEFAULT_ROUNDS, 
         nodes with the most star error per unit of scoring work that fit in
         it.  ``inf`` moves every node.
     reg, smooth_sigma : float, optional
-        Passed to :func:`gradmesh.fit.fit_mesh` for the refits.
+        The refits' weights, as for :func:`gradmesh.fit.fit_mesh`.
     callback : callable, optional
         Called with a :class:`Round` after every accepted round.
     progress : bool, optional
@@ -572,6 +576,7 @@ def optimize_positions(mesh: GradientMesh, image, rounds: int = DEFAULT_ROUNDS, 
     opt = _Optimizer(best, img, step, gap, None if pins is None else pins.mask(best))
     face_err = opt.errors(best)
     error = float(face_err.sum())
+    refits = _Refits(img, *_check_weights(reg, smooth_sigma), pins)
     bar = None
     if progress:
         bar = progress_bar(rounds, "optimize", "round")
@@ -602,8 +607,7 @@ def optimize_positions(mesh: GradientMesh, image, rounds: int = DEFAULT_ROUNDS, 
             if not last:
                 # The refit's face errors come from its normal equations; a
                 # render only where they are too small to be resolved so.
-                trial, trial_err = fit_mesh(moved, img, reg=reg, smooth_sigma=smooth_sigma,
-                                            pins=pins, face_errors=True)  # validates
+                trial, trial_err = refits(moved)  # validates
                 unsure = np.flatnonzero(np.isnan(trial_err))
                 if len(unsure):
                     trial_err[unsure] = opt.errors(trial, unsure)

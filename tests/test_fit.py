@@ -214,7 +214,7 @@ def test_block_assembly_equals_ordered_slot_sums(make, regular):
     local_rhs = np.empty((3 * offsets[-1], k))
     order = np.arange(mesh.n_faces)
     F.K.face_normal_equations(corners, offsets, goff, order, img.reshape(-1, k), mesh.height,
-                              mesh.width, local_gram, local_rhs)
+                              mesh.width, local_gram, local_rhs, np.empty((mesh.n_faces, k)))
     dense = np.zeros((3 * mesh.n_nodes, 3 * mesh.n_nodes))
     rhs = np.zeros((3 * mesh.n_nodes, k))
     pairs = np.zeros((mesh.n_nodes, mesh.n_nodes), bool)
@@ -667,3 +667,36 @@ def test_shared_local_systems_change_nothing(monkeypatch):
     shared = F._solve((indptr, indices, blocks.copy()), rhs, x0, 1e-4, faces)
     own = F._solve((indptr, indices, blocks.copy()), rhs, x0, 1e-4, faces._replace(shared=None))
     assert shared.tobytes() == own.tobytes()
+
+
+@pytest.mark.parametrize("cg", [False, True])
+def test_refits_of_moved_nodes_equal_fresh_fits(monkeypatch, cg):
+    if cg:  # conjugate gradients from the current data, not the direct solver
+        monkeypatch.setattr(F, "_CG_MIN_NODES", 0)
+    rng = np.random.default_rng(11)
+    x, y = centres(40, 48)
+    img = (0.5 + 0.3 * np.sin(x / 5.0) * np.cos(y / 7.0))[..., None] * np.array([1.0, 0.8, 0.6])
+    img = img + 0.01 * rng.standard_normal(img.shape)
+    mesh = fit_regular(img, cell=6)
+    inner = np.flatnonzero((mesh.positions > 0).all(1)
+                           & (mesh.positions < [mesh.width, mesh.height]).all(1))
+    refits = F._Refits(img, F.DEFAULT_REG, F.DEFAULT_SMOOTH_SIGMA, None)
+    current = mesh
+    for step in range(3):
+        moved = current.copy()
+        pick = rng.choice(inner, 4, replace=False)
+        moved.positions[pick] += rng.uniform(-1.0, 1.0, (4, 2))
+        got, err = refits(moved)
+        want, want_err = fit_mesh(moved, img, face_errors=True)
+        # The kept faces' systems are bit for bit those of a fresh assembly.
+        fresh = F._face_equations(moved, img, no_progress)[2].local
+        for a, b in zip(refits.keep[1], fresh):
+            np.testing.assert_array_equal(a, b)
+        if cg:
+            np.testing.assert_allclose(got.colors, want.colors, rtol=0, atol=1e-8)
+            np.testing.assert_allclose(got.gradients, want.gradients, rtol=0, atol=1e-8)
+            np.testing.assert_allclose(err, want_err, rtol=1e-7)
+        else:
+            np.testing.assert_array_equal(got.colors, want.colors)
+            np.testing.assert_array_equal(err, want_err)
+        current = got

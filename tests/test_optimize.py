@@ -127,7 +127,7 @@ def test_round_gaining_too_little_keeps_its_moves_without_a_refit(monkeypatch):
         raise AssertionError("refitted")
 
     monkeypatch.setattr(opt, "_MIN_GAIN", 1.0)  # every round gains too little
-    monkeypatch.setattr(opt, "fit_mesh", no_refit)
+    monkeypatch.setattr(opt._Refits, "__call__", no_refit)
     history = []
     out = optimize_positions(mesh, image, rounds=3, callback=history.append)
     assert len(history) == 1 and out is history[0].mesh and history[0].moves > 0
