@@ -99,6 +99,20 @@ class _State:
         return [fpool[fstart[f]:fstart[f] + flen[f]].tolist() for f in live]
 
 
+def _surviving(tears: np.ndarray, faces: list, n: int) -> np.ndarray:
+    """The ``tears`` (node pairs, -1 for a node gone) that are still edges of ``faces``.
+
+    A removal merges the faces around a node along every edge two of them
+    share, so a kept node on only two faces that both hold the removed node
+    goes with them, and the end of a chain through it with it.
+    """
+    if not len(tears):
+        return tears
+    edges = {min(a, b) * n + max(a, b) for f in faces for a, b in zip(f, f[1:] + f[:1])}
+    keys = tears.min(axis=1) * n + tears.max(axis=1)
+    return tears[(tears.min(axis=1) >= 0) & np.isin(keys, list(edges))]
+
+
 def _canonical(loop: list) -> list:
     """Rotate a loop to start at its smallest node (deterministic output)."""
     i = loop.index(min(loop))
@@ -112,7 +126,13 @@ class Simplifier:
     ----------
     mesh : GradientMesh
         A valid mesh, usually a fitted regular mesh.  Its node colours and
-        gradients are used unchanged while scoring.
+        gradients are used unchanged while scoring.  A torn mesh keeps its
+        torn chains: their nodes are never removed nor straightened away, so
+        the torn edges stay edges between two faces and stay torn (but where
+        a removal swallows a node on only two faces, see
+        :func:`_surviving`); faces are scored with the node data (corner
+        overrides are not seen), and a snapshot carries the tears without
+        overrides: every sector holds the node's data until refitted.
     image : (H, W, k) array_like
         The image the mesh approximates, same size and channel count.
     metric : {"rms", "area", "max", "p95"}
@@ -145,9 +165,6 @@ class Simplifier:
         img = np.asarray(image, dtype=np.float64)
         if img.ndim == 2:
             img = img[:, :, None]
-        if mesh.is_torn:
-            raise ValueError("the simplifier works on a mesh without torn edges; simplify "
-                             "first, then choose the tears")
         if img.shape != (mesh.height, mesh.width, mesh.n_channels):
             raise ValueError(f"image of shape {img.shape} does not match the mesh "
                              f"({mesh.height}, {mesh.width}, {mesh.n_channels})")
@@ -186,6 +203,8 @@ class Simplifier:
                 raise ValueError(f"keep must be a bool array of shape ({mesh.n_nodes},), got "
                                  f"{keep.dtype} {keep.shape}")
             corner |= keep
+        # Torn chains stay: their nodes are never removed nor straightened away.
+        corner[np.unique(mesh.tears)] = True
         nodes, offsets = mesh.flat_faces()
         self._flat = nodes.astype(np.int64), offsets.astype(np.int64)
         buflen = int(max(self.max_corners, np.diff(offsets).max())) + 1
@@ -262,7 +281,8 @@ class Simplifier:
         m = self.mesh
         return GradientMesh(self.pos[used], faces, width=m.width, height=m.height,
                             channels=m.channels, colors=m.colors[used],
-                            gradients=m.gradients[used], interpolant=m.interpolant)
+                            gradients=m.gradients[used], interpolant=m.interpolant,
+                            tears=_surviving(remap[m.tears], faces, len(used)))
 
     def sweep(self, thresholds, progress: bool = False) -> list[Snapshot]:
         """Simplify for every threshold in one pass.

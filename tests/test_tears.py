@@ -224,16 +224,49 @@ def test_fit_gives_each_sector_its_own_unknowns():
     torn.validate()
 
 
-def test_simplifier_and_optimiser_refuse_a_torn_mesh():
+def test_optimiser_refuses_a_torn_mesh():
     from gradmesh.optimize import optimize_positions
+
+    with pytest.raises(ValueError, match="without torn edges"):
+        optimize_positions(grid_torn(), np.zeros((20, 30, 3)))
+
+
+def edge_positions(mesh, edges):
+    """Edges as sets of their two end positions (node ids change in simplification)."""
+    return {frozenset(map(tuple, mesh.positions[list(e)].tolist())) for e in edges}
+
+
+@pytest.mark.parametrize("threshold", [20.0, 1e6])
+def test_tears_survive_simplification_and_refit(threshold):
     from gradmesh.simplify import simplify
 
-    mesh = grid_torn()
-    img = np.zeros((20, 30, 3))
-    with pytest.raises(ValueError, match="without torn edges"):
-        simplify(mesh, img, [1.0])
-    with pytest.raises(ValueError, match="without torn edges"):
-        optimize_positions(mesh, img)
+    # Two smooth ramps meeting in a step at x = 12 (a column of the 2 px grid),
+    # torn along it from the top border to the bottom one.
+    x = np.arange(24) + 0.5
+    img = np.where(x < 12, 0.1 + 0.01 * x, 0.9 - 0.01 * x)[None, :, None] * np.ones((16, 1, 1))
+    mesh = GradientMesh.regular(24, 16, 8, 12, ("Y",))
+    col = np.flatnonzero(mesh.positions[:, 0] == 12)
+    col = col[np.argsort(mesh.positions[col, 1])]
+    torn = fit_mesh(GradientMesh(mesh.positions, mesh.faces, width=24, height=16,
+                                 channels=("Y",), tears=np.stack([col[:-1], col[1:]], 1)), img,
+                    reg=0)
+    assert np.abs(render(torn) - img).max() < 1e-5     # float32 render
+    out = simplify(torn, img, [threshold], refit=False)[0].mesh
+    out.validate()
+    assert not len(out.corners)                        # node data until refitted
+    assert out.n_nodes < 0.6 * mesh.n_nodes           # the sides did merge
+    # The chain is still there, as edges of two faces each, and torn.
+    assert edge_positions(out, out.tears) == edge_positions(torn, torn.tears)
+    flat, offsets = out.flat_faces()
+    pairs = np.sort(np.stack([flat, flat[out._next(offsets)]], 1), axis=1)
+    for e in np.sort(out.tears, axis=1):
+        assert (pairs == e).all(axis=1).sum() == 2
+    # The refit has a sector per side: both ramps and the step exactly.
+    assert np.abs(render(fit_mesh(out, img, reg=0)) - img).max() < 1e-5
+    assert np.abs(render(simplify(torn, img, [threshold])[0].mesh) - img).max() < 1e-3
+    untorn = fit_mesh(GradientMesh(out.positions, out.faces, width=24, height=16,
+                                   channels=("Y",)), img, reg=0)
+    assert np.abs(render(untorn) - img).max() > 0.1
 
 
 def test_choose_tears_tears_a_step_and_gains():
@@ -304,3 +337,12 @@ def test_vectorize_tears_flag(tmp_path, capsys):
     assert main(["vectorize", str(path), "-o", str(tmp_path / "x.json"), "--tears", "on"]) == 2
     assert "--tears" in capsys.readouterr().err
     assert not (tmp_path / "x.json").exists()
+
+
+def test_surviving_tears_are_the_pairs_still_edges():
+    from gradmesh.simplify import _surviving
+
+    faces = [[0, 1, 4, 3], [1, 2, 5, 4]]
+    tears = np.array([[4, 1], [0, 4], [-1, 3], [2, 5]])
+    np.testing.assert_array_equal(_surviving(tears, faces, 6), [[4, 1], [2, 5]])
+    assert _surviving(np.zeros((0, 2), np.int64), faces, 6).shape == (0, 2)
