@@ -11,7 +11,10 @@
 2. Edge width: a hard step (0.2 to 0.8, supersampled 16x16 per pixel) along a
    line at 17 degrees through a point off the lattice, 128 x 128, vectorized
    both ways and rendered at 4x; the 10-90 % width of the profile across the
-   line, in output pixels, median over 21 places along the line.
+   line, in output pixels, median over 21 places along the line.  Beside it
+   the bound of tearing with this fit: an 8 x 8 grid whose middle row of nodes
+   is moved onto the line (the rows above and below stretched to meet it),
+   torn along that row from border to border and fitted.
 3. Time: ``vectorize_image`` at the default preset, off and auto alternated,
    best of ``--repeats``, on the graphic and on chelsea.
 
@@ -33,7 +36,9 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
 
 from gradmesh.formats import gmz  # noqa: E402
+from gradmesh.fit import fit_mesh  # noqa: E402
 from gradmesh.io import Image, read_image  # noqa: E402
+from gradmesh.mesh import GradientMesh  # noqa: E402
 from gradmesh.metrics import psnr  # noqa: E402
 from gradmesh.names import DEFAULT_PRESET, PRESETS  # noqa: E402
 from gradmesh.pipeline import VectorizeOptions, vectorize_image  # noqa: E402
@@ -141,6 +146,19 @@ def rate_distortion(names):
               flush=True)
 
 
+def chain_on_step(size: int, c: np.ndarray, n: np.ndarray, cells: int = 8) -> GradientMesh:
+    """A ``cells x cells`` grid, its middle row on the line (c, n) and torn along it."""
+    grid = GradientMesh.regular(size, size, cells, cells, ("Y",))
+    x, y = grid.positions.T
+    line = c[1] - (x - c[0]) * n[0] / n[1]          # the line's y above each node
+    mid = size / 2
+    y = np.where(y <= mid, y * line / mid, line + (y - mid) * (size - line) / (size - mid))
+    row = np.flatnonzero(grid.positions[:, 1] == mid)
+    row = row[np.argsort(x[row])]
+    return GradientMesh(np.column_stack([x, y]), grid.faces, width=size, height=size,
+                        channels=("Y",), tears=np.stack([row[:-1], row[1:]], axis=1))
+
+
 def widths():
     px, c, n = hard_step()
     image = Image(pixels=px, channels=("Y",), bits=16, path="hard step")
@@ -149,6 +167,14 @@ def widths():
         w = edge_width(render(mesh, scale=4), c, n)
         print(f"hard step 128^2, tears {mode:4s}: {mesh.n_nodes} nodes, {len(mesh.tears)} torn "
               f"edges, file PSNR {p:.2f} dB, 10-90 % width at 4x {w:.2f} px", flush=True)
+    torn = chain_on_step(px.shape[0], c, n)
+    for label, mesh in (("untorn", GradientMesh(torn.positions, torn.faces, width=torn.width,
+                                                height=torn.height, channels=("Y",))),
+                        ("torn on the line", torn)):
+        fitted = fit_mesh(mesh, px)
+        w = edge_width(render(fitted, scale=4), c, n)
+        print(f"hard step, 8 x 8 grid with a row on the line, {label}: PSNR "
+              f"{psnr(render(fitted), px):.2f} dB, 10-90 % width at 4x {w:.2f} px", flush=True)
 
 
 def times(repeats: int):
