@@ -143,8 +143,8 @@ def _size_errors(ref, q, levels, size, mode, tol, child, nty, ntx) -> np.ndarray
     return err
 
 
-def plan(mesh: GradientMesh, tolerance: float, mode: int, vertex_cost: float,
-         tile_cost: float, fine: int = FINE, margin: int = 0, levels: int = 255,
+def plan(mesh: GradientMesh, tolerance: float, mode: int, vertex_cost,
+         tile_cost: float, fine: int = FINE, margin: int = 0, levels=255,
          grid: np.ndarray | None = None, prune: bool = False) -> Lattice:
     """Tile the image with lattices within ``tolerance`` at the fewest estimated bytes.
 
@@ -158,17 +158,21 @@ def plan(mesh: GradientMesh, tolerance: float, mode: int, vertex_cost: float,
         every tile keeps every grid point.
     mode : int
         ``_kernels.TRIANGLES`` (PDF) or ``_kernels.BILINEAR`` (SVG).
-    vertex_cost, tile_cost : float
-        Estimated bytes per kept point and per tile, which set where a tile
+    vertex_cost : float or sequence of float
+        Estimated bytes per kept point, one per entry of ``levels``.
+    tile_cost : float
+        Estimated bytes per tile; with ``vertex_cost`` they set where a tile
         is split.
     fine : int, optional
     margin : int, optional
         Grid points the writer adds beyond each tile side inside the image
         (counted as kept points).
-    levels : int, optional
+    levels : int or sequence of int, optional
         Colour codes run ``0 .. levels`` (<= 255): colour ``code / levels``.
         Fewer levels make smaller files and leave less of the tolerance to
-        the shading.
+        the shading.  With several, each is planned (with its
+        ``vertex_cost``) and the plan of the fewest estimated bytes is kept
+        (the first of equal ones); only that one is pruned and measured.
     grid : ndarray, optional
         ``sample_grid(mesh, fine)``, when already computed.
     prune : bool, optional
@@ -182,10 +186,27 @@ def plan(mesh: GradientMesh, tolerance: float, mode: int, vertex_cost: float,
     Lattice
     """
     tol = _check_tolerance(tolerance) / 255.0
-    if not (isinstance(levels, (int, np.integer)) and 1 <= levels <= 255):
-        raise ValueError(f"levels must be an integer from 1 to 255, got {levels!r}")
+    all_levels = list(levels) if np.ndim(levels) > 0 else [levels]
+    costs = list(vertex_cost) if np.ndim(vertex_cost) > 0 else [vertex_cost]
+    if len(costs) != len(all_levels):
+        raise ValueError(f"vertex_cost needs one value per entry of levels, got {len(costs)} "
+                         f"for {len(all_levels)}")
+    for n in all_levels:
+        if not (isinstance(n, (int, np.integer)) and 1 <= n <= 255):
+            raise ValueError(f"levels must be integers from 1 to 255, got {n!r}")
     ref = sample_grid(mesh, fine) if grid is None else grid
-    q = np.round(ref * levels).astype(np.uint8)
+    best = None
+    for n, cost in zip(all_levels, costs):
+        q = np.round(ref * n).astype(np.uint8)
+        tiles, estimate = _tiles(ref, q, float(n), mode, tol, float(cost), tile_cost, margin)
+        if best is None or estimate < best[3]:
+            best = (n, q, tiles, estimate)
+    n, q, tiles, estimate = best
+    return _pruned(ref, q, n, tiles, mode, tol, fine, estimate, prune)
+
+
+def _tiles(ref, q, levels, mode, tol, vertex_cost, tile_cost, margin):
+    """The quadtree's tiles ``(T, 5)`` of the fewest estimated bytes, and that estimate."""
     nr, nc = ref.shape[0] - 1, ref.shape[1] - 1       # grid steps per side
     best, split, choice = {}, {}, {}
     size = MIN_TILE
@@ -193,7 +214,7 @@ def plan(mesh: GradientMesh, tolerance: float, mode: int, vertex_cost: float,
     while True:
         sizes.append(size)
         nty, ntx = -(-nr // size), -(-nc // size)
-        err = _size_errors(ref, q, float(levels), size, mode, tol, err, nty, ntx)
+        err = _size_errors(ref, q, levels, size, mode, tol, err, nty, ntx)
         # Sides of each tile (border tiles are cut by the image) and the
         # points kept at each step, with the writer's margin inside the image.
         starts_y, starts_x = size * np.arange(nty), size * np.arange(ntx)
@@ -236,8 +257,7 @@ def plan(mesh: GradientMesh, tolerance: float, mode: int, vertex_cost: float,
         r0, c0 = ty * size, tx * size
         tiles.append((r0, min(r0 + size, nr), c0, min(c0 + size, nc),
                       STEPS[choice[size][ty, tx]]))
-    tiles = np.array(tiles, np.int64).reshape(-1, 5)
-    return _pruned(ref, q, levels, tiles, mode, tol, fine, float(best[sizes[-1]].sum()), prune)
+    return np.array(tiles, np.int64).reshape(-1, 5), float(best[sizes[-1]].sum())
 
 
 def _pruned(ref, q, levels, tiles, mode, tol, fine, estimate, prune) -> Lattice:

@@ -18,13 +18,15 @@ from __future__ import annotations
 
 import os
 import zlib
+from concurrent.futures import ThreadPoolExecutor
 
+import numba
 import numpy as np
 
 from .._atomic import atomic_path
 from ..mesh import GradientMesh
 from . import _kernels as K
-from .lattice import Lattice, plan, sample_grid
+from .lattice import Lattice, plan
 
 __all__ = ["DEFAULT_TOLERANCE", "COLOR_SPACES", "BITS_PER_COMPONENT", "LEVELS_SHARE", "MARGIN",
            "color_levels", "color_mesh", "paeth_rows", "pdf_lattice", "shading_records",
@@ -86,11 +88,9 @@ def pdf_lattice(mesh: GradientMesh, tolerance: float = DEFAULT_TOLERANCE) -> Lat
     mesh costs more vertices than it saves).
     """
     mesh = color_mesh(mesh)
-    grid = sample_grid(mesh)
-    plans = [plan(mesh, tolerance, K.TRIANGLES, _vertex_bytes(mesh.n_channels, levels),
-                  _TILE_BYTES, margin=MARGIN, levels=levels, grid=grid)
-             for levels in sorted({255, color_levels(tolerance)})]
-    return min(plans, key=lambda lat: lat.estimate)
+    levels = sorted({255, color_levels(tolerance)})
+    return plan(mesh, tolerance, K.TRIANGLES, [_vertex_bytes(mesh.n_channels, n) for n in levels],
+                _TILE_BYTES, margin=MARGIN, levels=levels)
 
 
 def _vertex_bytes(k: int, levels: int) -> float:
@@ -112,26 +112,59 @@ def color_levels(tolerance: float) -> int:
     return 255
 
 
-def paeth_rows(rec: np.ndarray) -> bytes:
-    """PNG Paeth filter (type 4) of ``rec (rows, columns, bytes per item)`` uint8, tagged rows.
+def paeth_rows(rec: np.ndarray) -> np.ndarray:
+    """PNG Paeth filter (type 4) of ``rec (..., rows, columns, bytes per item)`` uint8, tagged rows.
 
+    Returns ``(..., rows, 1 + columns * bytes per item)`` uint8: each row's
+    filter tag, then its filtered bytes (leading axes are separate images).
     The lattice's neighbours differ by a constant step in position and
     little in colour, so the filtered bytes are mostly repeats that deflate
     3-4 times smaller (``/DecodeParms`` with ``/Predictor`` >= 10 undoes it).
     """
     a = rec.astype(np.int16)
     left, up, upleft = np.zeros_like(a), np.zeros_like(a), np.zeros_like(a)
-    left[:, 1:], up[1:], upleft[1:, 1:] = a[:, :-1], a[:-1], a[:-1, :-1]
+    left[..., 1:, :] = a[..., :-1, :]
+    up[..., 1:, :, :] = a[..., :-1, :, :]
+    upleft[..., 1:, 1:, :] = a[..., :-1, :-1, :]
     p = left + up - upleft
     pa, pb, pc = np.abs(p - left), np.abs(p - up), np.abs(p - upleft)
     pred = np.where((pa <= pb) & (pa <= pc), left, np.where(pb <= pc, up, upleft))
-    rows = ((a - pred) & 0xFF).astype(np.uint8).reshape(len(a), -1)
-    return np.hstack([np.full((len(a), 1), 4, np.uint8), rows]).tobytes()
+    rows = ((a - pred) & 0xFF).astype(np.uint8).reshape(a.shape[:-2] + (-1,))
+    return np.concatenate([np.full(rows.shape[:-1] + (1,), 4, np.uint8), rows], axis=-1)
 
 
-def shading_records(lat: Lattice, t: int) -> tuple[np.ndarray, int, list[float]]:
-    """Tile ``t``'s vertices ``(rows, columns, 2 b + k)`` uint8, their bits per coordinate and
-    the ``/Decode`` coordinates.
+def _tile_lines(lat: Lattice, t: int) -> tuple[np.ndarray, np.ndarray]:
+    """Tile ``t``'s kept rows and columns with ``MARGIN`` grid points beyond it (inside the image)."""
+    r0, r1, c0, c1 = (int(v) for v in lat.tiles[t, :4])
+    nr, nc = lat.colors.shape[0] - 1, lat.colors.shape[1] - 1
+    rows, cols = lat.axes(t)
+    return (np.concatenate([np.arange(max(r0 - MARGIN, 0), r0), rows,
+                            np.arange(r1 + 1, min(r1 + MARGIN, nr) + 1)]),
+            np.concatenate([np.arange(max(c0 - MARGIN, 0), c0), cols,
+                            np.arange(c1 + 1, min(c1 + MARGIN, nc) + 1)]))
+
+
+def _coordinate_bytes(rows: np.ndarray, cols: np.ndarray) -> int:
+    """Bytes per coordinate of a lattice of kept lines ``rows``, ``cols``: 1 up to 255 grid steps."""
+    return 1 if max(rows[-1] - rows[0], cols[-1] - cols[0]) < 256 else 2
+
+
+def _records(lat: Lattice, rows: np.ndarray, cols: np.ndarray, nb: int) -> np.ndarray:
+    """Vertex records ``(G, rows, columns, 2 nb + k)`` uint8 of ``G`` tiles of equal shape
+    (kept lines ``rows (G, m)``, ``cols (G, n)``), ``nb`` bytes per coordinate."""
+    r0, c0 = rows[:, :1], cols[:, :1]
+    k = lat.colors.shape[2]
+    rec = np.empty(rows.shape + cols.shape[1:] + (2 * nb + k,), np.uint8)
+    for axis, idx, at in ((0, cols - c0, np.s_[:, None, :]), (nb, rows - r0, np.s_[:, :, None])):
+        for b in range(nb):
+            rec[..., axis + b] = ((idx >> (8 * (nb - 1 - b))) & 0xFF)[at]
+    rec[..., 2 * nb:] = lat.colors[rows[:, :, None], cols[:, None, :]]
+    return rec
+
+
+def shading_records(lat: Lattice) -> list[tuple[np.ndarray, int, list[float]]]:
+    """Every tile's Paeth-filtered vertex rows (:func:`paeth_rows` of ``(rows, columns,
+    2 b + k)`` records), bits per coordinate and ``/Decode`` coordinates, in tile order.
 
     Per vertex, row by row: x and y (``b`` bytes each, big-endian: the grid
     index from the lattice's first, so ``/Decode`` maps them exactly; one
@@ -140,26 +173,35 @@ def shading_records(lat: Lattice, t: int) -> tuple[np.ndarray, int, list[float]]
     points beyond the tile on every side; the shading's ``/BBox`` (the tile)
     clips that margin away.  pdf.js draws each shading into its own canvas
     and resamples it, which darkens the canvas's edge pixels; with the
-    margin those fall outside the clip.
+    margin those fall outside the clip.  Tiles of the same lattice shape
+    are built and filtered together (one array operation per shape).
     """
-    r0, r1, c0, c1 = (int(v) for v in lat.tiles[t, :4])
-    nr, nc = lat.colors.shape[0] - 1, lat.colors.shape[1] - 1
-    rows, cols = lat.axes(t)
-    # The margin beyond the tile (inside the image), clipped away by /BBox.
-    rows = np.concatenate([np.arange(max(r0 - MARGIN, 0), r0), rows,
-                           np.arange(r1 + 1, min(r1 + MARGIN, nr) + 1)])
-    cols = np.concatenate([np.arange(max(c0 - MARGIN, 0), c0), cols,
-                           np.arange(c1 + 1, min(c1 + MARGIN, nc) + 1)])
-    r0, c0 = int(rows[0]), int(cols[0])
-    nb = 1 if max(rows[-1] - r0, cols[-1] - c0) < 256 else 2
-    k = lat.colors.shape[2]
-    rec = np.empty((len(rows), len(cols), 2 * nb + k), np.uint8)
-    for axis, idx, shape in ((0, cols - c0, (1, -1)), (nb, rows - r0, (-1, 1))):
-        for b in range(nb):
-            rec[..., axis + b] = ((idx >> (8 * (nb - 1 - b))) & 0xFF).reshape(shape)
-    rec[..., 2 * nb:] = lat.colors[np.ix_(rows, cols)]
-    f, top = lat.fine, 2 ** (8 * nb) - 1
-    return rec, 8 * nb, [c0 / f, (c0 + top) / f, r0 / f, (r0 + top) / f]
+    lines = [_tile_lines(lat, t) for t in range(len(lat.tiles))]
+    groups: dict[tuple[int, int, int], list[int]] = {}
+    for t, (rows, cols) in enumerate(lines):
+        groups.setdefault((len(rows), len(cols), _coordinate_bytes(rows, cols)), []).append(t)
+    out: list = [None] * len(lines)
+    f = lat.fine
+    for (_, _, nb), members in groups.items():
+        rows = np.stack([lines[t][0] for t in members])
+        cols = np.stack([lines[t][1] for t in members])
+        rec = _records(lat, rows, cols, nb)
+        filtered = paeth_rows(rec)
+        top = 2 ** (8 * nb) - 1
+        for g, t in enumerate(members):
+            r0, c0 = int(rows[g, 0]), int(cols[g, 0])
+            out[t] = (filtered[g], 8 * nb, [c0 / f, (c0 + top) / f, r0 / f, (r0 + top) / f])
+    return out
+
+
+def _deflate_all(chunks: list[np.ndarray]) -> list[bytes]:
+    """zlib streams of ``chunks``, in order, compressed in threads (zlib releases the GIL)."""
+    threads = min(numba.get_num_threads(), len(chunks))
+    if threads <= 1:
+        return [zlib.compress(c.tobytes(), _FLATE_LEVEL) for c in chunks]
+    with ThreadPoolExecutor(threads) as pool:
+        return list(pool.map(lambda c: zlib.compress(c.tobytes(), _FLATE_LEVEL), chunks,
+                             chunksize=max(1, len(chunks) // (4 * threads))))
 
 
 def write_pdf(mesh: GradientMesh, path: str | os.PathLike,
@@ -197,14 +239,16 @@ def write_pdf(mesh: GradientMesh, path: str | os.PathLike,
     # Codes 0 .. levels of 8 bits: /Decode maps 255 to 255 / levels.
     top = 255 / lat.levels
     top = int(top) if top == int(top) else top
-    for i, tile in enumerate(lat.tiles):
-        rec, bits, decode = shading_records(lat, i)
-        n_rows, per_row = rec.shape[:2]
+    records = shading_records(lat)
+    streams = _deflate_all([rec for rec, _, _ in records])
+    for i, (tile, (rec, bits, decode), data) in enumerate(zip(lat.tiles, records, streams)):
+        n_rows = rec.shape[0]
+        per_row = (rec.shape[1] - 1) // (bits // 4 + k)
         n_vert += n_rows * per_row
         n_tri += 2 * (n_rows - 1) * (per_row - 1)
         shadings[f"/S{i}"] = pdf.make_stream(
-            zlib.compress(paeth_rows(rec), _FLATE_LEVEL), Filter=Name.FlateDecode,
-            DecodeParms=Dictionary(Predictor=14, Colors=rec.shape[2], BitsPerComponent=8,
+            data, Filter=Name.FlateDecode,
+            DecodeParms=Dictionary(Predictor=14, Colors=bits // 4 + k, BitsPerComponent=8,
                                    Columns=per_row),
             ShadingType=5, ColorSpace=Name(COLOR_SPACES[k]),
             BitsPerCoordinate=bits, BitsPerComponent=BITS_PER_COMPONENT,
