@@ -348,3 +348,40 @@ def test_svg_rendered_by_inkscape(sample_meshes, tmp_path, name):
     write_svg(m, tmp_path / "m.svg", tolerance=2.0)
     got = viewers.inkscape(tmp_path / "m.svg", m.width, m.n_channels)
     assert psnr(got, ours(m, 1)) >= 35
+
+
+def test_plan_of_several_levels_is_the_cheaper_single_plan():
+    m = moved_mesh()
+    single = [plan(m, 6.0, K.TRIANGLES, cost, 100.0, margin=1, levels=n)
+              for n, cost in ((64, 1.5), (255, 2.0))]
+    both = plan(m, 6.0, K.TRIANGLES, [1.5, 2.0], 100.0, margin=1, levels=[64, 255])
+    want = min(single, key=lambda lat: lat.estimate)
+    assert single[0].estimate != single[1].estimate
+    assert both.levels == want.levels and both.estimate == want.estimate
+    for got, ref in zip(both, want):
+        assert np.array_equal(got, ref)
+    with pytest.raises(ValueError, match="vertex_cost"):
+        plan(m, 6.0, K.TRIANGLES, [1.5], 100.0, levels=[64, 255])
+    with pytest.raises(ValueError, match="levels"):
+        plan(m, 6.0, K.TRIANGLES, [1.5, 2.0], 100.0, levels=[64, 256])
+
+
+def test_paeth_filter_of_a_batch_is_the_png_filter_of_each_image():
+    from gradmesh.export.pdf import paeth_rows
+
+    rec = np.random.default_rng(3).integers(0, 256, (3, 5, 7, 4)).astype(np.uint8)
+    got = paeth_rows(rec)
+    assert got.shape == (3, 5, 1 + 7 * 4)
+    for g in range(3):
+        # PNG's Paeth predictor byte by byte (RFC 2083), written out by hand.
+        img = rec[g].reshape(5, -1).astype(int)
+        for y in range(5):
+            assert got[g, y, 0] == 4
+            for x in range(img.shape[1]):
+                a = img[y, x - 4] if x >= 4 else 0
+                b = img[y - 1, x] if y else 0
+                c = img[y - 1, x - 4] if x >= 4 and y else 0
+                p = a + b - c
+                pa, pb, pc = abs(p - a), abs(p - b), abs(p - c)
+                pred = a if pa <= pb and pa <= pc else (b if pb <= pc else c)
+                assert got[g, y, 1 + x] == (img[y, x] - pred) % 256
