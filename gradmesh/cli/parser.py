@@ -247,8 +247,9 @@ def _export(sub) -> None:
                                 "from PDF and SVG)")
     e.add_argument("-o", "--output", required=True,
                    help="output by extension: .pdf (portable: MuPDF, poppler, pdf.js), .svg "
-                        "(Inkscape; browsers do not draw mesh gradients) or .html (the exact mesh "
-                        "in any browser with WebGL2; one file, no network)")
+                        "(Inkscape; browsers do not draw mesh gradients), .svgz (the same, "
+                        "gzip-compressed) or .html (the exact mesh in any browser with WebGL2; "
+                        "one file, no network)")
     e.add_argument("--tolerance", type=number(float, 0.0, 255.0, lo_open=True), default=None,
                    help="PDF and SVG: largest colour error of the shading against the mesh at "
                         "half-pixel steps, 8-bit units, (0, 255] (default 2 for PDF, 8 for SVG)")

@@ -7,7 +7,8 @@ lattice
 pdf
     One-page PDF, one type 5 (lattice-form Gouraud) shading per tile.
 svg
-    SVG 2 file, one ``<meshgradient>`` of bilinear Coons patches per tile.
+    SVG 2 file, one ``<meshgradient>`` of bilinear Coons patches per tile
+    (``.svgz``: gzip-compressed).
 """
 
 from . import pdf, svg
@@ -18,9 +19,10 @@ from .svg import write_svg
 __all__ = ["write_pdf", "write_svg", "plan", "Lattice", "export", "WRITERS", "TOLERANCES"]
 
 # Writers by output extension; each takes (mesh, path, tolerance=..., **options).
-WRITERS = {".pdf": write_pdf, ".svg": write_svg}
+WRITERS = {".pdf": write_pdf, ".svg": write_svg, ".svgz": write_svg}
 # Each format's default tolerance, 8-bit units.
-TOLERANCES = {".pdf": pdf.DEFAULT_TOLERANCE, ".svg": svg.DEFAULT_TOLERANCE}
+TOLERANCES = {".pdf": pdf.DEFAULT_TOLERANCE, ".svg": svg.DEFAULT_TOLERANCE,
+              ".svgz": svg.DEFAULT_TOLERANCE}
 
 
 def export(mesh, path, tolerance: float | None = None, **options) -> dict:

@@ -98,15 +98,15 @@ def _vertex_bytes(k: int, levels: int) -> float:
     return 2 * _COORDINATE_BYTES + k * (_COMPONENT_BYTES - np.log2(255 / levels) / 8)
 
 
-def color_levels(tolerance: float) -> int:
+def color_levels(tolerance: float, counts: tuple[int, ...] = _LEVELS) -> int:
     """The fewest colour codes ``0 .. levels`` whose rounding fits a share of the tolerance.
 
     The codes' rounding, ``127.5 / levels`` 8-bit units, may take up to
-    ``LEVELS_SHARE`` of the tolerance (255 when none does).  The counts are
-    those whose ``/Decode`` bound ``255 / levels`` is exact in decimal, so a
-    viewer's top code is exactly 1.
+    ``LEVELS_SHARE`` of the tolerance (255 when none does).  The ``counts``
+    tried (increasing) are by default those whose ``/Decode`` bound
+    ``255 / levels`` is exact in decimal, so a viewer's top code is exactly 1.
     """
-    for n in _LEVELS:
+    for n in counts:
         if 127.5 / n <= LEVELS_SHARE * tolerance:
             return n
     return 255

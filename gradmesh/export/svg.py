@@ -9,11 +9,16 @@ tile.  The rectangles are drawn without anti-aliasing
 seams between tiles.  Inkscape and other renderers built on cairo's mesh
 patterns draw the file; web browsers do not draw mesh gradients (they were
 dropped from the SVG 2 candidate recommendation): for a file that every
-viewer draws, export PDF.
+viewer draws, export PDF.  A path ending in ``.svgz`` gets the same drawing
+gzip-compressed (the compressed SVG that Inkscape opens as it is), with
+colours of 51 or 85 steps where the tolerance leaves room (``SVGZ_LEVELS``,
+which divide 255, so each code is an exact 8-bit colour): fewer distinct hex
+digits, which deflate 13-30 % smaller.
 """
 
 from __future__ import annotations
 
+import gzip
 import os
 
 import numpy as np
@@ -22,9 +27,9 @@ from .._atomic import atomic_write
 from ..mesh import GradientMesh
 from . import _kernels as K
 from .lattice import Lattice, plan
-from .pdf import color_mesh
+from .pdf import color_levels, color_mesh
 
-__all__ = ["DEFAULT_TOLERANCE", "NOTE", "svg_lattice", "write_svg"]
+__all__ = ["DEFAULT_TOLERANCE", "NOTE", "SVGZ_LEVELS", "svg_lattice", "write_svg"]
 
 NOTE = ("Gradient mesh exported by gradmesh as SVG 2 mesh gradients (one meshgradient of "
         "bilinear Coons patches per tile). Drawn by Inkscape (1.0 and later), which also edits "
@@ -37,9 +42,20 @@ DEFAULT_TOLERANCE = 8.0
 _PATCH_BYTES, _TILE_BYTES = 76.0, 190.0
 
 
-def svg_lattice(mesh: GradientMesh, tolerance: float = DEFAULT_TOLERANCE) -> Lattice:
-    """The tiles :func:`write_svg` writes (bilinear patches)."""
-    return plan(color_mesh(mesh), tolerance, K.BILINEAR, _PATCH_BYTES, _TILE_BYTES, prune=True)
+# Colour code counts of ``.svgz`` output (``color_levels``): divisors of 255.
+SVGZ_LEVELS = (51, 85)
+# gzip level of ``.svgz`` output: 6 % smaller than the default 6 at 0.3 s for 6 MB of text.
+_GZIP_LEVEL = 9
+
+
+def svg_lattice(mesh: GradientMesh, tolerance: float = DEFAULT_TOLERANCE,
+                levels: int = 255) -> Lattice:
+    """The tiles :func:`write_svg` writes (bilinear patches), colour codes of ``levels`` steps
+    (a divisor of 255)."""
+    if 255 % levels:
+        raise ValueError(f"SVG colour levels must divide 255, got {levels!r}")
+    return plan(color_mesh(mesh), tolerance, K.BILINEAR, _PATCH_BYTES, _TILE_BYTES, prune=True,
+                levels=levels)
 
 
 def _num(v: float) -> str:
@@ -54,6 +70,7 @@ def _mesh_gradient(lat: Lattice, index: int, bicubic: bool) -> str:
     dx = [_num(v) for v in np.diff(cols) / f]
     dy = [_num(v) for v in np.diff(rows) / f]
     rgb = lat.colors[np.ix_(rows, cols)].astype(np.int64)
+    rgb *= 255 // lat.levels      # codes to 8 bits (levels divide 255)
     if rgb.shape[2] == 1:
         rgb = np.repeat(rgb, 3, axis=2)
     hexes = np.char.mod("#%06x", (rgb[..., 0] << 16) | (rgb[..., 1] << 8) | rgb[..., 2])
@@ -96,12 +113,17 @@ def write_svg(mesh: GradientMesh, path: str | os.PathLike,
         colour interpolation) instead of bilinear; the tiles are planned for
         bilinear patches either way.
 
+    A ``path`` ending in ``.svgz`` is written gzip-compressed, with colours
+    of ``color_levels(tolerance, SVGZ_LEVELS)`` steps (their rounding
+    counted in the tolerance).
+
     Returns
     -------
     dict
         ``tiles``, ``patches``, ``error`` (8-bit units) and ``bytes``.
     """
-    lat = svg_lattice(mesh, tolerance)
+    compressed = os.fspath(path).lower().endswith(".svgz")
+    lat = svg_lattice(mesh, tolerance, color_levels(tolerance, SVGZ_LEVELS) if compressed else 255)
     parts = [f'<svg xmlns="http://www.w3.org/2000/svg" version="2.0" width="{mesh.width}" '
              f'height="{mesh.height}" viewBox="0 0 {mesh.width} {mesh.height}">\n',
              f"<!-- {NOTE} -->\n<metadata>{NOTE}</metadata>\n<defs>\n"]
@@ -117,7 +139,8 @@ def write_svg(mesh: GradientMesh, path: str | os.PathLike,
     parts.append('</defs>\n<g shape-rendering="crispEdges">\n')
     parts.extend(rects)
     parts.append("</g>\n</svg>\n")
-    with atomic_write(path, "w") as fh:
-        fh.write("".join(parts))
+    text = "".join(parts).encode()
+    with atomic_write(path, "wb") as fh:
+        fh.write(gzip.compress(text, _GZIP_LEVEL, mtime=0) if compressed else text)
     return {"tiles": len(lat.tiles), "patches": patches, "error": lat.error,
             "bytes": os.path.getsize(path)}
