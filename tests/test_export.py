@@ -287,9 +287,30 @@ def test_svg_patch_corners_are_the_interpolant(tmp_path, gray):
     assert {t for _, _, t in svg_patches(tmp_path / "b.svg")} == {"bicubic"}
 
 
+def test_svgz_is_the_gzipped_svg_of_fewer_colour_levels(tmp_path):
+    import gzip
+
+    m = moved_mesh()
+    tol = 8.0
+    stats = export(m, tmp_path / "m.svgz", tolerance=tol)
+    assert stats["bytes"] == os.path.getsize(tmp_path / "m.svgz")
+    (tmp_path / "m.svg").write_bytes(gzip.decompress((tmp_path / "m.svgz").read_bytes()))
+    assert NOTE in (tmp_path / "m.svg").read_text()
+    grads = svg_patches(tmp_path / "m.svg")
+    assert sum(len(c) for c, _, _ in grads) == stats["patches"]
+    corners = np.concatenate([c.reshape(-1, 2) for c, _, _ in grads])
+    colors = np.concatenate([q.reshape(-1, 3) for _, q, _ in grads])
+    # 51 levels at tolerance 8: every stop colour a multiple of 5 / 255,
+    # the interpolant's colour rounded to the nearest.
+    assert np.array_equal(np.round(colors * 255) % 5, np.zeros_like(colors))
+    assert np.abs(colors - reference_colors(m, corners)).max() <= 0.5 / 51 + 1e-6
+    plain = write_svg(m, tmp_path / "p.svg", tolerance=tol)
+    assert stats["bytes"] < plain["bytes"] / 5
+
+
 def test_outputs_are_deterministic(tmp_path):
     m = moved_mesh()
-    for ext in ("pdf", "svg"):
+    for ext in ("pdf", "svg", "svgz"):
         a, b = tmp_path / f"a.{ext}", tmp_path / f"b.{ext}"
         export(m, a, tolerance=2.0)
         export(m.copy(), b, tolerance=2.0)
