@@ -73,8 +73,7 @@ def _mesh_gradient(lat: Lattice, index: int, bicubic: bool) -> str:
     rgb *= 255 // lat.levels      # codes to 8 bits (levels divide 255)
     if rgb.shape[2] == 1:
         rgb = np.repeat(rgb, 3, axis=2)
-    hexes = [[f"#{v:06x}" for v in line]
-             for line in ((rgb[..., 0] << 16) | (rgb[..., 1] << 8) | rgb[..., 2]).tolist()]
+    hexes = np.char.mod("#%06x", (rgb[..., 0] << 16) | (rgb[..., 1] << 8) | rgb[..., 2])
     kind = ' type="bicubic"' if bicubic else ""
     out = [f'<meshgradient id="m{index}" gradientUnits="userSpaceOnUse" x="{_num(c0 / f)}" '
            f'y="{_num(r0 / f)}"{kind}>']
@@ -82,25 +81,17 @@ def _mesh_gradient(lat: Lattice, index: int, bicubic: bool) -> str:
     # top-left corner, then right, bottom, left) and that corner's colour;
     # edges shared with the patch above or to the left are not repeated.
     for i in range(len(rows) - 1):
-        top, low, step = hexes[i], hexes[i + 1], dy[i]
-        first = (f'<stop path="l0,{step}" stop-color="{top[1]}"/>'
-                 f'<stop path="l-{dx[0]},0" stop-color="{low[1]}"/>'
-                 f'<stop path="l0,-{step}" stop-color="{low[0]}"/>')
-        if i == 0:
-            out.append("<meshrow><meshpatch>"
-                       + f'<stop path="l{dx[0]},0" stop-color="{top[0]}"/>' + first
-                       + "</meshpatch>"
-                       + "".join(f'<meshpatch><stop path="l{w},0" stop-color="{a}"/>'
-                                 f'<stop path="l0,{step}" stop-color="{b}"/>'
-                                 f'<stop path="l-{w},0" stop-color="{c}"/></meshpatch>'
-                                 for w, a, b, c in zip(dx[1:], top[1:], top[2:], low[2:]))
-                       + "</meshrow>")
-        else:
-            out.append("<meshrow><meshpatch>" + first + "</meshpatch>"
-                       + "".join(f'<meshpatch><stop path="l0,{step}" stop-color="{b}"/>'
-                                 f'<stop path="l-{w},0" stop-color="{c}"/></meshpatch>'
-                                 for w, b, c in zip(dx[1:], top[2:], low[2:]))
-                       + "</meshrow>")
+        out.append("<meshrow>")
+        for j in range(len(cols) - 1):
+            out.append("<meshpatch>")
+            if i == 0:
+                out.append(f'<stop path="l{dx[j]},0" stop-color="{hexes[i, j]}"/>')
+            out.append(f'<stop path="l0,{dy[i]}" stop-color="{hexes[i, j + 1]}"/>')
+            out.append(f'<stop path="l-{dx[j]},0" stop-color="{hexes[i + 1, j + 1]}"/>')
+            if j == 0:
+                out.append(f'<stop path="l0,-{dy[i]}" stop-color="{hexes[i + 1, j]}"/>')
+            out.append("</meshpatch>")
+        out.append("</meshrow>")
     out.append("</meshgradient>\n")
     return "".join(out)
 
