@@ -13,7 +13,8 @@ figures follow the preset when it changes), then:
   pdf.js (``pdfjs-dist`` under ``.pdfjs/``, in headless Chromium); with the
   bound each viewer's sampling convention sets (our render sampled where the
   viewer samples, against the source);
-- SVG at its default tolerance: bytes, time, Inkscape's 1x render and time;
+- SVG at its default tolerance, plain and ``.svgz``: bytes, time, Inkscape's 1x render and
+  time;
 - with ``--sweep`` the PDF and SVG at several tolerances (bytes and MuPDF /
   Inkscape PSNR);
 - with ``--large`` the export time of a 1024x1024 default-preset mesh (a
@@ -184,25 +185,28 @@ def pdf_table(meshes, images, tmp, names, writers, repeats):
 
 
 def svg_table(meshes, images, tmp, inkscape, writers, repeats):
-    print(f"SVG at the default tolerance ({TOLERANCES['.svg']:g}); Inkscape 1x PSNR dB vs our "
-          "render / vs the source image")
-    print(f"{'sample':>10s} {'rev':>6s} {'bytes':>9s} {'x gmz':>6s} {'B/face':>7s} "
+    print(f"SVG at the default tolerance ({TOLERANCES['.svg']:g}), as .svg and .svgz "
+          "(gzip-compressed; a revision without it writes plain text there); Inkscape 1x PSNR dB "
+          "vs our render / vs the source image")
+    print(f"{'sample':>10s} {'rev':>6s} {'ext':>5s} {'bytes':>9s} {'x gmz':>6s} {'B/face':>7s} "
           f"{'patches':>8s} {'time s':>6s} {'Inkscape 1x':>13s} {'Inkscape s':>10s}")
     for name in SAMPLES:
         m, src = meshes[name], images[name]
         g = gmz_bytes(m, src)
-        runs = best_of(writers, lambda w: w[1](m, os.path.join(tmp, f"{name}.svg")), repeats)
-        for label, (_, _, sec) in runs.items():
-            path = os.path.join(tmp, f"{name}.svg")
-            st = writers[label][1](m, path)
-            line = (f"{name:>10s} {label:>6s} {st['bytes']:9d} {st['bytes'] / g:6.1f} "
-                    f"{st['bytes'] / m.n_faces:7.0f} {st['patches']:8d} {sec:6.2f}")
-            if inkscape:
-                t0 = time.perf_counter()
-                got = viewers.inkscape(path, m.width, m.n_channels)
-                line += (f" {db(got, ours(m, 1)):6.2f}/{db(got, src):6.2f} "
-                         f"{time.perf_counter() - t0:10.1f}")
-            print(line, flush=True)
+        for ext in (".svg", ".svgz"):
+            path = os.path.join(tmp, name + ext)
+            runs = best_of(writers, lambda w: w[1](m, path), repeats)
+            for label, (_, _, sec) in runs.items():
+                st = writers[label][1](m, path)
+                line = (f"{name:>10s} {label:>6s} {ext:>5s} {st['bytes']:9d} "
+                        f"{st['bytes'] / g:6.1f} {st['bytes'] / m.n_faces:7.0f} "
+                        f"{st['patches']:8d} {sec:6.2f}")
+                if inkscape:
+                    t0 = time.perf_counter()
+                    got = viewers.inkscape(path, m.width, m.n_channels)
+                    line += (f" {db(got, ours(m, 1)):6.2f}/{db(got, src):6.2f} "
+                             f"{time.perf_counter() - t0:10.1f}")
+                print(line, flush=True)
 
 
 def sweep(meshes, images, tmp, inkscape):
