@@ -512,7 +512,7 @@ def test_export_rejects_other_channel_sets(tmp_path, capsys, channels):
     m = GradientMesh.regular(10, 10, 2, 2, channels)
     mp = tmp_path / "m.json"
     jsonfile.write(m, str(mp))
-    for ext in ("pdf", "svg"):
+    for ext in ("pdf", "svg", "svgz"):
         code, _, err = run(["export", str(mp), "-o", str(tmp_path / f"o.{ext}")], capsys)
         assert_one_line_error(code, err, "gray, RGB or RGBA")
     assert sorted(os.listdir(tmp_path)) == ["m.json"]
