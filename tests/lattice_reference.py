@@ -77,11 +77,16 @@ def pdf_pieces(path):
             d = [float(v) for v in sh.Decode]
             top = 2 ** (8 * bc) - 1
             xs, ys = d[0] + x * (d[1] - d[0]) / top, d[2] + y * (d[3] - d[2]) / top
-            # A lattice: x varies along rows only, y down columns only.
-            assert np.all(xs == xs[:1]) and np.all(ys == ys[:, :1])
             # Colour codes through their /Decode ranges.
             lo, hi = np.array(d[4::2]), np.array(d[5::2])
             colors = lo + rec[..., 2 * bc:] * (hi - lo) / 255.0
+            if per_row > 1 and xs[0, 0] == xs[0, 1]:
+                # A transposed lattice (its rows are columns of points):
+                # the same cells and diagonals, read back as image rows.
+                xs, ys, colors = xs.T, ys.T, colors.transpose(1, 0, 2)
+            # A lattice: x varies along rows only, y down columns only.
+            assert np.all(xs == xs[:1]) and np.all(ys == ys[:, :1])
+            assert np.all(np.diff(xs[0]) > 0) and np.all(np.diff(ys[:, 0]) > 0)
             bbox = tuple(float(v) for v in sh.BBox)
             out.append((ys[:, 0], xs[0], colors, bbox))
     return out, objs

@@ -198,6 +198,9 @@ def test_pdf_shadings_parse_with_pikepdf_and_reproduce_the_mesh(tmp_path, monkey
         assert sh["/DecodeParms"].Predictor >= 10
         assert all(2 * float(v) == int(2 * float(v)) for v in sh["/BBox"])
     assert sum(len(ys) * len(xs) for ys, xs, _, _ in pieces) == stats["vertices"]
+    # Lattices written transposed: a row of the lattice is a column of points.
+    assert [int(sh["/VerticesPerRow"]) for sh in shadings] == [len(ys) for ys, *_ in pieces]
+    assert any(len(ys) != len(xs) for ys, xs, *_ in pieces)
     # Each lattice reaches one grid point (half a pixel) beyond its /BBox
     # inside the image, and the boxes tile the page.
     boxes = np.array([b for *_, b in pieces])

@@ -10,8 +10,9 @@ bits, or 16 for a lattice spanning more than 255 grid steps) that the tile's
 1/``FINE`` pixel, so neighbouring tiles meet without gaps); colours are 8-bit
 codes of ``color_levels(tolerance)`` steps (fewer than 255 where the tolerance
 leaves room: smaller streams), mapped onto [0, 1] by ``/Decode``; no
-``/Function``; each shading's ``/BBox`` is its tile.  The page is the image,
-1 px = 1 pt at 72 dpi.
+``/Function``; each shading's ``/BBox`` is its tile; the lattice is written
+transposed, a column of points a row (poppler draws it closer to the shading:
+``shading_records``).  The page is the image, 1 px = 1 pt at 72 dpi.
 """
 
 from __future__ import annotations
@@ -163,10 +164,19 @@ def _records(lat: Lattice, rows: np.ndarray, cols: np.ndarray, nb: int) -> np.nd
 
 
 def shading_records(lat: Lattice) -> list[tuple[np.ndarray, int, list[float]]]:
-    """Every tile's Paeth-filtered vertex rows (:func:`paeth_rows` of ``(rows, columns,
+    """Every tile's Paeth-filtered vertex rows (:func:`paeth_rows` of ``(columns, rows,
     2 b + k)`` records), bits per coordinate and ``/Decode`` coordinates, in tile order.
 
-    Per vertex, row by row: x and y (``b`` bytes each, big-endian: the grid
+    The lattice is written transposed: each of its rows is one column of
+    the tile's points, top to bottom, the columns left to right.  Its cells
+    are split along the same diagonal (top right to bottom left in the
+    image) and every viewer draws the same triangles, but poppler fills a
+    triangle in flat pieces from its first vertex on, and with each
+    triangle's vertices in this order its 4x view of camera.png is 40.21 dB
+    against our render instead of 39.77 (1x: 28.21 against 28.07; MuPDF
+    the same to the bit; docs/export.md).
+
+    Per vertex: x and y (``b`` bytes each, big-endian: the grid
     index from the lattice's first, so ``/Decode`` maps them exactly; one
     byte when the lattice spans at most 255 grid steps), then each colour
     code (one byte).  Inside the image the lattice reaches ``MARGIN`` grid
@@ -186,7 +196,7 @@ def shading_records(lat: Lattice) -> list[tuple[np.ndarray, int, list[float]]]:
         rows = np.stack([lines[t][0] for t in members])
         cols = np.stack([lines[t][1] for t in members])
         rec = _records(lat, rows, cols, nb)
-        filtered = paeth_rows(rec)
+        filtered = paeth_rows(rec.transpose(0, 2, 1, 3))
         top = 2 ** (8 * nb) - 1
         for g, t in enumerate(members):
             r0, c0 = int(rows[g, 0]), int(cols[g, 0])
