@@ -198,6 +198,9 @@ def test_pdf_shadings_parse_with_pikepdf_and_reproduce_the_mesh(tmp_path, monkey
         assert sh["/DecodeParms"].Predictor >= 10
         assert all(2 * float(v) == int(2 * float(v)) for v in sh["/BBox"])
     assert sum(len(ys) * len(xs) for ys, xs, _, _ in pieces) == stats["vertices"]
+    # Lattices written transposed: a row of the lattice is a column of points.
+    assert [int(sh["/VerticesPerRow"]) for sh in shadings] == [len(ys) for ys, *_ in pieces]
+    assert any(len(ys) != len(xs) for ys, xs, *_ in pieces)
     # Each lattice reaches one grid point (half a pixel) beyond its /BBox
     # inside the image, and the boxes tile the page.
     boxes = np.array([b for *_, b in pieces])
@@ -287,9 +290,30 @@ def test_svg_patch_corners_are_the_interpolant(tmp_path, gray):
     assert {t for _, _, t in svg_patches(tmp_path / "b.svg")} == {"bicubic"}
 
 
+def test_svgz_is_the_gzipped_svg_of_fewer_colour_levels(tmp_path):
+    import gzip
+
+    m = moved_mesh()
+    tol = 8.0
+    stats = export(m, tmp_path / "m.svgz", tolerance=tol)
+    assert stats["bytes"] == os.path.getsize(tmp_path / "m.svgz")
+    (tmp_path / "m.svg").write_bytes(gzip.decompress((tmp_path / "m.svgz").read_bytes()))
+    assert NOTE in (tmp_path / "m.svg").read_text()
+    grads = svg_patches(tmp_path / "m.svg")
+    assert sum(len(c) for c, _, _ in grads) == stats["patches"]
+    corners = np.concatenate([c.reshape(-1, 2) for c, _, _ in grads])
+    colors = np.concatenate([q.reshape(-1, 3) for _, q, _ in grads])
+    # 51 levels at tolerance 8: every stop colour a multiple of 5 / 255,
+    # the interpolant's colour rounded to the nearest.
+    assert np.array_equal(np.round(colors * 255) % 5, np.zeros_like(colors))
+    assert np.abs(colors - reference_colors(m, corners)).max() <= 0.5 / 51 + 1e-6
+    plain = write_svg(m, tmp_path / "p.svg", tolerance=tol)
+    assert stats["bytes"] < plain["bytes"] / 5
+
+
 def test_outputs_are_deterministic(tmp_path):
     m = moved_mesh()
-    for ext in ("pdf", "svg"):
+    for ext in ("pdf", "svg", "svgz"):
         a, b = tmp_path / f"a.{ext}", tmp_path / f"b.{ext}"
         export(m, a, tolerance=2.0)
         export(m.copy(), b, tolerance=2.0)
@@ -348,3 +372,40 @@ def test_svg_rendered_by_inkscape(sample_meshes, tmp_path, name):
     write_svg(m, tmp_path / "m.svg", tolerance=2.0)
     got = viewers.inkscape(tmp_path / "m.svg", m.width, m.n_channels)
     assert psnr(got, ours(m, 1)) >= 35
+
+
+def test_plan_of_several_levels_is_the_cheaper_single_plan():
+    m = moved_mesh()
+    single = [plan(m, 6.0, K.TRIANGLES, cost, 100.0, margin=1, levels=n)
+              for n, cost in ((64, 1.5), (255, 2.0))]
+    both = plan(m, 6.0, K.TRIANGLES, [1.5, 2.0], 100.0, margin=1, levels=[64, 255])
+    want = min(single, key=lambda lat: lat.estimate)
+    assert single[0].estimate != single[1].estimate
+    assert both.levels == want.levels and both.estimate == want.estimate
+    for got, ref in zip(both, want):
+        assert np.array_equal(got, ref)
+    with pytest.raises(ValueError, match="vertex_cost"):
+        plan(m, 6.0, K.TRIANGLES, [1.5], 100.0, levels=[64, 255])
+    with pytest.raises(ValueError, match="levels"):
+        plan(m, 6.0, K.TRIANGLES, [1.5, 2.0], 100.0, levels=[64, 256])
+
+
+def test_paeth_filter_of_a_batch_is_the_png_filter_of_each_image():
+    from gradmesh.export.pdf import paeth_rows
+
+    rec = np.random.default_rng(3).integers(0, 256, (3, 5, 7, 4)).astype(np.uint8)
+    got = paeth_rows(rec)
+    assert got.shape == (3, 5, 1 + 7 * 4)
+    for g in range(3):
+        # PNG's Paeth predictor byte by byte (RFC 2083), written out by hand.
+        img = rec[g].reshape(5, -1).astype(int)
+        for y in range(5):
+            assert got[g, y, 0] == 4
+            for x in range(img.shape[1]):
+                a = img[y, x - 4] if x >= 4 else 0
+                b = img[y - 1, x] if y else 0
+                c = img[y - 1, x - 4] if x >= 4 and y else 0
+                p = a + b - c
+                pa, pb, pc = abs(p - a), abs(p - b), abs(p - c)
+                pred = a if pa <= pb and pa <= pc else (b if pb <= pc else c)
+                assert got[g, y, 1 + x] == (img[y, x] - pred) % 256
