@@ -18,6 +18,7 @@ stdin and answer ``ok NAME SECONDS`` or ``error NAME MESSAGE`` on stdout.
 from __future__ import annotations
 
 import contextlib
+import os
 import subprocess
 import sys
 import threading
@@ -44,6 +45,9 @@ STEPS = (
     ("cg", "conjugate-gradient solver", ("grid",)),
 )
 NAMES = tuple(name for name, _, _ in STEPS)
+
+# numba's optimisation level (``NUMBA_OPT``) in the compiling workers.
+OPT_LEVEL = "1"
 
 # The cold compile's wall time, for the first-run message: 5.0 min measured
 # on the 2-core machine at load 10; idle, an estimate from its workers' 79
@@ -248,9 +252,14 @@ def compile_steps(steps=NAMES, workers: int = 2, report: Callable[[str], None] |
     # busy machine workers in the caller's group would split its one share
     # and compile no sooner than one process; and Ctrl-C reaches only the
     # caller, which stops them.
+    #
+    # LLVM's -O1 unless the caller chose a level: it compiles in 0.77x the CPU
+    # time of numba's default -O3, and the kernels run as fast and give the
+    # same bits (no fastmath anywhere; see docs/performance.md).
+    env = dict(os.environ, NUMBA_OPT=os.environ.get("NUMBA_OPT", OPT_LEVEL))
     procs = [subprocess.Popen([sys.executable, "-m", "gradmesh._warmup"], stdin=subprocess.PIPE,
                               stdout=subprocess.PIPE, text=True, bufsize=1,
-                              start_new_session=True)
+                              start_new_session=True, env=env)
              for _ in range(max(1, min(workers, len(pending))))]
     for i, p in enumerate(procs):
         threading.Thread(target=listen, args=(i, p.stdout), daemon=True).start()
