@@ -49,11 +49,10 @@ NAMES = tuple(name for name, _, _ in STEPS)
 # numba's optimisation level (``NUMBA_OPT``) in the compiling workers.
 OPT_LEVEL = "1"
 
-# The cold compile's wall time, for the first-run message: 5.0 min measured
-# on the 2-core machine at load 10; idle, an estimate from its workers' 79
-# and 96 CPU-s (a loaded CPU-second is about half an idle one: the code
-# before took 185 CPU-s loaded, 89 s idle).  See docs/performance.md.
-ESTIMATE = "about 1 min on an idle 2-core machine, up to 5 min on a busy one"
+# The cold compile's wall time, for the first-run message: 48-57 s measured
+# idle (a whole first vectorize), 132-161 s at load 4-8.  See
+# docs/performance.md.
+ESTIMATE = "about 50 s on an idle 2-core machine, 2-3 min on a busy one"
 
 
 def vectorize_steps(quadtree: bool, simplify: bool, optimize: bool, render: bool) -> tuple:
