@@ -356,12 +356,27 @@ def merged_loop(topo, scr, v, out):
 def removal(topo, const, scr, v, out):
     """The merged face of removing node v into ``out``: its length, or -1."""
     alive, nface, nfc, fstart, flen, fpool, meta = topo
-    sides, max_corners = const[1], const[3]
+    sides, corner, max_corners = const[1], const[2], const[3]
     if nfc[v] < 2:
         return -1
     n = merged_loop(topo, scr, v, out)
     if n < 0:
         return -1
+    # Kept nodes and the edges between them (a torn chain) stay on the
+    # boundary: a node on two faces that both hold v, or an edge two of them
+    # share, would be interior to the union.  merged_loop marked every loop
+    # node with the current stamp and its successor on the loop.
+    smark, succ, st = scr[2], scr[3], scr[4][0]
+    for s in range(nfc[v]):
+        f = nface[v, s]
+        lo, m = fstart[f], flen[f]
+        for i in range(m):
+            a = fpool[lo + i]
+            b = fpool[lo + (i + 1) % m]
+            if a == v or not corner[a]:
+                continue
+            if smark[a] != st or (b != v and corner[b] and succ[a] != b):
+                return -1
     i = -1
     for j in range(n):
         if out[j] == v:

@@ -99,20 +99,6 @@ class _State:
         return [fpool[fstart[f]:fstart[f] + flen[f]].tolist() for f in live]
 
 
-def _surviving(tears: np.ndarray, faces: list, n: int) -> np.ndarray:
-    """The ``tears`` (node pairs, -1 for a node gone) that are still edges of ``faces``.
-
-    A removal merges the faces around a node along every edge two of them
-    share, so a kept node on only two faces that both hold the removed node
-    goes with them, and the end of a chain through it with it.
-    """
-    if not len(tears):
-        return tears
-    edges = {min(a, b) * n + max(a, b) for f in faces for a, b in zip(f, f[1:] + f[:1])}
-    keys = tears.min(axis=1) * n + tears.max(axis=1)
-    return tears[(tears.min(axis=1) >= 0) & np.isin(keys, list(edges))]
-
-
 def _canonical(loop: list) -> list:
     """Rotate a loop to start at its smallest node (deterministic output)."""
     i = loop.index(min(loop))
@@ -127,10 +113,10 @@ class Simplifier:
     mesh : GradientMesh
         A valid mesh, usually a fitted regular mesh.  Its node colours and
         gradients are used unchanged while scoring.  A torn mesh keeps its
-        torn chains: their nodes are never removed nor straightened away, so
-        the torn edges stay edges between two faces and stay torn (but where
-        a removal swallows a node on only two faces, see
-        :func:`_surviving`); faces are scored with the node data (corner
+        torn chains: their nodes are never removed nor straightened away, and
+        no removal leaves a kept node or an edge between two kept nodes inside
+        the merged face, so the torn edges stay edges between two faces and
+        stay torn; faces are scored with the node data (corner
         overrides are not seen), and a snapshot carries the tears without
         overrides: every sector holds the node's data until refitted.
     image : (H, W, k) array_like
@@ -282,7 +268,7 @@ class Simplifier:
         return GradientMesh(self.pos[used], faces, width=m.width, height=m.height,
                             channels=m.channels, colors=m.colors[used],
                             gradients=m.gradients[used], interpolant=m.interpolant,
-                            tears=_surviving(remap[m.tears], faces, len(used)))
+                            tears=remap[m.tears])
 
     def sweep(self, thresholds, progress: bool = False) -> list[Snapshot]:
         """Simplify for every threshold in one pass.

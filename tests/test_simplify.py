@@ -346,3 +346,38 @@ def test_bad_options_raise():
             Simplifier(mesh, img, **kw)
     with pytest.raises(ValueError, match="does not match"):
         Simplifier(mesh, img[:-1])
+
+
+def _two_faces_through_a_chain():
+    """Two faces of the square [0, 2]^2 meeting along the chain m-u-v-t (x = 1)."""
+    pos = np.array([[0, 0], [1, 0], [2, 0], [2, 2], [1, 2], [0, 2], [1, 1], [1, 0.5]], float)
+    o, m, r, rt, t, lt, v, u = range(8)
+    faces = [[o, m, u, v, t, lt], [m, r, rt, t, v, u]]
+    mesh = GradientMesh(pos, faces, width=2, height=2, channels=("Y",),
+                        colors=np.full((8, 1), 0.5), gradients=np.zeros((8, 1, 2)))
+    return mesh, np.full((2, 2, 1), 0.5), u, v
+
+
+def test_a_removal_never_takes_a_kept_node_with_it():
+    # Removing v merges both faces; u, on those two faces only, would be
+    # interior to the union and go with v.
+    mesh, img, u, v = _two_faces_through_a_chain()
+    free = Simplifier(mesh, img, cap=0).sweep([1e9])[0].mesh
+    assert not any(np.array_equal(p, mesh.positions[u]) for p in free.positions)
+    keep = np.zeros(mesh.n_nodes, bool)
+    keep[u] = True
+    kept = Simplifier(mesh, img, cap=0, keep=keep).sweep([1e9])[0].mesh
+    assert any(np.array_equal(p, mesh.positions[u]) for p in kept.positions)
+
+
+def test_a_removal_never_opens_an_edge_between_kept_nodes():
+    # With u and v both kept, no operation may merge the faces across u-v.
+    mesh, img, u, v = _two_faces_through_a_chain()
+    keep = np.zeros(mesh.n_nodes, bool)
+    keep[[u, v]] = True
+    out = Simplifier(mesh, img, cap=0, keep=keep).sweep([1e9])[0].mesh
+    iu = np.flatnonzero((out.positions == mesh.positions[u]).all(axis=1))
+    iv = np.flatnonzero((out.positions == mesh.positions[v]).all(axis=1))
+    assert len(iu) == 1 and len(iv) == 1
+    shared = [f for f in out.faces if iu[0] in f and iv[0] in f]
+    assert len(shared) == 2

@@ -337,12 +337,3 @@ def test_vectorize_tears_flag(tmp_path, capsys):
     assert main(["vectorize", str(path), "-o", str(tmp_path / "x.json"), "--tears", "on"]) == 2
     assert "--tears" in capsys.readouterr().err
     assert not (tmp_path / "x.json").exists()
-
-
-def test_surviving_tears_are_the_pairs_still_edges():
-    from gradmesh.simplify import _surviving
-
-    faces = [[0, 1, 4, 3], [1, 2, 5, 4]]
-    tears = np.array([[4, 1], [0, 4], [-1, 3], [2, 5]])
-    np.testing.assert_array_equal(_surviving(tears, faces, 6), [[4, 1], [2, 5]])
-    assert _surviving(np.zeros((0, 2), np.int64), faces, 6).shape == (0, 2)
