@@ -252,9 +252,9 @@ def compile_steps(steps=NAMES, workers: int = 2, report: Callable[[str], None] |
     # and compile no sooner than one process; and Ctrl-C reaches only the
     # caller, which stops them.
     #
-    # LLVM's -O1 unless the caller chose a level: it compiles in 0.77x the CPU
-    # time of numba's default -O3, and the kernels run as fast and give the
-    # same bits (no fastmath anywhere; see docs/performance.md).
+    # LLVM's -O1 unless the caller chose a level: it compiles in 0.87x the CPU
+    # time of numba's default -O3 (same run), and the kernels run as fast and
+    # give the same bits (no fastmath anywhere; see docs/performance.md).
     env = dict(os.environ, NUMBA_OPT=os.environ.get("NUMBA_OPT", OPT_LEVEL))
     procs = [subprocess.Popen([sys.executable, "-m", "gradmesh._warmup"], stdin=subprocess.PIPE,
                               stdout=subprocess.PIPE, text=True, bufsize=1,

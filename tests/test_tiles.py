@@ -65,6 +65,12 @@ def run(argv, capsys):
     return code, out.out, out.err
 
 
+def run_tiled(src, out, scheduler, capsys):
+    """``vectorize --tiles 128`` of ``src`` on the cluster at ``scheduler``."""
+    return run(["vectorize", src, "-o", out, "--tiles", "128", *QUICK, "--scheduler", scheduler],
+               capsys)
+
+
 # ----------------------------------------------------------------------
 # Pinned fits, against a dense constrained least squares built from CMV itself
 
@@ -220,14 +226,12 @@ def test_gradient_image_is_seamless_and_the_same_on_1_and_2_workers(tmp_path, ca
     src = str(tmp_path / "grad.png")
     write_image(src, gradient_image(320, 384), bits=16)
     out2, out1 = str(tmp_path / "two.gmz"), str(tmp_path / "one.gmz")
-    code, text, err = run(["vectorize", src, "-o", out2, "--tiles", "128", *QUICK,
-                           "--scheduler", cluster.scheduler_address], capsys)
+    code, text, err = run_tiled(src, out2, cluster.scheduler_address, capsys)
     assert code == 0, err
     assert "3x3 tiles" in text and "mesh:" in text
     assert not os.path.exists(out2 + ".tiles")  # the work directory goes on success
     with batch_mod.local_cluster(1) as one:
-        code, _, err = run(["vectorize", src, "-o", out1, "--tiles", "128", *QUICK,
-                            "--scheduler", one.scheduler_address], capsys)
+        code, _, err = run_tiled(src, out1, one.scheduler_address, capsys)
     assert code == 0, err
     with open(out1, "rb") as f1, open(out2, "rb") as f2:
         assert f1.read() == f2.read()
@@ -256,8 +260,7 @@ def test_a_killed_run_resumes_with_the_finished_tiles(tmp_path, capsys, cluster)
     src = str(tmp_path / "photo.png")
     write_image(src, photo_image(256, 384), bits=8)
     ref, out = str(tmp_path / "ref.gmz"), str(tmp_path / "out.gmz")
-    code, _, err = run(["vectorize", src, "-o", ref, "--tiles", "128", *QUICK,
-                        "--scheduler", cluster.scheduler_address], capsys)
+    code, _, err = run_tiled(src, ref, cluster.scheduler_address, capsys)
     assert code == 0, err
     cmd = [sys.executable, "-m", "gradmesh.cli.main", "vectorize", src, "-o", out, "--tiles",
            "128", *QUICK, "--scheduler", cluster.scheduler_address]
@@ -277,8 +280,7 @@ def test_a_killed_run_resumes_with_the_finished_tiles(tmp_path, capsys, cluster)
     assert not os.path.exists(out)
     kept = sum(1 for n in os.listdir(work) if TILE_FILE.fullmatch(n))
     assert kept >= 1
-    code, text, err = run(["vectorize", src, "-o", out, "--tiles", "128", *QUICK,
-                           "--scheduler", cluster.scheduler_address], capsys)
+    code, text, err = run_tiled(src, out, cluster.scheduler_address, capsys)
     assert code == 0, err
     assert f"{kept} kept from an earlier run" in text
     with open(ref, "rb") as f1, open(out, "rb") as f2:
@@ -297,8 +299,7 @@ def test_a_corrupt_region_fails_its_tile_by_name_and_the_others_finish(tmp_path,
     assert out.write_image(img)
     out.close()
     out = str(tmp_path / "out.gmz")
-    code, text, err = run(["vectorize", src, "-o", out, "--tiles", "128", *QUICK,
-                           "--scheduler", cluster.scheduler_address], capsys)
+    code, text, err = run_tiled(src, out, cluster.scheduler_address, capsys)
     assert code == 1, err
     assert "failed: tile r1c2 (x 256-384, y 128-256)" in err + text
     assert "non-finite" in err + text
